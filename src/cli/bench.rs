@@ -1,0 +1,144 @@
+//! `bge bench LEVEL`: environment steps per second (random actions, image observations,
+//! resets included) on one thread and on all cores; with `--policy`, policy-driven
+//! evaluation steps/s next to bare inference on the same batch size.
+
+use crate::env::Env;
+use crate::eval::action_rng;
+use crate::policy::{OnnxPolicy, Policy, Selection};
+use clap::Args;
+use rand::Rng;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// The level file.
+    pub level: PathBuf,
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Also measure this ONNX policy.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Batch sizes for the policy measurement.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1usize, 8, 32])]
+    pub batch: Vec<usize>,
+    /// Threads for the all-cores figure (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Config overrides, `key=value`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+/// Steps a set of envs with random actions for `secs`; returns steps taken.
+fn random_steps(level: &crate::level::Level, secs: f64, seed: u64) -> anyhow::Result<u64> {
+    let mut env = Env::new(level.clone())?;
+    let mut rng = action_rng(seed);
+    let mut episode = 0u64;
+    env.reset(Some(seed))?;
+    let deadline = Instant::now() + Duration::from_secs_f64(secs);
+    let mut steps = 0u64;
+    while Instant::now() < deadline {
+        for _ in 0..64 {
+            if env.needs_reset() {
+                episode += 1;
+                env.reset(Some(seed.wrapping_add(episode)))?;
+            }
+            env.step(rng.random_range(0..4))?;
+            steps += 1;
+        }
+    }
+    Ok(steps)
+}
+
+pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
+    let level = super::load_level(&a.level, &a.set)?;
+    let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    println!("{}: random actions, {}-channel observations, resets included", level.name, level.config.obs_channels());
+    let one = random_steps(&level, a.seconds, 1)?;
+    println!("  1 thread : {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
+    let total: anyhow::Result<u64> = std::thread::scope(|s| {
+        let hs: Vec<_> = (0..jobs).map(|j| { let level = &level; s.spawn(move || random_steps(level, a.seconds, 100 + j as u64)) }).collect();
+        hs.into_iter().map(|h| h.join().map_err(|_| anyhow::anyhow!("a bench thread panicked"))?).sum()
+    });
+    let total = total?;
+    println!("  {jobs} threads: {:>9.0} steps/s", total as f64 / a.seconds);
+
+    if let Some(model) = &a.policy {
+        let backend = crate::policy::onnx::backend()?.name.clone();
+        println!("{}: backend {backend}", model.display());
+        for &b in &a.batch {
+            let b = b.max(1);
+            // Bare inference on real observations of this level, batch b, one thread per core.
+            let mut env = Env::new(level.clone())?;
+            env.reset(Some(0))?;
+            let obs = env.observation().to_vec();
+            let infer: anyhow::Result<u64> = std::thread::scope(|s| {
+                let hs: Vec<_> = (0..jobs)
+                    .map(|_| {
+                        let obs = &obs;
+                        s.spawn(move || -> anyhow::Result<u64> {
+                            let mut p = OnnxPolicy::load(model, Selection::Greedy)?;
+                            let batch: Vec<&[u8]> = (0..b).map(|_| obs.as_slice()).collect();
+                            let deadline = Instant::now() + Duration::from_secs_f64(a.seconds);
+                            let mut n = 0u64;
+                            while Instant::now() < deadline {
+                                p.infer(&batch)?;
+                                n += b as u64;
+                            }
+                            Ok(n)
+                        })
+                    })
+                    .collect();
+                hs.into_iter().map(|h| h.join().map_err(|_| anyhow::anyhow!("a bench thread panicked"))?).sum()
+            });
+            let infer = infer? as f64 / a.seconds;
+            // Policy-driven stepping: `jobs` workers, each b envs in lockstep.
+            let stepped: anyhow::Result<u64> = std::thread::scope(|s| {
+                let hs: Vec<_> = (0..jobs)
+                    .map(|j| {
+                        let level = &level;
+                        s.spawn(move || -> anyhow::Result<u64> {
+                            let mut p = OnnxPolicy::load(model, Selection::Greedy)?;
+                            let mut envs = Vec::new();
+                            for k in 0..b {
+                                let mut e = Env::new(level.clone())?;
+                                e.reset(Some((j * 1000 + k) as u64))?;
+                                envs.push(e);
+                            }
+                            let mut rngs: Vec<_> = (0..b).map(|k| action_rng(k as u64)).collect();
+                            let mut actions = Vec::new();
+                            let deadline = Instant::now() + Duration::from_secs_f64(a.seconds);
+                            let mut n = 0u64;
+                            let mut episode = 0u64;
+                            while Instant::now() < deadline {
+                                {
+                                    let obs: Vec<&[u8]> = envs.iter().map(|e| e.observation()).collect();
+                                    p.act(&obs, &mut rngs, &mut actions)?;
+                                }
+                                for (e, &act) in envs.iter_mut().zip(&actions) {
+                                    e.step(act as i64)?;
+                                    if e.needs_reset() {
+                                        episode += 1;
+                                        e.reset(Some(episode))?;
+                                    }
+                                }
+                                n += b as u64;
+                            }
+                            Ok(n)
+                        })
+                    })
+                    .collect();
+                hs.into_iter().map(|h| h.join().map_err(|_| anyhow::anyhow!("a bench thread panicked"))?).sum()
+            });
+            let stepped = stepped? as f64 / a.seconds;
+            println!(
+                "  batch {b:>3}: evaluation {stepped:>8.0} steps/s | bare inference {infer:>8.0} obs/s | evaluation at {:.0}% of inference",
+                100.0 * stepped / infer
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

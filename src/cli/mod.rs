@@ -1,0 +1,99 @@
+//! The command line: one module per subcommand. Errors are printed once, here, with their
+//! chain of causes; the exit code is decided here too (0 ok, 1 failure, 2 usage).
+
+mod bench;
+mod eval;
+mod level;
+mod obs;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// BGE: a 2-D gripper pushing a goal object onto a target among clutter, for RL research.
+#[derive(Debug, Parser)]
+#[command(name = "bge", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Evaluate policies over seeded episodes and print the SPEC §9 table.
+    Eval(eval::EvalArgs),
+    /// Write what the agent sees after a reset (and N steps) as PNGs.
+    Obs(obs::ObsArgs),
+    /// Level files: validate them.
+    Level {
+        /// What to do with levels.
+        #[command(subcommand)]
+        command: level::LevelCommand,
+    },
+    /// Measure environment and policy throughput.
+    Bench(bench::BenchArgs),
+}
+
+/// Parses the process arguments and runs the command.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+        }
+    };
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            for cause in e.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// Runs a parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Eval(a) => eval::run(a),
+        Command::Obs(a) => obs::run(a),
+        Command::Level { command } => level::run(command),
+        Command::Bench(a) => bench::run(a),
+    }
+}
+
+/// Parses `--set key=value` overrides.
+pub(crate) fn overrides(sets: &[String]) -> anyhow::Result<Vec<(String, bge_config::Value)>> {
+    sets.iter().map(|s| bge_config::parse_override(s).map_err(|e| anyhow::anyhow!("--set {s}: {e}"))).collect()
+}
+
+use crate::config as bge_config;
+
+/// Loads a level and applies overrides, naming the file in any error.
+pub(crate) fn load_level(path: &std::path::Path, sets: &[String]) -> anyhow::Result<crate::level::Level> {
+    let level = crate::level::Level::load(path)?;
+    let ov = overrides(sets)?;
+    level.with_overrides(&ov).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn parses_eval_with_several_policies() {
+        let c = Cli::try_parse_from(["bge", "eval", "levels/exp3.ron", "--policy", "a.onnx", "--policy", "random", "--episodes", "5"]).unwrap();
+        match c.command {
+            Command::Eval(a) => {
+                assert_eq!(a.policy, vec!["a.onnx".to_string(), "random".to_string()]);
+                assert_eq!(a.episodes, 5);
+            }
+            _ => panic!("not eval"),
+        }
+        assert!(Cli::try_parse_from(["bge", "eval"]).is_err());
+        assert!(Cli::try_parse_from(["bge", "eval", "x.ron", "--episodes", "many"]).is_err());
+    }
+}

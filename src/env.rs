@@ -1,0 +1,320 @@
+//! [`Env`]: one environment with Gymnasium semantics over a headless Bevy app.
+
+use crate::config::{ConfigError, EnvConfig, Value};
+use crate::level::{Layout, Level, LevelError};
+use crate::observe::{self, ObsStack, Scene};
+use crate::sim::spawn::{self, DrawSpec, SpawnError};
+use crate::sim::*;
+use bevy::prelude::*;
+use bevy_rapier2d::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::path::Path;
+
+/// Something the caller asked of an [`Env`] that it cannot do.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// An action outside `0..=3`.
+    #[error("invalid action {0}: the actions are 0 (forward), 1 (backward), 2 (turn left), 3 (turn right)")]
+    InvalidAction(i64),
+    /// `step` before `reset`, or after the episode ended.
+    #[error("the episode is over (or was never started): call reset() before step()")]
+    NeedsReset,
+    /// A bad parameter.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A bad level file.
+    #[error(transparent)]
+    Level(#[from] LevelError),
+    /// A layout could not be drawn.
+    #[error(transparent)]
+    Spawn(#[from] SpawnError),
+}
+
+/// What `reset` and `step` report besides the observation (Gymnasium's `info`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Info {
+    /// Agent steps taken in this episode.
+    pub steps: u32,
+    /// Physics frames run in this episode (no-ops excluded).
+    pub frames: u64,
+    /// Gripper centre → goal centre, px.
+    pub d_gg: f32,
+    /// Goal centre → target centre, px.
+    pub d_gt: f32,
+    /// `d_gg + d_gt`.
+    pub d_total: f32,
+    /// The goal reached the target in this step.
+    pub is_success: bool,
+    /// A body left the world in this step.
+    pub failure: bool,
+    /// Which body left the world.
+    pub left_world: Option<LeftWorld>,
+    /// The sum of rewards so far.
+    pub episode_return: f32,
+    /// The curriculum's state, for a level with a curriculum.
+    pub curriculum: Option<CurriculumState>,
+    /// Ground friction in force this episode.
+    pub friction_coeff: f32,
+    /// Clutter items in this episode.
+    pub clutter_items: u32,
+}
+
+/// One step's result (Gymnasium's `(obs, reward, terminated, truncated, info)` minus the
+/// observation, which [`Env::observation`] lends).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepResult {
+    /// The step's reward.
+    pub reward: f32,
+    /// Success or failure.
+    pub terminated: bool,
+    /// `max_timesteps` reached.
+    pub truncated: bool,
+    /// The rest.
+    pub info: Info,
+}
+
+/// A body's state, read from the physics engine.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct BodyState {
+    /// `gripper`, `goal` or `clutter N`.
+    pub name: String,
+    /// x, y, angle.
+    pub pose: [f32; 3],
+    /// vx, vy, angular velocity.
+    pub velocity: [f32; 3],
+}
+
+/// How a curriculum level's environment picks its stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CurriculumMode {
+    /// Start at the first stage and grow with successes (training).
+    Progress,
+    /// Always the final stage: full radius, all clutter (evaluation).
+    Final,
+}
+
+/// One environment: a headless Bevy app running the simulation's ECS systems.
+pub struct Env {
+    app: App,
+    level: Level,
+    rng: ChaCha8Rng,
+    seeded: bool,
+    fixed_layout: Option<Layout>,
+    needs_reset: bool,
+    episode_seed: Option<u64>,
+}
+
+impl Env {
+    /// An environment for a level (already validated by [`Level::load`] or
+    /// [`Level::with_overrides`]; validated again here).
+    pub fn new(level: Level) -> Result<Env, EnvError> {
+        level.validate()?;
+        let c = &level.config;
+        let fixed_layout = match (&level.layout, c.randomise) {
+            (Some(l), _) => Some(l.clone()),
+            (None, false) => {
+                let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
+                let sides = spawn::clutter_sides(false);
+                Some(spawn::draw_layout(&mut rng, DrawSpec { clutter: c.clutter_items, sides, radius: None })?)
+            }
+            (None, true) => None,
+        };
+        let mut app = App::new();
+        app.add_plugins((crate::sim::plugin, crate::reward::plugin, crate::observe::plugin));
+        app.insert_resource(SimConfig { env: c.clone(), layout: level.layout.clone(), curriculum: level.curriculum });
+        app.insert_resource(ObsStack::new(c.agent_history_len as usize, c.frame_channels()));
+        if let Some(cur) = &level.curriculum {
+            app.insert_resource(CurriculumState::start(cur));
+        }
+        app.finish();
+        app.cleanup();
+        let rng = ChaCha8Rng::seed_from_u64(c.seed);
+        Ok(Env { app, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None })
+    }
+
+    /// An environment for a level file with `key=value` overrides.
+    pub fn from_path(path: impl AsRef<Path>, overrides: &[(String, Value)]) -> Result<Env, EnvError> {
+        let level = Level::load(path)?.with_overrides(overrides)?;
+        Env::new(level)
+    }
+
+    /// The level (its config after overrides).
+    pub fn level(&self) -> &Level {
+        &self.level
+    }
+
+    /// The parameters in force.
+    pub fn config(&self) -> &EnvConfig {
+        &self.level.config
+    }
+
+    /// The app, for front ends that add plugins (recording, windows).
+    pub fn app_mut(&mut self) -> &mut App {
+        &mut self.app
+    }
+
+    /// The ECS world.
+    pub fn world(&self) -> &World {
+        self.app.world()
+    }
+
+    /// Sets how a curriculum level picks its stage (no effect on other levels).
+    pub fn set_curriculum_mode(&mut self, mode: CurriculumMode) {
+        if let Some(cur) = self.level.curriculum {
+            let state = match mode {
+                CurriculumMode::Progress => CurriculumState::start(&cur),
+                CurriculumMode::Final => CurriculumState::final_stage(&cur, self.level.config.clutter_items),
+            };
+            self.app.world_mut().insert_resource(state);
+        }
+    }
+
+    /// The seed the current episode was reset with, if one was given.
+    pub fn episode_seed(&self) -> Option<u64> {
+        self.episode_seed
+    }
+
+    /// Starts an episode. With `Some(seed)` the environment's random stream restarts from
+    /// that seed; with `None` it continues (first use: the config's `seed`).
+    pub fn reset(&mut self, seed: Option<u64>) -> Result<Info, EnvError> {
+        if let Some(s) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(s);
+            self.seeded = true;
+        } else if !self.seeded {
+            self.rng = ChaCha8Rng::seed_from_u64(self.level.config.seed);
+            self.seeded = true;
+        }
+        self.episode_seed = seed;
+        let c = self.level.config.clone();
+        let (params, mut clutter) = if c.randomise_domain {
+            spawn::draw_domain(&mut self.rng, c.clutter_items)
+        } else {
+            (EpisodeParams { friction_coeff: c.friction_coeff, palette: Palette::default() }, c.clutter_items)
+        };
+        let mut radius = None;
+        if let Some(state) = self.app.world().get_resource::<CurriculumState>() {
+            clutter = state.clutter.min(c.clutter_items);
+            radius = Some(state.radius);
+        }
+        let layout = match &self.fixed_layout {
+            Some(l) => l.clone(),
+            None => spawn::draw_layout(
+                &mut self.rng,
+                DrawSpec { clutter, sides: spawn::clutter_sides(c.randomise_domain), radius },
+            )?,
+        };
+        let world = self.app.world_mut();
+        spawn::spawn_episode(world, &layout, c.clutter_mass, params);
+        world.insert_resource(PendingAction(None));
+        world.run_schedule(StepStart);
+        for _ in 0..c.noops {
+            world.run_schedule(PhysicsFrame);
+        }
+        world.run_schedule(ResetEnd);
+        self.needs_reset = false;
+        Ok(self.info())
+    }
+
+    /// Takes one agent step: the action held for `agent_act_repeat` physics frames, stopping
+    /// at the first frame that ends the episode.
+    pub fn step(&mut self, action: i64) -> Result<StepResult, EnvError> {
+        if self.needs_reset {
+            return Err(EnvError::NeedsReset);
+        }
+        let action = Action::from_index(action).ok_or(EnvError::InvalidAction(action))?;
+        let repeat = self.level.config.agent_act_repeat;
+        let world = self.app.world_mut();
+        world.insert_resource(PendingAction(Some(action)));
+        world.run_schedule(StepStart);
+        for _ in 0..repeat {
+            world.run_schedule(PhysicsFrame);
+            if world.resource::<FrameOutcome>().ends_episode() {
+                break;
+            }
+        }
+        world.run_schedule(StepEnd);
+        let e = world.resource::<EpisodeState>();
+        let (reward, outcome) = (e.reward, e.outcome);
+        let terminated = matches!(outcome, Some(Outcome::Success | Outcome::Failure));
+        let truncated = outcome == Some(Outcome::Truncated);
+        self.needs_reset = terminated || truncated;
+        Ok(StepResult { reward, terminated, truncated, info: self.info() })
+    }
+
+    /// Whether the episode has ended (or never started).
+    pub fn needs_reset(&self) -> bool {
+        self.needs_reset
+    }
+
+    /// The current info.
+    pub fn info(&self) -> Info {
+        let world = self.app.world();
+        let e = world.resource::<EpisodeState>();
+        let params = world.get_resource::<EpisodeParams>();
+        let mut clutter = 0;
+        if let Some(mut q) = world.try_query::<&Clutter>() {
+            clutter = q.iter(world).count() as u32;
+        }
+        Info {
+            steps: e.steps,
+            frames: e.frames,
+            d_gg: e.d_gg,
+            d_gt: e.d_gt,
+            d_total: e.d_gg + e.d_gt,
+            is_success: e.outcome == Some(Outcome::Success),
+            failure: e.outcome == Some(Outcome::Failure),
+            left_world: e.left_world,
+            episode_return: e.episode_return,
+            curriculum: world.get_resource::<CurriculumState>().copied(),
+            friction_coeff: params.map(|p| p.friction_coeff).unwrap_or(self.level.config.friction_coeff),
+            clutter_items: clutter,
+        }
+    }
+
+    /// The episode's state (distances, bests, counters, outcome).
+    pub fn episode(&self) -> &EpisodeState {
+        self.app.world().resource::<EpisodeState>()
+    }
+
+    /// The stacked observation, `uint8 [history × channels, 84, 84]` C-order.
+    pub fn observation(&self) -> &[u8] {
+        &self.app.world().resource::<ObsStack>().data
+    }
+
+    /// The observation's shape.
+    pub fn obs_shape(&self) -> [usize; 3] {
+        self.app.world().resource::<ObsStack>().shape()
+    }
+
+    /// The scene as drawn now (`None` before the first reset).
+    pub fn scene(&mut self) -> Option<Scene> {
+        observe::scene_of(self.app.world_mut())
+    }
+
+    /// The full 800 × 800 RGB frame, `[800, 800, 3]` (Gymnasium's `rgb_array`).
+    pub fn render(&mut self) -> Option<Vec<u8>> {
+        self.scene().map(|s| observe::full_frame(&s))
+    }
+
+    /// Every body's pose and velocity, read from the physics engine, in a fixed order:
+    /// gripper, goal, clutter by index.
+    pub fn body_states(&mut self) -> Vec<BodyState> {
+        let world = self.app.world_mut();
+        let mut out: Vec<(usize, BodyState)> = Vec::new();
+        let mut sets = world.query::<&RapierRigidBodySet>();
+        let mut q = world.query::<(&RapierRigidBodyHandle, &Name, Has<Gripper>, Has<GoalObject>, Option<&Clutter>)>();
+        let world = &*world;
+        let Some(set) = sets.iter(world).next() else { return Vec::new() };
+        for (h, name, g, o, c) in q.iter(world) {
+            let Some(b) = set.bodies.get(h.0) else { continue };
+            let rank = if g { 0 } else if o { 1 } else { 2 + c.map(|c| c.index).unwrap_or(0) };
+            let p = b.translation();
+            let v = b.linvel();
+            out.push((rank, BodyState { name: name.to_string(), pose: [p.x, p.y, b.rotation().angle()], velocity: [v.x, v.y, b.angvel()] }));
+        }
+        out.sort_by_key(|(r, _)| *r);
+        out.into_iter().map(|(_, b)| b).collect()
+    }
+}

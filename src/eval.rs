@@ -1,0 +1,234 @@
+//! Batch evaluation (SPEC §9): N seeded episodes over J worker threads, each worker
+//! stepping `batch` environments in lockstep so a policy sees one batch per agent step.
+//! Episode `i` is seeded from the run's seed and `i`, and results are kept by index,
+//! so they are identical whatever J and the batch size are.
+
+use crate::env::{CurriculumMode, Env, EnvError};
+use crate::level::Level;
+use crate::policy::{PolicyError, PolicySpec};
+use crate::sim::{LeftWorld, Outcome};
+use crate::util::episode_seed;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// How to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Episodes.
+    pub episodes: usize,
+    /// The run's seed.
+    pub seed: u64,
+    /// Worker threads.
+    pub jobs: usize,
+    /// Environments per worker, stepped together.
+    pub batch: usize,
+    /// A curriculum level is evaluated at its final stage (true) or from its first (false).
+    pub curriculum_final: bool,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true }
+    }
+}
+
+/// One finished episode.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeResult {
+    /// Episode index in the run.
+    pub index: usize,
+    /// The seed it was reset with.
+    pub seed: u64,
+    /// Sum of rewards.
+    pub reward: f64,
+    /// Agent steps.
+    pub length: u32,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Which body left the world, for a failure.
+    pub left_world: Option<LeftWorld>,
+}
+
+/// The metrics of SPEC §9 over a set of episodes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Metrics {
+    /// Episodes.
+    pub episodes: usize,
+    /// Mean episodic reward.
+    pub mean_reward: f64,
+    /// Its standard deviation (population).
+    pub std_reward: f64,
+    /// Mean episode length.
+    pub mean_length: f64,
+    /// Its standard deviation (population).
+    pub std_length: f64,
+    /// Mean reward / mean length.
+    pub efficiency: f64,
+    /// Fraction of episodes ending in success.
+    pub success_rate: f64,
+    /// … in failure.
+    pub failure_rate: f64,
+    /// … truncated.
+    pub truncation_rate: f64,
+}
+
+fn mean_std(xs: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    let n = xs.clone().count() as f64;
+    if n == 0.0 {
+        return (0.0, 0.0);
+    }
+    let m = xs.clone().sum::<f64>() / n;
+    let v = xs.map(|x| (x - m) * (x - m)).sum::<f64>() / n;
+    (m, v.sqrt())
+}
+
+impl Metrics {
+    /// The metrics of a set of episodes.
+    pub fn of(results: &[EpisodeResult]) -> Metrics {
+        let n = results.len();
+        let (mean_reward, std_reward) = mean_std(results.iter().map(|r| r.reward));
+        let (mean_length, std_length) = mean_std(results.iter().map(|r| r.length as f64));
+        let rate = |o: Outcome| if n == 0 { 0.0 } else { results.iter().filter(|r| r.outcome == o).count() as f64 / n as f64 };
+        Metrics {
+            episodes: n,
+            mean_reward,
+            std_reward,
+            mean_length,
+            std_length,
+            efficiency: if mean_length > 0.0 { mean_reward / mean_length } else { 0.0 },
+            success_rate: rate(Outcome::Success),
+            failure_rate: rate(Outcome::Failure),
+            truncation_rate: rate(Outcome::Truncated),
+        }
+    }
+}
+
+/// Evaluation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// The environment refused.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// The policy could not be loaded or run.
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+}
+
+/// The action RNG of an episode: a stream of its own, apart from the environment's.
+pub fn action_rng(seed: u64) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(1);
+    r
+}
+
+struct Slot {
+    env: Env,
+    rng: ChaCha8Rng,
+    episode: Option<(usize, u64)>,
+}
+
+/// Runs the evaluation; `on_done` is called once per finished episode (for a progress bar).
+/// Returns the episodes in index order, and the policy's load warnings.
+pub fn evaluate(
+    level: &Level,
+    policy: &PolicySpec,
+    opts: &EvalOptions,
+    on_done: &(dyn Fn(&EpisodeResult) + Sync),
+) -> Result<(Vec<EpisodeResult>, Vec<String>), EvalError> {
+    // Load once up front so a bad model fails before any thread starts.
+    let (_, warnings) = policy.load(&level.config, &level.name)?;
+    let next = AtomicUsize::new(0);
+    let results = Mutex::new(Vec::with_capacity(opts.episodes));
+    let first_error: Mutex<Option<EvalError>> = Mutex::new(None);
+    let jobs = opts.jobs.max(1).min(opts.episodes.max(1));
+    std::thread::scope(|s| {
+        for _ in 0..jobs {
+            s.spawn(|| {
+                if let Err(e) = worker(level, policy, opts, &next, &results, on_done) {
+                    first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+                    next.store(usize::MAX / 2, Ordering::SeqCst);
+                }
+            });
+        }
+    });
+    if let Some(e) = first_error.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e);
+    }
+    let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    results.sort_by_key(|r| r.index);
+    Ok((results, warnings))
+}
+
+fn worker(
+    level: &Level,
+    spec: &PolicySpec,
+    opts: &EvalOptions,
+    next: &AtomicUsize,
+    results: &Mutex<Vec<EpisodeResult>>,
+    on_done: &(dyn Fn(&EpisodeResult) + Sync),
+) -> Result<(), EvalError> {
+    let (mut policy, _) = spec.load(&level.config, &level.name)?;
+    let mode = if opts.curriculum_final { CurriculumMode::Final } else { CurriculumMode::Progress };
+    let take = |slot: &mut Slot| -> Result<(), EvalError> {
+        let i = next.fetch_add(1, Ordering::SeqCst);
+        if i >= opts.episodes {
+            slot.episode = None;
+            return Ok(());
+        }
+        let seed = episode_seed(opts.seed, i as u64);
+        slot.env.set_curriculum_mode(mode);
+        slot.env.reset(Some(seed))?;
+        slot.rng = action_rng(seed);
+        slot.episode = Some((i, seed));
+        Ok(())
+    };
+    let mut slots = Vec::with_capacity(opts.batch.max(1));
+    for _ in 0..opts.batch.max(1) {
+        let mut slot = Slot { env: Env::new(level.clone())?, rng: action_rng(0), episode: None };
+        take(&mut slot)?;
+        if slot.episode.is_some() {
+            slots.push(slot);
+        }
+    }
+    let mut actions = Vec::new();
+    let mut active: Vec<usize> = Vec::new();
+    let mut rngs: Vec<ChaCha8Rng> = Vec::new();
+    loop {
+        active.clear();
+        active.extend((0..slots.len()).filter(|&k| slots[k].episode.is_some()));
+        if active.is_empty() {
+            return Ok(());
+        }
+        // The policy sees the active environments' observations as one batch; their RNGs
+        // travel with them so each draw belongs to its episode.
+        rngs.clear();
+        rngs.extend(active.iter().map(|&k| slots[k].rng.clone()));
+        {
+            let obs: Vec<&[u8]> = active.iter().map(|&k| slots[k].env.observation()).collect();
+            policy.act(&obs, &mut rngs, &mut actions)?;
+        }
+        for (j, &k) in active.iter().enumerate() {
+            let slot = &mut slots[k];
+            slot.rng = rngs[j].clone();
+            let r = slot.env.step(actions[j] as i64)?;
+            if r.terminated || r.truncated {
+                let (index, seed) = slot.episode.unwrap_or((0, 0));
+                let e = slot.env.episode();
+                let result = EpisodeResult {
+                    index,
+                    seed,
+                    reward: e.episode_return as f64,
+                    length: e.steps,
+                    outcome: e.outcome.unwrap_or(Outcome::Truncated),
+                    left_world: e.left_world,
+                };
+                on_done(&result);
+                results.lock().unwrap_or_else(|p| p.into_inner()).push(result);
+                take(slot)?;
+            }
+        }
+    }
+}

@@ -1,0 +1,35 @@
+//! # BGE — the Bidimensional Gripper Environment
+//!
+//! A Bevy ECS simulator for reinforcement-learning research on 2-D physics-based object
+//! manipulation in clutter: a top-down gripper pushes a goal object onto a target among
+//! clutter. The behaviour is specified in `SPEC.md`; this crate is headless by default.
+//!
+//! | feature | what it adds |
+//! |---|---|
+//! | *(default)* | the headless simulator, ONNX policies (tract, or ONNX Runtime at run time), batch evaluation, the CLI |
+//!
+//! The pieces: [`level`] (RON levels) → [`env::Env`] (one headless Bevy app; the
+//! systems of [`sim`], [`reward`] and [`observe`]) → [`eval`] (parallel batch evaluation
+//! with the metrics of SPEC §9) driven by a [`policy`].
+
+pub mod config;
+pub mod env;
+pub mod eval;
+pub mod level;
+pub mod observe;
+pub mod policy;
+pub mod reward;
+pub mod sim;
+pub mod util;
+pub mod cli;
+
+/// Side of the world square, px: the bounds are [0, 800]².
+pub const WORLD_SIZE: f32 = 800.0;
+
+/// The names most users need.
+pub mod prelude {
+    pub use crate::config::{EnvConfig, GripperControl, RewardFunc};
+    pub use crate::env::{Env, EnvError, Info, StepResult};
+    pub use crate::level::Level;
+    pub use crate::sim::{Action, Outcome};
+}

@@ -1,0 +1,226 @@
+//! Observation capture (SPEC §4): the scene rasterised by tiny-skia, without
+//! anti-aliasing, straight into the 84 × 84 frame (agent-centric or fixed), gray or RGB,
+//! stacked channel-first; plus the full 800 × 800 RGB frame on request.
+
+pub mod raster;
+
+pub use raster::{Scene, SceneBox, View, render_rgb};
+
+use crate::sim::{Clutter, EpisodeParams, GoalObject, Gripper, HalfExtents, ResetEnd, SimConfig, SimSystems, StepEnd, Target};
+use crate::sim::control::heading;
+use bevy::prelude::*;
+
+/// Side of an observation frame, px.
+pub const OBS_SIZE: usize = 84;
+
+/// Gray level of an RGB colour: `(299 R + 587 G + 114 B + 500) div 1000`.
+pub fn gray(rgb: [u8; 3]) -> u8 {
+    ((299 * rgb[0] as u32 + 587 * rgb[1] as u32 + 114 * rgb[2] as u32 + 500) / 1000) as u8
+}
+
+/// The stacked observation, `uint8 [history × channels, 84, 84]`, oldest frame first.
+#[derive(Resource, Debug, Clone)]
+pub struct ObsStack {
+    /// Frames in the stack.
+    pub history: usize,
+    /// Channels per frame (1 gray, 3 RGB).
+    pub channels: usize,
+    /// The stack, C-order.
+    pub data: Vec<u8>,
+    /// Scratch frame.
+    frame: Vec<u8>,
+}
+
+impl ObsStack {
+    /// An all-zero stack.
+    pub fn new(history: usize, channels: usize) -> Self {
+        let n = OBS_SIZE * OBS_SIZE * channels;
+        ObsStack { history, channels, data: vec![0; n * history], frame: vec![0; n] }
+    }
+    /// The shape `[history × channels, 84, 84]`.
+    pub fn shape(&self) -> [usize; 3] {
+        [self.history * self.channels, OBS_SIZE, OBS_SIZE]
+    }
+    fn frame_len(&self) -> usize {
+        self.frame.len()
+    }
+    /// Drops the oldest frame and appends the scratch frame.
+    fn push(&mut self) {
+        let n = self.frame_len();
+        self.data.copy_within(n.., 0);
+        let len = self.data.len();
+        self.data[len - n..].copy_from_slice(&self.frame);
+    }
+    /// Fills every slot with the scratch frame.
+    fn fill(&mut self) {
+        let n = self.frame_len();
+        for chunk in self.data.chunks_exact_mut(n) {
+            chunk.copy_from_slice(&self.frame);
+        }
+    }
+    /// The newest frame.
+    pub fn newest(&self) -> &[u8] {
+        &self.data[self.data.len() - self.frame_len()..]
+    }
+}
+
+/// The rasteriser's reusable buffers.
+#[derive(Resource)]
+pub struct Renderer {
+    small: tiny_skia::Pixmap,
+}
+
+impl Default for Renderer {
+    fn default() -> Self {
+        Renderer { small: tiny_skia::Pixmap::new(OBS_SIZE as u32, OBS_SIZE as u32).expect("84 × 84 is a valid pixmap size") }
+    }
+}
+
+impl Renderer {
+    /// Renders the observation frame of `scene` into `out` (`channels × 84 × 84`, planar).
+    pub fn observe(&mut self, scene: &Scene, transpose: bool, grayscale: bool, out: &mut [u8]) {
+        let view = if transpose { View::agent(scene.gripper) } else { View::Fixed };
+        render_rgb(&mut self.small, scene, view);
+        let px = self.small.data();
+        let n = OBS_SIZE * OBS_SIZE;
+        if grayscale {
+            for (o, p) in out[..n].iter_mut().zip(px.chunks_exact(4)) {
+                *o = gray([p[0], p[1], p[2]]);
+            }
+        } else {
+            let (r, rest) = out.split_at_mut(n);
+            let (g, b) = rest.split_at_mut(n);
+            for (i, p) in px.chunks_exact(4).enumerate() {
+                r[i] = p[0];
+                g[i] = p[1];
+                b[i] = p[2];
+            }
+        }
+    }
+}
+
+/// The full 800 × 800 RGB frame of a scene in the fixed world view (Gymnasium's `rgb_array`),
+/// `[800, 800, 3]` row-major.
+pub fn full_frame(scene: &Scene) -> Vec<u8> {
+    let size = crate::WORLD_SIZE as u32;
+    let Some(mut pm) = tiny_skia::Pixmap::new(size, size) else { return Vec::new() };
+    render_rgb(&mut pm, scene, View::Fixed);
+    pm.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect()
+}
+
+/// The scene as the ECS holds it at the end of a step.
+pub fn scene_of(world: &mut World) -> Option<Scene> {
+    let mut q = world.query_filtered::<&Transform, With<Gripper>>();
+    let g = *q.iter(world).next()?;
+    let mut q = world.query_filtered::<&Transform, With<GoalObject>>();
+    let o = *q.iter(world).next()?;
+    let mut q = world.query::<(&Transform, &Target)>();
+    let (t, target) = q.iter(world).next()?;
+    let (t, radius) = (*t, target.radius);
+    let mut q = world.query::<(&Transform, &HalfExtents, &Clutter)>();
+    let mut clutter: Vec<(usize, SceneBox)> =
+        q.iter(world).map(|(t, h, c)| (c.index, SceneBox { pose: pose(t), half: h.0.into() })).collect();
+    clutter.sort_by_key(|(i, _)| *i);
+    let palette = world.get_resource::<EpisodeParams>().map(|p| p.palette).unwrap_or_default();
+    Some(Scene {
+        gripper: pose(&g),
+        goal: SceneBox { pose: pose(&o), half: [crate::sim::GOAL_HALF; 2] },
+        target: [t.translation.x, t.translation.y],
+        target_radius: radius,
+        clutter: clutter.into_iter().map(|(_, b)| b).collect(),
+        palette,
+    })
+}
+
+fn pose(t: &Transform) -> [f32; 3] {
+    [t.translation.x, t.translation.y, heading(t)]
+}
+
+fn build_scene(
+    gripper: &Transform,
+    goal: &Transform,
+    target: (&Transform, &Target),
+    clutter: &Query<(&Transform, &HalfExtents, &Clutter)>,
+    params: &EpisodeParams,
+    scratch: &mut Vec<(usize, SceneBox)>,
+) -> Scene {
+    scratch.clear();
+    scratch.extend(clutter.iter().map(|(t, h, c)| (c.index, SceneBox { pose: pose(t), half: h.0.into() })));
+    scratch.sort_by_key(|(i, _)| *i);
+    Scene {
+        gripper: pose(gripper),
+        goal: SceneBox { pose: pose(goal), half: [crate::sim::GOAL_HALF; 2] },
+        target: [target.0.translation.x, target.0.translation.y],
+        target_radius: target.1.radius,
+        clutter: scratch.iter().map(|(_, b)| *b).collect(),
+        palette: params.palette,
+    }
+}
+
+/// Renders the step's frame and pushes it onto the stack.
+pub fn capture_observation(
+    config: Res<SimConfig>,
+    params: Res<EpisodeParams>,
+    mut renderer: ResMut<Renderer>,
+    mut stack: ResMut<ObsStack>,
+    gripper: Single<&Transform, With<Gripper>>,
+    goal: Single<&Transform, With<GoalObject>>,
+    target: Single<(&Transform, &Target)>,
+    clutter: Query<(&Transform, &HalfExtents, &Clutter)>,
+    mut scratch: Local<Vec<(usize, SceneBox)>>,
+) {
+    let scene = build_scene(&gripper, &goal, *target, &clutter, &params, &mut scratch);
+    let stack = &mut *stack;
+    renderer.observe(&scene, config.env.transpose, config.env.grayscale, &mut stack.frame);
+    stack.push();
+}
+
+/// Renders the frame seen after the no-ops into every slot of the stack.
+pub fn reset_observation(
+    config: Res<SimConfig>,
+    params: Res<EpisodeParams>,
+    mut renderer: ResMut<Renderer>,
+    mut stack: ResMut<ObsStack>,
+    gripper: Single<&Transform, With<Gripper>>,
+    goal: Single<&Transform, With<GoalObject>>,
+    target: Single<(&Transform, &Target)>,
+    clutter: Query<(&Transform, &HalfExtents, &Clutter)>,
+    mut scratch: Local<Vec<(usize, SceneBox)>>,
+) {
+    let scene = build_scene(&gripper, &goal, *target, &clutter, &params, &mut scratch);
+    let stack = &mut *stack;
+    renderer.observe(&scene, config.env.transpose, config.env.grayscale, &mut stack.frame);
+    stack.fill();
+}
+
+/// Registers the observation systems.
+pub fn plugin(app: &mut App) {
+    app.init_resource::<Renderer>();
+    app.add_systems(StepEnd, capture_observation.in_set(SimSystems::Observe));
+    app.add_systems(ResetEnd, reset_observation.in_set(SimSystems::Observe));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn gray_levels_of_the_palette_are_distinct() {
+        let p = crate::sim::Palette::default();
+        let levels = [gray(p.background), gray(p.target), gray(p.goal), gray(p.clutter), gray(p.gripper), gray(p.border)];
+        assert_eq!(levels, [255, 226, 117, 29, 76, 0]);
+    }
+
+    #[test]
+    fn stack_shifts_oldest_first() {
+        let mut s = ObsStack::new(3, 1);
+        s.frame.fill(1);
+        s.fill();
+        s.frame.fill(2);
+        s.push();
+        let n = OBS_SIZE * OBS_SIZE;
+        assert_eq!(s.data[0], 1);
+        assert_eq!(s.data[n], 1);
+        assert_eq!(s.data[2 * n], 2);
+        assert_eq!(s.newest()[0], 2);
+    }
+}

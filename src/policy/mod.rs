@@ -1,0 +1,76 @@
+//! Policies: what chooses the gripper's actions. [`RandomPolicy`] (the SPEC §9 baseline)
+//! and ONNX policies exported from Stable-Baselines3 ([`onnx`]).
+//!
+//! A policy acts on a batch: the observations of every environment a worker steps go
+//! through one call per agent step. Every random draw comes from the per-episode RNG the
+//! caller passes, so evaluation stays deterministic.
+
+pub mod onnx;
+
+use crate::config::EnvConfig;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::path::PathBuf;
+
+pub use onnx::{OnnxPolicy, PolicyError, Selection};
+
+/// Chooses actions for a batch of observations.
+pub trait Policy: Send {
+    /// Writes one action (0..=3) per observation into `actions`; `rngs[i]` is the random
+    /// stream of the episode that `obs[i]` belongs to.
+    fn act(&mut self, obs: &[&[u8]], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError>;
+}
+
+/// Uniformly random actions.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct RandomPolicy;
+
+impl Policy for RandomPolicy {
+    fn act(&mut self, obs: &[&[u8]], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
+        actions.clear();
+        actions.extend(rngs.iter_mut().take(obs.len()).map(|r| r.random_range(0..4u8)));
+        Ok(())
+    }
+}
+
+/// A policy as named on the command line: `random` or a path to an `.onnx` file.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicySpec {
+    /// [`RandomPolicy`].
+    Random,
+    /// An exported model and how to pick actions from its outputs.
+    Onnx {
+        /// The model file.
+        path: PathBuf,
+        /// Greedy, sampled or ε-greedy.
+        selection: Selection,
+    },
+}
+
+impl PolicySpec {
+    /// Parses `random` or a model path.
+    pub fn parse(text: &str, selection: Selection) -> PolicySpec {
+        if text == "random" { PolicySpec::Random } else { PolicySpec::Onnx { path: PathBuf::from(text), selection } }
+    }
+
+    /// The name shown in reports: `random`, or the model's file stem.
+    pub fn label(&self) -> String {
+        match self {
+            PolicySpec::Random => "random".into(),
+            PolicySpec::Onnx { path, .. } => path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| path.display().to_string()),
+        }
+    }
+
+    /// Loads the policy and checks it against the level before the first step. Returns
+    /// the policy and any warnings (a model without metadata).
+    pub fn load(&self, config: &EnvConfig, level_name: &str) -> Result<(Box<dyn Policy>, Vec<String>), PolicyError> {
+        match self {
+            PolicySpec::Random => Ok((Box::new(RandomPolicy), Vec::new())),
+            PolicySpec::Onnx { path, selection } => {
+                let p = OnnxPolicy::load(path, *selection)?;
+                let warnings = p.check(config, level_name)?;
+                Ok((Box::new(p), warnings))
+            }
+        }
+    }
+}

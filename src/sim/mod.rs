@@ -1,0 +1,371 @@
+//! The simulated table as ECS: components, the schedules an agent step runs, and the
+//! systems in them (SPEC §1–3, §6).
+//!
+//! One agent step runs three schedules on a single-threaded executor:
+//! - [`StepStart`]: [`control::apply_action`], then bevy_rapier's ECS→rapier sync.
+//! - [`PhysicsFrame`], `agent_act_repeat` times: [`friction::ground_friction`], the rapier
+//!   step, [`outcome::check_outcome`]. The step stops at the first frame that ends the episode.
+//! - [`StepEnd`]: rapier→ECS writeback, [`outcome::measure`], the reward, the observation.
+//!
+//! A reset runs [`StepStart`], `noops` frames of [`PhysicsFrame`], then [`ResetEnd`].
+
+pub mod control;
+pub mod friction;
+pub mod outcome;
+pub mod spawn;
+
+use crate::config::EnvConfig;
+use crate::level::{Curriculum, Layout};
+use bevy::ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
+use bevy::prelude::*;
+use bevy_rapier2d::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Radius of the gripper's bounding circle (its palm corners at (−30, ±40)).
+pub const GRIPPER_RADIUS: f32 = 50.0;
+/// Half side of the goal object's square.
+pub const GOAL_HALF: f32 = 20.0;
+/// The target's radius.
+pub const TARGET_RADIUS: f32 = 30.0;
+/// Gravity of the ground friction model, px/s² (100 px = 1 m).
+pub const G: f32 = 981.0;
+/// Physics frame length, s.
+pub const DT: f32 = 1.0 / 50.0;
+/// Gap kept between spawned bounding circles, px.
+pub const SPAWN_GAP: f32 = 5.0;
+/// Spawn centres are drawn in `[SPAWN_MIN, SPAWN_MAX]²`.
+pub const SPAWN_MIN: f32 = 80.0;
+/// See [`SPAWN_MIN`].
+pub const SPAWN_MAX: f32 = 720.0;
+/// Friction between bodies.
+pub const CONTACT_FRICTION: f32 = 0.5;
+
+/// The gripper's three parts in its own frame: (centre x, centre y, half width, half height).
+pub const GRIPPER_PARTS: [(f32, f32, f32, f32); 3] = [
+    (-25.0, 0.0, 5.0, 40.0),  // palm: x ∈ [−30, −20], y ∈ [−40, 40]
+    (0.0, -35.0, 20.0, 5.0),  // finger: x ∈ [−20, 20], y ∈ [−40, −30]
+    (0.0, 35.0, 20.0, 5.0),   // finger: x ∈ [−20, 20], y ∈ [30, 40]
+];
+
+/// Runs first in an agent step: the action, then the ECS→rapier sync.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct StepStart;
+/// One physics frame; run `agent_act_repeat` times per agent step.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct PhysicsFrame;
+/// Runs last in an agent step: writeback, measurements, reward, observation.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct StepEnd;
+/// Runs last in a reset: writeback, measurements, the episode's first observation.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct ResetEnd;
+
+/// The system sets of an agent step, chained in this order by [`plugin`].
+#[derive(SystemSet, Clone, Debug, PartialEq, Eq, Hash)]
+pub enum SimSystems {
+    /// Turn the pending action into the gripper's velocity.
+    ApplyAction,
+    /// Ground friction, the rapier step.
+    Physics,
+    /// Success / failure after the frame.
+    Outcome,
+    /// Distances and motion after the step.
+    Measure,
+    /// The reward of the step.
+    Reward,
+    /// Rendering the observation frame.
+    Observe,
+}
+
+/// The gripper: a kinematic U-shaped body.
+#[derive(Component, Debug, Default)]
+pub struct Gripper;
+/// The object to push onto the target.
+#[derive(Component, Debug, Default)]
+pub struct GoalObject;
+/// The target disc: nothing collides with it.
+#[derive(Component, Debug)]
+pub struct Target {
+    /// Radius, px.
+    pub radius: f32,
+}
+/// A clutter rectangle.
+#[derive(Component, Debug)]
+pub struct Clutter {
+    /// Index in the layout.
+    pub index: usize,
+}
+/// The world bounds, [0, 800]².
+#[derive(Component, Debug)]
+pub struct Bounds {
+    /// Side length, px.
+    pub size: f32,
+}
+/// A rectangle's half extents (goal and clutter), for rendering and friction.
+#[derive(Component, Debug, Clone, Copy)]
+pub struct HalfExtents(pub Vec2);
+/// A body that ground friction slows: its radius of gyration, px.
+#[derive(Component, Debug, Clone, Copy)]
+pub struct GroundFriction {
+    /// `sqrt(I / m)` about the centre.
+    pub radius_of_gyration: f32,
+}
+/// Marks every entity an episode spawns, so a reset can despawn them all.
+#[derive(Component, Debug, Default)]
+pub struct EpisodeEntity;
+
+/// The config the environment runs with (the level's, after overrides).
+#[derive(Resource, Debug, Clone)]
+pub struct SimConfig {
+    /// The parameters of SPEC §7.
+    pub env: EnvConfig,
+    /// The level's fixed layout, if any.
+    pub layout: Option<Layout>,
+    /// The level's curriculum, if any.
+    pub curriculum: Option<Curriculum>,
+}
+
+/// What varies per episode under domain randomisation (SPEC §6).
+#[derive(Resource, Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeParams {
+    /// Ground friction coefficient in force this episode.
+    pub friction_coeff: f32,
+    /// Colours in force this episode.
+    pub palette: Palette,
+}
+
+/// The colours of SPEC §4, RGB.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Palette {
+    /// Table.
+    pub background: [u8; 3],
+    /// Target disc.
+    pub target: [u8; 3],
+    /// Goal object.
+    pub goal: [u8; 3],
+    /// Clutter.
+    pub clutter: [u8; 3],
+    /// Gripper.
+    pub gripper: [u8; 3],
+    /// Border line.
+    pub border: [u8; 3],
+    /// Outside the world (agent-centric view).
+    pub out_of_world: [u8; 3],
+}
+
+impl Default for Palette {
+    fn default() -> Self {
+        Palette {
+            background: [255, 255, 255],
+            target: [255, 255, 0],
+            goal: [0, 200, 0],
+            clutter: [0, 0, 255],
+            gripper: [255, 0, 0],
+            border: [0, 0, 0],
+            out_of_world: [0, 0, 0],
+        }
+    }
+}
+
+/// The action held during the current agent step.
+#[derive(Resource, Debug, Default, Clone, Copy)]
+pub struct PendingAction(pub Option<Action>);
+
+/// An agent action (SPEC §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Action {
+    /// 0: along the heading.
+    Forward,
+    /// 1: against the heading.
+    Backward,
+    /// 2: counter-clockwise on screen.
+    TurnLeft,
+    /// 3: clockwise on screen.
+    TurnRight,
+}
+
+impl Action {
+    /// All four, by index.
+    pub const ALL: [Action; 4] = [Action::Forward, Action::Backward, Action::TurnLeft, Action::TurnRight];
+
+    /// The action with this index, or `None` outside 0..=3.
+    pub fn from_index(i: i64) -> Option<Action> {
+        usize::try_from(i).ok().and_then(|i| Self::ALL.get(i).copied())
+    }
+    /// The action's index.
+    pub fn index(self) -> u8 {
+        self as u8
+    }
+}
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// The goal's centre is on the target.
+    Success,
+    /// A body's centre left the world.
+    Failure,
+    /// `max_timesteps` steps passed.
+    Truncated,
+}
+
+/// Which body left the world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LeftWorld {
+    /// The gripper's centre.
+    Gripper,
+    /// The goal object's centre.
+    Goal,
+    /// Clutter item `n`'s centre.
+    Clutter(usize),
+}
+
+impl std::fmt::Display for LeftWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LeftWorld::Gripper => write!(f, "gripper"),
+            LeftWorld::Goal => write!(f, "goal"),
+            LeftWorld::Clutter(i) => write!(f, "clutter {i}"),
+        }
+    }
+}
+
+/// The outcome check's verdict after the latest physics frame.
+#[derive(Resource, Debug, Default, Clone, Copy, PartialEq)]
+pub struct FrameOutcome {
+    /// The goal's centre is within the target's radius.
+    pub success: bool,
+    /// The first body found outside the world, if any.
+    pub left_world: Option<LeftWorld>,
+}
+
+impl FrameOutcome {
+    /// Whether this frame ends the episode.
+    pub fn ends_episode(&self) -> bool {
+        self.success || self.left_world.is_some()
+    }
+}
+
+/// The state of the running episode (SPEC §5's distances, counters and the outcome).
+#[derive(Resource, Debug, Default, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeState {
+    /// Agent steps taken.
+    pub steps: u32,
+    /// Physics frames run since the reset (no-ops excluded).
+    pub frames: u64,
+    /// Gripper centre → goal centre, px.
+    pub d_gg: f32,
+    /// Goal centre → target centre, px.
+    pub d_gt: f32,
+    /// Distances at the previous step.
+    pub prev_d_gg: f32,
+    /// See [`EpisodeState::prev_d_gg`].
+    pub prev_d_gt: f32,
+    /// `d_gg + d_gt` after the no-ops.
+    pub init_total: f32,
+    /// Smallest `d_total` so far.
+    pub best_total: f32,
+    /// Smallest `d_gg` so far.
+    pub best_gg: f32,
+    /// Smallest `d_gt` so far.
+    pub best_gt: f32,
+    /// Consecutive steps in which neither gripper nor goal moved.
+    pub notmoving: u32,
+    /// Reward of the latest step.
+    pub reward: f32,
+    /// Sum of rewards so far.
+    pub episode_return: f32,
+    /// Set once the episode is over.
+    pub outcome: Option<Outcome>,
+    /// Which body left, for a failure.
+    pub left_world: Option<LeftWorld>,
+    /// Gripper and goal poses at the previous step (x, y, angle), for `notmoving`.
+    pub prev_gripper: [f32; 3],
+    /// See [`EpisodeState::prev_gripper`].
+    pub prev_goal: [f32; 3],
+}
+
+/// The curriculum's progress (SPEC §6); persists across resets of one environment.
+#[derive(Resource, Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CurriculumState {
+    /// Current spawn radius, px.
+    pub radius: f32,
+    /// Current clutter count.
+    pub clutter: u32,
+    /// Successful episodes so far.
+    pub successes: u32,
+}
+
+/// The largest radius: the world's diagonal (no constraint).
+pub const FULL_RADIUS: f32 = crate::WORLD_SIZE * std::f32::consts::SQRT_2;
+
+impl CurriculumState {
+    /// The first stage of a curriculum.
+    pub fn start(c: &Curriculum) -> Self {
+        CurriculumState { radius: c.start_radius.min(FULL_RADIUS), clutter: c.start_clutter, successes: 0 }
+    }
+    /// The final stage: full radius and all clutter.
+    pub fn final_stage(c: &Curriculum, clutter_items: u32) -> Self {
+        let _ = c;
+        CurriculumState { radius: FULL_RADIUS, clutter: clutter_items, successes: u32::MAX }
+    }
+    /// Records a success: the radius grows by `growth`, the clutter every `clutter_every`.
+    pub fn on_success(&mut self, c: &Curriculum, clutter_items: u32) {
+        self.successes = self.successes.saturating_add(1);
+        self.radius = (self.radius + c.growth).min(FULL_RADIUS);
+        let extra = self.successes / c.clutter_every.max(1);
+        self.clutter = (c.start_clutter.saturating_add(extra)).min(clutter_items);
+    }
+}
+
+/// Registers the simulation's schedules, resources and systems on an app.
+pub fn plugin(app: &mut App) {
+    for label in [StepStart.intern(), PhysicsFrame.intern(), StepEnd.intern(), ResetEnd.intern()] {
+        let mut schedule = Schedule::new(label);
+        schedule.set_executor(SingleThreadedExecutor::new());
+        app.add_schedule(schedule);
+    }
+    app.add_plugins(
+        RapierPhysicsPlugin::<NoUserData>::default()
+            .with_default_system_setup(false)
+            .with_custom_initialization(RapierContextInitialization::NoAutomaticRapierContext),
+    );
+    app.insert_resource(TimestepMode::Fixed { dt: DT, substeps: 1 })
+        .init_resource::<Time>()
+        .init_resource::<PendingAction>()
+        .init_resource::<FrameOutcome>()
+        .init_resource::<EpisodeState>();
+
+    for label in [StepEnd.intern(), ResetEnd.intern()] {
+        app.configure_sets(label, (SimSystems::Measure, SimSystems::Reward, SimSystems::Observe).chain());
+    }
+    app.configure_sets(PhysicsFrame, (SimSystems::Physics, SimSystems::Outcome).chain());
+
+    app.add_systems(
+        StepStart,
+        (
+            control::apply_action.in_set(SimSystems::ApplyAction),
+            RapierPhysicsPlugin::<NoUserData>::get_systems(PhysicsSet::SyncBackend),
+        )
+            .chain(),
+    );
+    app.add_systems(
+        PhysicsFrame,
+        (
+            (friction::ground_friction, RapierPhysicsPlugin::<NoUserData>::get_systems(PhysicsSet::StepSimulation))
+                .chain()
+                .in_set(SimSystems::Physics),
+            outcome::check_outcome.in_set(SimSystems::Outcome),
+        ),
+    );
+    for label in [StepEnd.intern(), ResetEnd.intern()] {
+        app.add_systems(
+            label,
+            RapierPhysicsPlugin::<NoUserData>::get_systems(PhysicsSet::Writeback).before(SimSystems::Measure),
+        );
+    }
+    app.add_systems(StepEnd, outcome::measure.in_set(SimSystems::Measure));
+    app.add_systems(ResetEnd, outcome::measure_initial.in_set(SimSystems::Measure));
+}
