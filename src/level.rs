@@ -289,7 +289,7 @@ impl Level {
         let level: Level = opts.from_str(text).map_err(|e| {
             let at = Location { line: e.span.start.line.max(1), col: e.span.start.col.max(1) };
             let message = e.code.to_string();
-            let key = if message.contains('`') { None } else { key_before(text, offset_of(text, at)) };
+            let key = if message.contains("field named") { None } else { key_before(text, offset_of(text, at)) };
             LevelError::Syntax { path: path.to_owned(), at, key, message }
         })?;
         level.validate().map_err(|e| {

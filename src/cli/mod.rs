@@ -4,6 +4,7 @@
 mod bench;
 mod eval;
 mod level;
+mod model;
 mod obs;
 
 use clap::{Parser, Subcommand};
@@ -33,6 +34,12 @@ pub enum Command {
     },
     /// Measure environment and policy throughput.
     Bench(bench::BenchArgs),
+    /// ONNX models: inspect them, check them against reference outputs.
+    Model {
+        /// What to do with a model.
+        #[command(subcommand)]
+        command: model::ModelCommand,
+    },
 }
 
 /// Parses the process arguments and runs the command.
@@ -63,6 +70,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Obs(a) => obs::run(a),
         Command::Level { command } => level::run(command),
         Command::Bench(a) => bench::run(a),
+        Command::Model { command } => model::run(command),
     }
 }
 

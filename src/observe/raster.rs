@@ -72,7 +72,7 @@ impl View {
                     c: k * (half - (co * x - s * y)),
                     d: -k * s,
                     e: -k * co,
-                    f: k * (half - (s * x + co * y)),
+                    f: k * (half + (s * x + co * y)),
                 }
             }
         }

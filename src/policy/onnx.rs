@@ -424,12 +424,11 @@ impl OnnxPolicy {
         Ok(warnings)
     }
 
-    /// Runs the model on a batch and returns the raw recognised output, row-major
-    /// (`[batch, 4]` as f32, or `[batch]` actions as f32).
-    pub fn infer(&mut self, obs: &[&[u8]]) -> Result<Vec<f32>, PolicyError> {
+    /// Runs the model on a batch and returns the named outputs (float32, or int64 converted
+    /// to f64-exact f32 for actions) with their shapes; `None` for a name the run lacks.
+    pub fn run_named(&mut self, obs: &[&[u8]], names: &[&str]) -> Result<Vec<Option<(Vec<i64>, Vec<f32>)>>, PolicyError> {
         let b = obs.len();
         let n = self.channels * 84 * 84;
-        let be = |message: String, backend: &str, path: &Path| PolicyError::Backend { path: path.to_owned(), backend: backend.to_owned(), message };
         for o in obs {
             if o.len() != n {
                 return Err(PolicyError::InputShape {
@@ -440,15 +439,16 @@ impl OnnxPolicy {
                 });
             }
         }
+        let (path, backend) = (self.path.clone(), self.backend.clone());
+        let be = |message: String| PolicyError::Backend { path: path.clone(), backend: backend.clone(), message };
         let shape = [b, self.channels, 84, 84];
-        let name = self.output.name();
         let outputs = match &mut self.input {
             InputBuf::U8(buf) => {
                 buf.clear();
                 for o in obs {
                     buf.extend_from_slice(o);
                 }
-                let t = TensorRef::from_array_view((shape, buf.as_slice())).map_err(|e| be(e.to_string(), &self.backend, &self.path))?;
+                let t = TensorRef::from_array_view((shape, buf.as_slice())).map_err(|e| be(e.to_string()))?;
                 self.session.run(ort::inputs![self.input_name.as_str() => t])
             }
             InputBuf::F32(buf) => {
@@ -456,35 +456,71 @@ impl OnnxPolicy {
                 for o in obs {
                     buf.extend(o.iter().map(|&v| v as f32));
                 }
-                let t = TensorRef::from_array_view((shape, buf.as_slice())).map_err(|e| be(e.to_string(), &self.backend, &self.path))?;
+                let t = TensorRef::from_array_view((shape, buf.as_slice())).map_err(|e| be(e.to_string()))?;
                 self.session.run(ort::inputs![self.input_name.as_str() => t])
             }
         }
-        .map_err(|e| be(e.to_string(), &self.backend, &self.path))?;
+        .map_err(|e| be(e.to_string()))?;
+        let mut out = Vec::with_capacity(names.len());
+        for name in names {
+            let Some(value) = outputs.get(*name) else {
+                out.push(None);
+                continue;
+            };
+            let bad = |problem: String| PolicyError::BadOutput { path: path.clone(), name: (*name).into(), problem };
+            if let Ok((s, data)) = value.try_extract_tensor::<f32>() {
+                out.push(Some((s.to_vec(), data.to_vec())));
+            } else if let Ok((s, data)) = value.try_extract_tensor::<i64>() {
+                out.push(Some((s.to_vec(), data.iter().map(|&a| a as f32).collect())));
+            } else {
+                return Err(bad("expected a float32 or int64 tensor".into()));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Runs the model on a batch and returns the recognised output, row-major
+    /// (`[batch, 4]`, or `[batch]` actions), checked against the contract.
+    pub fn infer(&mut self, obs: &[&[u8]]) -> Result<Vec<f32>, PolicyError> {
+        let b = obs.len();
+        let name = self.output.name();
+        let got = self.run_named(obs, &[name])?.pop().flatten();
         let bad = |problem: String| PolicyError::BadOutput { path: self.path.clone(), name: name.into(), problem };
-        let value = outputs.get(name).ok_or_else(|| bad("missing from the run's outputs".into()))?;
+        let (s, data) = got.ok_or_else(|| bad("missing from the run's outputs".into()))?;
         match self.output {
             OutputKind::Logits | OutputKind::QValues => {
-                let (s, data) = value.try_extract_tensor::<f32>().map_err(|e| bad(e.to_string()))?;
                 if s.len() != 2 || s[0] as usize != b || s[1] != 4 {
-                    return Err(bad(format!("expected shape [{b}, 4], found {:?}", &s[..])));
+                    return Err(bad(format!("expected shape [{b}, 4], found {s:?}")));
                 }
                 if let Some(x) = data.iter().find(|x| !x.is_finite()) {
                     return Err(bad(format!("the model produced {x}")));
                 }
-                Ok(data.to_vec())
             }
             OutputKind::Actions => {
-                let (s, data) = value.try_extract_tensor::<i64>().map_err(|e| bad(format!("expected int64: {e}")))?;
                 if s.len() != 1 || s[0] as usize != b {
-                    return Err(bad(format!("expected shape [{b}], found {:?}", &s[..])));
+                    return Err(bad(format!("expected shape [{b}], found {s:?}")));
                 }
-                if let Some(a) = data.iter().find(|a| !(0..4).contains(*a)) {
+                if let Some(a) = data.iter().find(|a| !(0.0..4.0).contains(*a) || a.fract() != 0.0) {
                     return Err(bad(format!("the model chose action {a}, outside 0..=3")));
                 }
-                Ok(data.iter().map(|&a| a as f32).collect())
             }
         }
+        Ok(data)
+    }
+
+    /// The model file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The input tensor's name.
+    pub fn input_name(&self) -> &str {
+        &self.input_name
+    }
+
+    /// The names of every output the model declares.
+    pub fn output_names(&self) -> Vec<String> {
+        self.session.outputs().iter().map(|o| o.name().to_owned()).collect()
     }
 }
 

@@ -44,7 +44,7 @@ mod tests {
     fn momentum_keeps_the_other_component() {
         let v0 = Velocity { linear: Vec2::new(0.0, 300.0), angular: 1.0 };
         let v = drive(GripperControl::Momentum, Action::TurnRight, 0.0, 300.0, 4.91, v0);
-        assert_eq!(v.linear, v0.linvel);
+        assert_eq!(v.linear, v0.linear);
         assert_eq!(v.angular, -4.91);
         let v = drive(GripperControl::Momentum, Action::Forward, 0.0, 300.0, 4.91, v0);
         assert_eq!(v.linear, Vec2::new(300.0, 0.0));

@@ -1,0 +1,102 @@
+//! `bge model info FILE` and `bge model verify FILE --reference REF.json`.
+
+use crate::policy::{OnnxPolicy, Selection};
+use anyhow::{Context, bail};
+use clap::Subcommand;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Model subcommands.
+#[derive(Debug, Subcommand)]
+pub enum ModelCommand {
+    /// Show a model's input, outputs, metadata and the backend; with --level, check it fits.
+    Info {
+        /// The `.onnx` file.
+        model: PathBuf,
+        /// Check the model against this level.
+        #[arg(long)]
+        level: Option<PathBuf>,
+    },
+    /// Run a model on a reference input and compare every output with the reference values
+    /// (a `NAME.ref.json` as `tools/make_fixtures.py` writes them).
+    Verify {
+        /// The `.onnx` file.
+        model: PathBuf,
+        /// The reference JSON; its `input` names the raw uint8 input file beside it.
+        #[arg(long)]
+        reference: PathBuf,
+        /// Largest allowed absolute difference.
+        #[arg(long, default_value_t = 1e-5)]
+        tolerance: f32,
+    },
+}
+
+#[derive(serde::Deserialize)]
+struct Reference {
+    input: String,
+    input_shape: Vec<usize>,
+    outputs: std::collections::BTreeMap<String, RefOutput>,
+}
+
+#[derive(serde::Deserialize)]
+struct RefOutput {
+    shape: Vec<i64>,
+    data: Vec<f64>,
+}
+
+pub fn run(cmd: ModelCommand) -> anyhow::Result<ExitCode> {
+    match cmd {
+        ModelCommand::Info { model, level } => {
+            let p = OnnxPolicy::load(&model, Selection::Greedy)?;
+            println!("{}", model.display());
+            println!("  backend: {}", crate::policy::onnx::backend()?.name);
+            println!("  sha256: {}", p.sha256);
+            println!("  input: `{}` [batch, {}, 84, 84]", p.input_name(), p.channels());
+            println!("  outputs: {} (acting on `{:?}`)", p.output_names().join(", "), p.output_kind());
+            if p.meta.all.is_empty() {
+                println!("  metadata: none");
+            }
+            for (k, v) in &p.meta.all {
+                println!("  {k} = {v}");
+            }
+            if let Some(l) = level {
+                let lvl = crate::level::Level::load(&l)?;
+                for w in p.check(&lvl.config, &lvl.name)? {
+                    eprintln!("warning: {w}");
+                }
+                println!("  fits {}", l.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        ModelCommand::Verify { model, reference, tolerance } => {
+            let text = std::fs::read_to_string(&reference).with_context(|| format!("reading {}", reference.display()))?;
+            let r: Reference = serde_json::from_str(&text).with_context(|| format!("{}: not a reference file", reference.display()))?;
+            let input_path = reference.parent().unwrap_or(std::path::Path::new(".")).join(&r.input);
+            let input = std::fs::read(&input_path).with_context(|| format!("reading {}", input_path.display()))?;
+            if r.input_shape.len() != 4 || input.len() != r.input_shape.iter().product::<usize>() {
+                bail!("{}: {} bytes do not make the shape {:?}", input_path.display(), input.len(), r.input_shape);
+            }
+            let mut p = OnnxPolicy::load(&model, Selection::Greedy)?;
+            let per = input.len() / r.input_shape[0];
+            let obs: Vec<&[u8]> = input.chunks_exact(per).collect();
+            let names: Vec<&str> = r.outputs.keys().map(|k| k.as_str()).collect();
+            let got = p.run_named(&obs, &names)?;
+            let mut worst = 0f32;
+            for ((name, want), got) in r.outputs.iter().zip(got) {
+                let (shape, data) = got.with_context(|| format!("the model has no output `{name}`"))?;
+                if shape != want.shape {
+                    bail!("output `{name}`: shape {shape:?}, the reference has {:?}", want.shape);
+                }
+                let diff = data.iter().zip(&want.data).map(|(a, b)| (*a as f64 - b).abs() as f32).fold(0f32, f32::max);
+                println!("  {name}: max abs diff {diff:.3e}");
+                worst = worst.max(diff);
+            }
+            let backend = crate::policy::onnx::backend()?.name.clone();
+            if worst > tolerance {
+                bail!("{}: outputs differ from the reference by {worst:.3e} > {tolerance:e} on {backend}", model.display());
+            }
+            println!("{}: matches {} within {tolerance:e} on {backend}", model.display(), reference.display());
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

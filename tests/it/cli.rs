@@ -1,0 +1,79 @@
+//! The command line at the process boundary.
+
+use crate::repo;
+use std::process::{Command, Output};
+
+fn bge(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_bge")).args(args).current_dir(repo("")).output().expect("run bge")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+#[test]
+fn eval_prints_the_table_and_writes_json_and_csv() {
+    let dir = crate::scratch("cli-eval");
+    let json = dir.join("r.json");
+    let csv = dir.join("r.csv");
+    let o = bge(&["eval", "levels/exp5.ron", "--episodes", "6", "--seed", "2", "--jobs", "2", "--json", json.to_str().unwrap(), "--csv", csv.to_str().unwrap()]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    for row in ["| metric | random |", "| reward |", "| length |", "| efficiency |", "| success rate |", "| failure rate |", "| truncation rate |"] {
+        assert!(out.contains(row), "missing {row} in\n{out}");
+    }
+    let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(j["agents"][0]["episodes"].as_array().unwrap().len(), 6);
+    assert_eq!(j["level"], "exp5");
+    let c = std::fs::read_to_string(&csv).unwrap();
+    assert!(c.starts_with("agent,episodes,mean_reward"), "{c}");
+    assert_eq!(c.lines().count(), 2);
+    // The same run with other --jobs prints the same table.
+    let o2 = bge(&["eval", "levels/exp5.ron", "--episodes", "6", "--seed", "2", "--jobs", "1", "--batch", "1"]);
+    assert_eq!(text(&o2).0, out);
+}
+
+#[test]
+fn eval_with_models_has_a_column_per_agent() {
+    let o = bge(&["eval", "levels/exp3.ron", "--episodes", "4", "--policy", "tests/fixtures/ppo_gray.onnx", "--policy", "tests/fixtures/dqn_gray.onnx", "--any-level"]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(out.contains("| metric | ppo_gray | dqn_gray | random |"), "{out}");
+}
+
+#[test]
+fn bad_input_gives_clear_errors_and_exit_codes() {
+    let o = bge(&["eval", "levels/nope.ron"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("levels/nope.ron: cannot read the level"), "{}", text(&o).1);
+    let o = bge(&["eval", "levels/exp3.ron", "--set", "agent_act_repeat=0"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("`agent_act_repeat`"), "{}", text(&o).1);
+    let o = bge(&["eval", "levels/exp3.ron", "--policy", "tests/fixtures/wrong_shape.onnx", "--episodes", "1"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("[batch, C, 84, 84]"), "{}", text(&o).1);
+    let o = bge(&["eval", "--episodes", "x"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = bge(&["level", "check", "levels/exp1.ron", "tests/levels/golden.ron"]);
+    assert!(o.status.success());
+    let dir = crate::scratch("cli-bad-level");
+    let bad = dir.join("bad.ron");
+    std::fs::write(&bad, "(\n  name: \"b\",\n  config: (max_timesteps: 0),\n)\n").unwrap();
+    let o = bge(&["level", "check", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o).1;
+    assert!(err.contains("bad.ron:3:12: `max_timesteps`"), "{err}");
+}
+
+#[test]
+fn obs_writes_what_the_agent_sees() {
+    let dir = crate::scratch("cli-obs");
+    let o = bge(&["obs", "levels/exp3.ron", "--seed", "1", "--out", dir.to_str().unwrap(), "--steps", "3", "--scale", "1"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let full = tiny_skia::Pixmap::load_png(dir.join("full.png")).unwrap();
+    assert_eq!((full.width(), full.height()), (800, 800));
+    for k in 0..4 {
+        let f = tiny_skia::Pixmap::load_png(dir.join(format!("obs_{k}.png"))).unwrap();
+        assert_eq!((f.width(), f.height()), (84, 84));
+    }
+}

@@ -1,0 +1,103 @@
+//! The same level, seed and actions give the same episode, bit for bit.
+
+use crate::env_for;
+use bge::eval::action_rng;
+use rand::Rng;
+use sha2::{Digest, Sha256};
+
+/// Hashes every body's pose and velocity bits, the reward and the observation after each of
+/// `steps` seeded random steps (resetting with the next seed when an episode ends).
+fn trace_hash(level: &str, sets: &[&str], seed: u64, steps: usize) -> String {
+    let mut env = env_for(level, sets);
+    let mut rng = action_rng(seed);
+    let mut h = Sha256::new();
+    let mut episode = 0;
+    env.reset(Some(seed)).unwrap();
+    for _ in 0..steps {
+        if env.needs_reset() {
+            episode += 1;
+            env.reset(Some(seed + episode)).unwrap();
+        }
+        let r = env.step(rng.random_range(0..4)).unwrap();
+        h.update(r.reward.to_bits().to_le_bytes());
+        for b in env.body_states() {
+            for x in b.pose.iter().chain(&b.velocity) {
+                h.update(x.to_bits().to_le_bytes());
+            }
+        }
+        h.update(env.observation());
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+const UPDATE: &str = "If this change is meant to alter the simulation (physics, spawning, rewards or \
+rendering), run `cargo test --release determinism -- --nocapture`, check the new behaviour, \
+and paste the printed hash here. If it is not meant to, you have found a regression.";
+
+#[test]
+fn determinism_hash_over_800_seeded_steps() {
+    for (level, expected) in [
+        ("levels/exp3.ron", "bb3351b8b82ced77d8328f1410d8cf29772f176f4559f45c8f8dbcca0c9c27b1"),
+        ("levels/exp4.ron", "1dfd5c1ec2f8f5b78c164dfa2c1140c98f8b0d2b0badc04073bd5686e118732d"),
+    ] {
+        let got = trace_hash(level, &[], 7, 800);
+        println!("{level}: {got}");
+        assert_eq!(got, expected, "{level}: the determinism hash changed.\n{UPDATE}");
+    }
+}
+
+#[test]
+fn an_episode_does_not_depend_on_the_ones_before() {
+    let fresh = trace_hash("levels/exp3.ron", &[], 11, 60);
+    // Run other episodes in the same env first, then the same seed again.
+    let mut env = env_for("levels/exp3.ron", &[]);
+    for s in 0..5 {
+        env.reset(Some(100 + s)).unwrap();
+        for _ in 0..30 {
+            if env.needs_reset() {
+                break;
+            }
+            env.step(0).unwrap();
+        }
+    }
+    drop(env);
+    let again = trace_hash("levels/exp3.ron", &[], 11, 60);
+    assert_eq!(fresh, again);
+
+    // And inside one env: replaying a seed after other episodes gives the same states.
+    let mut env = env_for("levels/exp3.ron", &[]);
+    let run = |env: &mut bge::env::Env| {
+        env.reset(Some(5)).unwrap();
+        let mut out = Vec::new();
+        for a in [0, 0, 2, 0, 3, 1, 0, 0] {
+            if env.needs_reset() {
+                break;
+            }
+            env.step(a).unwrap();
+            out.push(env.body_states());
+        }
+        out
+    };
+    let first = run(&mut env);
+    env.reset(Some(77)).unwrap();
+    env.step(0).unwrap();
+    let second = run(&mut env);
+    assert_eq!(first, second);
+}
+
+#[test]
+fn evaluation_is_the_same_for_any_jobs_and_batch() {
+    use bge::eval::{EvalOptions, evaluate};
+    use bge::policy::PolicySpec;
+    let level = bge::level::Level::load(crate::repo("levels/exp3.ron")).unwrap();
+    let run = |jobs, batch| {
+        let opts = EvalOptions { episodes: 12, seed: 3, jobs, batch, curriculum_final: true };
+        evaluate(&level, &PolicySpec::Random, &opts, &|_| {}).unwrap().0
+    };
+    let a = run(1, 1);
+    assert_eq!(a, run(2, 1));
+    assert_eq!(a, run(2, 5));
+    assert_eq!(a, run(1, 12));
+    assert_eq!(a.len(), 12);
+    assert!(a.windows(2).all(|w| w[0].index + 1 == w[1].index));
+}

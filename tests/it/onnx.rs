@@ -1,0 +1,171 @@
+//! ONNX policies: reference outputs from Python onnxruntime, for tract (in-process) and for
+//! a real ONNX Runtime (through `bge model verify` in a child process with
+//! `ORT_DYLIB_PATH`, since the backend is chosen once per process); the metadata checks
+//! and the bad-model errors.
+
+use crate::repo;
+use bge::config::EnvConfig;
+use bge::policy::{OnnxPolicy, PolicyError, Selection};
+use std::process::Command;
+
+const MODELS: [&str; 5] = ["ppo_gray", "a2c_gray", "dqn_gray", "ppo_rgb", "ppo_nometa"];
+
+#[derive(serde::Deserialize)]
+struct Reference {
+    input_shape: Vec<usize>,
+    outputs: std::collections::BTreeMap<String, RefOut>,
+}
+#[derive(serde::Deserialize)]
+struct RefOut {
+    shape: Vec<i64>,
+    data: Vec<f64>,
+}
+
+fn fixture(name: &str) -> std::path::PathBuf {
+    repo(&format!("tests/fixtures/{name}"))
+}
+
+#[test]
+fn tract_matches_python_onnxruntime_within_1e_5() {
+    for m in MODELS {
+        let r: Reference = serde_json::from_str(&std::fs::read_to_string(fixture(&format!("{m}.ref.json"))).unwrap()).unwrap();
+        let input = std::fs::read(fixture(&format!("{m}.input.bin"))).unwrap();
+        let mut p = OnnxPolicy::load(&fixture(&format!("{m}.onnx")), Selection::Greedy).unwrap();
+        let per = input.len() / r.input_shape[0];
+        let obs: Vec<&[u8]> = input.chunks_exact(per).collect();
+        let names: Vec<&str> = r.outputs.keys().map(|s| s.as_str()).collect();
+        let got = p.run_named(&obs, &names).unwrap();
+        for ((name, want), got) in r.outputs.iter().zip(got) {
+            let (shape, data) = got.unwrap_or_else(|| panic!("{m}: no output {name}"));
+            assert_eq!(shape, want.shape, "{m}.{name}");
+            for (a, b) in data.iter().zip(&want.data) {
+                assert!((*a as f64 - b).abs() <= 1e-5, "{m}.{name}: {a} vs {b}");
+            }
+        }
+        // Batched and one-by-one inference agree, so batching never changes an action.
+        let batched = p.infer(&obs).unwrap();
+        let single: Vec<f32> = obs.iter().flat_map(|o| p.infer(&[o]).unwrap()).collect();
+        for (a, b) in batched.iter().zip(&single) {
+            assert!((a - b).abs() <= 1e-5, "{m}: batch {a} vs single {b}");
+        }
+    }
+}
+
+#[test]
+fn onnx_runtime_matches_python_onnxruntime_within_1e_5() {
+    let Some(lib) = std::env::var_os("BGE_ORT_DYLIB") else {
+        eprintln!("skipped: BGE_ORT_DYLIB is not set (tools/test.sh sets it to the onnxruntime wheel's library)");
+        return;
+    };
+    for m in MODELS {
+        let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+            .args(["model", "verify", &format!("tests/fixtures/{m}.onnx"), "--reference", &format!("tests/fixtures/{m}.ref.json")])
+            .env("ORT_DYLIB_PATH", &lib)
+            .current_dir(repo(""))
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{m}: {}{}", out, String::from_utf8_lossy(&o.stderr));
+        assert!(out.contains("on onnxruntime"), "{out}");
+    }
+    // And a whole evaluation runs on it.
+    let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+        .args(["eval", "levels/exp3.ron", "--episodes", "3", "--policy", "tests/fixtures/ppo_gray.onnx", "--no-baseline"])
+        .env("ORT_DYLIB_PATH", &lib)
+        .current_dir(repo(""))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn cfg(sets: &[&str]) -> EnvConfig {
+    let mut c = EnvConfig::default();
+    for s in sets {
+        let (k, v) = bge::config::parse_override(s).unwrap();
+        c.set(&k, &v).unwrap();
+    }
+    c
+}
+
+#[test]
+fn metadata_is_checked_against_the_level() {
+    let p = OnnxPolicy::load(&fixture("ppo_gray.onnx"), Selection::Greedy).unwrap();
+    assert!(p.check(&cfg(&[]), "exp3").unwrap().is_empty());
+    let e = p.check(&cfg(&[]), "exp2").unwrap_err().to_string();
+    assert!(e.contains("exp3") && e.contains("exp2"), "{e}");
+    let e = p.check(&cfg(&["transpose=false"]), "exp3").unwrap_err().to_string();
+    assert!(e.contains("transpose") && e.contains("the model says true") && e.contains("the level says false"), "{e}");
+    let e = p.check(&cfg(&["agent_act_repeat=2"]), "exp3").unwrap_err().to_string();
+    assert!(e.contains("agent_act_repeat"), "{e}");
+    let e = p.check(&cfg(&["grayscale=false"]), "exp3").unwrap_err().to_string();
+    assert!(e.contains("12"), "{e}");
+    let rgb = OnnxPolicy::load(&fixture("ppo_rgb.onnx"), Selection::Greedy).unwrap();
+    assert!(rgb.check(&cfg(&["grayscale=false"]), "").unwrap().is_empty());
+    let e = rgb.check(&cfg(&["grayscale=false", "agent_history_len=4", "transpose=false"]), "").unwrap_err().to_string();
+    assert!(e.contains("transpose"), "{e}");
+    // No metadata: accepted with a warning when the shape fits.
+    let bare = OnnxPolicy::load(&fixture("ppo_nometa.onnx"), Selection::Greedy).unwrap();
+    let w = bare.check(&cfg(&["transpose=false"]), "exp3").unwrap();
+    assert_eq!(w.len(), 1);
+    assert!(w[0].contains("no bge.obs metadata"), "{w:?}");
+    assert!(bare.check(&cfg(&["agent_history_len=3"]), "exp3").is_err());
+}
+
+#[test]
+fn bad_models_are_clear_errors() {
+    let e = OnnxPolicy::load(&fixture("wrong_shape.onnx"), Selection::Greedy).err().unwrap();
+    assert!(matches!(e, PolicyError::InputShape { .. }), "{e}");
+    assert!(e.to_string().contains("64, 64"), "{e}");
+    let e = OnnxPolicy::load(&fixture("no_outputs.onnx"), Selection::Greedy).err().unwrap();
+    assert!(matches!(e, PolicyError::MissingOutput { .. }), "{e}");
+    assert!(e.to_string().contains("`features`"), "{e}");
+    let dir = crate::scratch("bad-models");
+    let text = dir.join("text.onnx");
+    std::fs::write(&text, "this is not a model\n").unwrap();
+    let e = OnnxPolicy::load(&text, Selection::Greedy).err().unwrap();
+    assert!(matches!(e, PolicyError::NotOnnx { .. }), "{e}");
+    assert!(e.to_string().contains("text.onnx"), "{e}");
+    let bytes = std::fs::read(fixture("ppo_gray.onnx")).unwrap();
+    for cut in [10, bytes.len() / 2, bytes.len() - 7] {
+        let t = dir.join("truncated.onnx");
+        std::fs::write(&t, &bytes[..cut]).unwrap();
+        let e = OnnxPolicy::load(&t, Selection::Greedy).err().unwrap_or_else(|| panic!("cut at {cut} was accepted"));
+        assert!(e.to_string().contains("truncated.onnx"), "{e}");
+    }
+    let e = OnnxPolicy::load(&dir.join("missing.onnx"), Selection::Greedy).err().unwrap();
+    assert!(matches!(e, PolicyError::Io { .. }), "{e}");
+}
+
+#[test]
+fn selection_is_seeded_and_greedy_is_argmax() {
+    use bge::policy::Policy;
+    let r: Reference = serde_json::from_str(&std::fs::read_to_string(fixture("ppo_gray.ref.json")).unwrap()).unwrap();
+    let input = std::fs::read(fixture("ppo_gray.input.bin")).unwrap();
+    let per = input.len() / 3;
+    let obs: Vec<&[u8]> = input.chunks_exact(per).collect();
+    let logits = &r.outputs["logits"].data;
+    let want: Vec<u8> = (0..3)
+        .map(|i| {
+            let row: Vec<f32> = logits[i * 4..i * 4 + 4].iter().map(|&x| x as f32).collect();
+            bge::policy::onnx::argmax(&row) as u8
+        })
+        .collect();
+    let mut p = OnnxPolicy::load(&fixture("ppo_gray.onnx"), Selection::Greedy).unwrap();
+    let mut rngs: Vec<_> = (0..3).map(bge::eval::action_rng).collect();
+    let mut acts = Vec::new();
+    p.act(&obs, &mut rngs, &mut acts).unwrap();
+    assert_eq!(acts, want);
+    let sample = |seed: u64| {
+        let mut p = OnnxPolicy::load(&fixture("ppo_gray.onnx"), Selection::Sample).unwrap();
+        let mut rngs: Vec<_> = (0..3).map(|i| bge::eval::action_rng(seed + i)).collect();
+        let mut out = Vec::new();
+        for _ in 0..20 {
+            let mut a = Vec::new();
+            p.act(&obs, &mut rngs, &mut a).unwrap();
+            out.extend(a);
+        }
+        out
+    };
+    assert_eq!(sample(5), sample(5));
+    assert!(sample(5).iter().any(|&a| a != sample(5)[0]), "sampling varies");
+}
