@@ -95,9 +95,13 @@ pub enum CurriculumMode {
     Final,
 }
 
-/// One environment: a headless Bevy app running the simulation's ECS systems.
+/// One environment: a headless Bevy world running the simulation's ECS systems.
+///
+/// The world is built by a Bevy [`App`] (plugins, schedules, resources), then taken out of
+/// it: the env drives its schedules itself, and a bare [`World`] can move between threads
+/// (the app's runner cannot), which the vector env and the Python binding need.
 pub struct Env {
-    app: App,
+    world: World,
     level: Level,
     rng: ChaCha8Rng,
     seeded: bool,
@@ -130,8 +134,9 @@ impl Env {
         }
         app.finish();
         app.cleanup();
+        let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
-        Ok(Env { app, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None })
+        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None })
     }
 
     /// An environment for a level file with `key=value` overrides.
@@ -150,14 +155,14 @@ impl Env {
         &self.level.config
     }
 
-    /// The app, for front ends that add plugins (recording, windows).
-    pub fn app_mut(&mut self) -> &mut App {
-        &mut self.app
-    }
-
     /// The ECS world.
     pub fn world(&self) -> &World {
-        self.app.world()
+        &self.world
+    }
+
+    /// The ECS world, for front ends that add resources or run schedules of their own.
+    pub fn world_mut(&mut self) -> &mut World {
+        &mut self.world
     }
 
     /// Sets how a curriculum level picks its stage (no effect on other levels).
@@ -167,7 +172,7 @@ impl Env {
                 CurriculumMode::Progress => CurriculumState::start(&cur),
                 CurriculumMode::Final => CurriculumState::final_stage(&cur, self.level.config.clutter_items),
             };
-            self.app.world_mut().insert_resource(state);
+            self.world.insert_resource(state);
         }
     }
 
@@ -194,7 +199,7 @@ impl Env {
             (EpisodeParams { friction_coeff: c.friction_coeff, palette: Palette::default() }, c.clutter_items)
         };
         let mut radius = None;
-        if let Some(state) = self.app.world().get_resource::<CurriculumState>() {
+        if let Some(state) = self.world.get_resource::<CurriculumState>() {
             clutter = state.clutter.min(c.clutter_items);
             radius = Some(state.radius);
         }
@@ -205,7 +210,7 @@ impl Env {
                 DrawSpec { clutter, sides: spawn::clutter_sides(c.randomise_domain), radius },
             )?,
         };
-        let world = self.app.world_mut();
+        let world = &mut self.world;
         spawn::spawn_episode(world, &layout, c.clutter_mass, params);
         world.insert_resource(PendingAction(None));
         world.run_schedule(StepStart);
@@ -225,7 +230,7 @@ impl Env {
         }
         let action = Action::from_index(action).ok_or(EnvError::InvalidAction(action))?;
         let repeat = self.level.config.agent_act_repeat;
-        let world = self.app.world_mut();
+        let world = &mut self.world;
         world.insert_resource(PendingAction(Some(action)));
         world.run_schedule(StepStart);
         for _ in 0..repeat {
@@ -250,7 +255,7 @@ impl Env {
 
     /// The current info.
     pub fn info(&self) -> Info {
-        let world = self.app.world();
+        let world = &self.world;
         let e = world.resource::<EpisodeState>();
         let params = world.get_resource::<EpisodeParams>();
         let mut clutter = 0;
@@ -275,22 +280,22 @@ impl Env {
 
     /// The episode's state (distances, bests, counters, outcome).
     pub fn episode(&self) -> &EpisodeState {
-        self.app.world().resource::<EpisodeState>()
+        self.world.resource::<EpisodeState>()
     }
 
     /// The stacked observation, `uint8 [history × channels, 84, 84]` C-order.
     pub fn observation(&self) -> &[u8] {
-        &self.app.world().resource::<ObsStack>().data
+        &self.world.resource::<ObsStack>().data
     }
 
     /// The observation's shape.
     pub fn obs_shape(&self) -> [usize; 3] {
-        self.app.world().resource::<ObsStack>().shape()
+        self.world.resource::<ObsStack>().shape()
     }
 
     /// The scene as drawn now (`None` before the first reset).
     pub fn scene(&mut self) -> Option<Scene> {
-        observe::scene_of(self.app.world_mut())
+        observe::scene_of(&mut self.world)
     }
 
     /// The full 800 × 800 RGB frame, `[800, 800, 3]` (Gymnasium's `rgb_array`).
@@ -301,7 +306,7 @@ impl Env {
     /// Every body's pose and velocity, read from the physics engine, in a fixed order:
     /// gripper, goal, clutter by index.
     pub fn body_states(&mut self) -> Vec<BodyState> {
-        let world = self.app.world_mut();
+        let world = &mut self.world;
         let mut out: Vec<(usize, BodyState)> = Vec::new();
         let mut sets = world.query::<&RapierRigidBodySet>();
         let mut q = world.query::<(&RapierRigidBodyHandle, &Name, Has<Gripper>, Has<GoalObject>, Option<&Clutter>)>();

@@ -21,6 +21,9 @@ pub mod policy;
 pub mod reward;
 pub mod sim;
 pub mod util;
+pub mod vector;
+#[cfg(feature = "python")]
+mod python;
 pub mod cli;
 
 /// Side of the world square, px: the bounds are [0, 800]².

@@ -214,6 +214,12 @@ pub fn spawn_episode(world: &mut World, layout: &Layout, mass: f32, params: Epis
     for e in old {
         world.despawn(e);
     }
+    // Messages that name the old episode's entities must not reach the new one's systems
+    // (each schedule's readers keep their own cursors); clearing here also bounds them,
+    // since nothing else ever drains them.
+    world.resource_mut::<Messages<MassModifiedEvent>>().clear();
+    world.resource_mut::<Messages<CollisionEvent>>().clear();
+    world.resource_mut::<Messages<ContactForceEvent>>().clear();
     let mut sim = RapierContextSimulation::default();
     sim.integration_parameters.dt = DT;
     sim.integration_parameters.length_unit = 100.0;

@@ -80,6 +80,8 @@ fn an_episode_does_not_depend_on_the_ones_before() {
     };
     let first = run(&mut env);
     env.reset(Some(77)).unwrap();
+    // Two resets with no step between them (Gymnasium's checker does this).
+    env.reset(Some(78)).unwrap();
     env.step(0).unwrap();
     let second = run(&mut env);
     assert_eq!(first, second);

@@ -1,0 +1,134 @@
+"""BGE as a Gymnasium environment.
+
+``GripperEnv`` is one environment; ``VectorEnv`` steps many in Rust threads; ``bge.sb3``
+has a Stable-Baselines3 ``VecEnv`` over the same native vector. After ``import bge``,
+``gymnasium.make("BGE-v0", level="levels/exp3.ron", **overrides)`` works too.
+
+Description
+    A top-down gripper pushes a goal object onto a target among clutter (SPEC §1).
+Action Space
+    ``Discrete(4)``: 0 forward, 1 backward, 2 turn left, 3 turn right. Anything else raises
+    ``ValueError``.
+Observation Space
+    ``Box(0, 255, (agent_history_len × (1 or 3), 84, 84), uint8)``: the last frames,
+    oldest first, agent-centric by default (SPEC §4).
+Rewards
+    ``reward_func``: sparse, sparse_step, shaped_naive, shaped_budget, shaped_complex (SPEC §5).
+Starting State
+    Drawn per episode from the reset seed, or the level's fixed layout (SPEC §2).
+Episode End
+    Termination: success (goal on target; ``info["is_success"]``) or failure (a body's
+    centre left the world; ``info["left_world"]``). Truncation: ``max_timesteps`` steps.
+Arguments
+    ``level`` (path to a RON level), ``render_mode`` (None or "rgb_array": the 800 × 800
+    frame), ``curriculum`` ("progress" grows with successes, "final" is the last stage),
+    and every SPEC §7 key as a keyword argument (``max_timesteps=100``, ``grayscale=False``…).
+    A bad key or value raises ``ValueError``; a missing level ``FileNotFoundError``.
+Version History
+    v0: the first release.
+"""
+
+from __future__ import annotations
+
+import os
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+
+from ._bge import NativeEnv, NativeVectorEnv, __version__
+
+__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "__version__"]
+
+class GripperEnv(gym.Env):
+    """One BGE environment (see the module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5}
+
+    def __init__(self, level: str | os.PathLike = "levels/default.ron", render_mode: str | None = None,
+                 curriculum: str = "progress", **overrides):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', found {render_mode!r}")
+        self._env = NativeEnv(os.fspath(level), overrides, curriculum)
+        self.render_mode = render_mode
+        self.config = self._env.config()
+        self.metadata = dict(self.metadata, render_fps=50.0 / self.config["agent_act_repeat"])
+        self.observation_space = spaces.Box(0, 255, self._env.obs_shape, np.uint8)
+        self.action_space = spaces.Discrete(4)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        return self._env.reset(seed)
+
+    def step(self, action):
+        return self._env.step(action)
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._env.render()
+        return None
+
+    def body_states(self):
+        """Every body's ``(name, (x, y, angle), (vx, vy, w))``, from the physics engine."""
+        return self._env.body_states()
+
+
+class VectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` BGE environments stepped together in Rust threads.
+
+    Observations are written into one preallocated array; ``copy=True`` (the default, as in
+    Gymnasium's own vector envs) returns a copy of it, ``copy=False`` the array itself, which
+    the next ``step`` overwrites. Autoreset follows Gymnasium 1.x (``NEXT_STEP``): the step
+    after an episode ends resets that environment and returns its first observation with
+    reward 0 and no flags.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int, level: str | os.PathLike = "levels/default.ron", *, threads: int | None = None,
+                 curriculum: str = "progress", copy: bool = True, render_mode: str | None = None, **overrides):
+        self._native = NativeVectorEnv(num_envs, os.fspath(level), overrides, curriculum, threads, "next_step")
+        self.num_envs = num_envs
+        self.copy = copy
+        self.render_mode = render_mode
+        self.config = self._native.config()
+        self.single_observation_space = spaces.Box(0, 255, self._native.obs_shape, np.uint8)
+        self.single_action_space = spaces.Discrete(4)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._obs, self._rewards, self._terminated, self._truncated, _ = self._native.buffers()
+
+    def _infos(self):
+        d = self._native.info_arrays()
+        for key in ("left_world", "curriculum"):
+            arr = np.empty(self.num_envs, dtype=object)
+            values = d[key]
+            if key == "curriculum":
+                values = [None if c is None else {"radius": c[0], "clutter": c[1], "successes": c[2]} for c in values]
+            arr[:] = values
+            d[key] = arr
+        return d
+
+    def _out(self, a):
+        return a.copy() if self.copy else a
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        self._native.reset(seed)
+        return self._out(self._obs), self._infos()
+
+    def step(self, actions):
+        self._native.step(np.asarray(actions).reshape(-1))
+        return (self._out(self._obs), self._rewards.astype(np.float64), self._out(self._terminated),
+                self._out(self._truncated), self._infos())
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return tuple(self._native.render(i) for i in range(self.num_envs))
+        return None
+
+    def close_extras(self, **kwargs):
+        pass
+
+
+gym.register(id="BGE-v0", entry_point="bge:GripperEnv")

@@ -1,0 +1,405 @@
+//! The Python module `bge._bge` (feature `python`): native environments over [`Env`] and
+//! [`VectorEnv`]. The Gymnasium and Stable-Baselines3 classes in `python/bge/` wrap these.
+//! The GIL is released while stepping; vector observations go straight into one
+//! preallocated numpy array.
+
+use crate::config::Value;
+use crate::env::{CurriculumMode, Env, EnvError, Info};
+use crate::level::{Level, LevelError};
+use crate::vector::{Autoreset, StepOut, VectorEnv};
+use numpy::{PyArray1, PyArray3, PyArray4, PyArrayMethods};
+use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
+
+fn to_py_err(e: EnvError) -> PyErr {
+    match e {
+        EnvError::Level(LevelError::Io { path, source }) if source.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(format!("{}: no such level file", path.display()))
+        }
+        EnvError::NeedsReset => PyRuntimeError::new_err(e.to_string()),
+        other => PyValueError::new_err(other.to_string()),
+    }
+}
+
+fn value_of(key: &str, v: &Bound<'_, PyAny>) -> PyResult<Value> {
+    if v.is_instance_of::<PyBool>() {
+        Ok(Value::Bool(v.extract()?))
+    } else if v.is_instance_of::<PyInt>() {
+        Ok(Value::Int(v.extract()?))
+    } else if v.is_instance_of::<PyFloat>() {
+        Ok(Value::Float(v.extract()?))
+    } else if v.is_instance_of::<PyString>() {
+        Ok(Value::Str(v.extract()?))
+    } else if let Ok(i) = v.extract::<i64>() {
+        Ok(Value::Int(i))
+    } else if let Ok(x) = v.extract::<f64>() {
+        Ok(Value::Float(x))
+    } else {
+        Err(PyTypeError::new_err(format!("`{key}`: expected a bool, int, float or str, found {}", v.get_type().name()?)))
+    }
+}
+
+fn level_with(path: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<Level> {
+    let level = Level::load(path).map_err(|e| to_py_err(EnvError::Level(e)))?;
+    let mut ov = Vec::new();
+    if let Some(d) = overrides {
+        for (k, v) in d.iter() {
+            let key: String = k.extract()?;
+            ov.push((key.clone(), value_of(&key, &v)?));
+        }
+    }
+    level.with_overrides(&ov).map_err(|e| PyValueError::new_err(format!("{path}: {e}")))
+}
+
+fn curriculum_mode(s: &str) -> PyResult<CurriculumMode> {
+    match s {
+        "progress" => Ok(CurriculumMode::Progress),
+        "final" => Ok(CurriculumMode::Final),
+        other => Err(PyValueError::new_err(format!("curriculum must be \"progress\" or \"final\", found {other:?}"))),
+    }
+}
+
+fn action_of(a: &Bound<'_, PyAny>) -> PyResult<i64> {
+    if a.is_instance_of::<PyBool>() || a.is_instance_of::<PyFloat>() {
+        return Err(PyValueError::new_err(format!("invalid action {a}: the actions are the integers 0..=3")));
+    }
+    a.extract::<i64>().map_err(|_| PyValueError::new_err(format!("invalid action {a}: the actions are the integers 0..=3")))
+}
+
+fn info_dict<'py>(py: Python<'py>, info: &Info) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("steps", info.steps)?;
+    d.set_item("frames", info.frames)?;
+    d.set_item("d_gg", info.d_gg)?;
+    d.set_item("d_gt", info.d_gt)?;
+    d.set_item("d_total", info.d_total)?;
+    d.set_item("is_success", info.is_success)?;
+    d.set_item("failure", info.failure)?;
+    d.set_item("left_world", info.left_world.map(|w| w.to_string()))?;
+    d.set_item("episode_return", info.episode_return)?;
+    d.set_item("friction_coeff", info.friction_coeff)?;
+    d.set_item("clutter_items", info.clutter_items)?;
+    match &info.curriculum {
+        Some(c) => {
+            let cd = PyDict::new(py);
+            cd.set_item("radius", c.radius)?;
+            cd.set_item("clutter", c.clutter)?;
+            cd.set_item("successes", c.successes)?;
+            d.set_item("curriculum", cd)?;
+        }
+        None => d.set_item("curriculum", py.None())?,
+    }
+    Ok(d)
+}
+
+fn config_dict<'py>(py: Python<'py>, env: &Env) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let c = env.config();
+    d.set_item("seed", c.seed)?;
+    d.set_item("grayscale", c.grayscale)?;
+    d.set_item("transpose", c.transpose)?;
+    d.set_item("noops", c.noops)?;
+    d.set_item("randomise", c.randomise)?;
+    d.set_item("randomise_domain", c.randomise_domain)?;
+    d.set_item("agent_history_len", c.agent_history_len)?;
+    d.set_item("agent_act_repeat", c.agent_act_repeat)?;
+    d.set_item("agent_speed", c.agent_speed)?;
+    d.set_item("agent_ang_speed", c.agent_ang_speed)?;
+    d.set_item("clutter_items", c.clutter_items)?;
+    d.set_item("clutter_mass", c.clutter_mass)?;
+    d.set_item("reward_func", c.reward_func.name())?;
+    d.set_item("max_timesteps", c.max_timesteps)?;
+    d.set_item("friction_coeff", c.friction_coeff)?;
+    d.set_item("gripper_control", c.gripper_control.name())?;
+    Ok(d)
+}
+
+fn empty_info() -> Info {
+    Info {
+        steps: 0,
+        frames: 0,
+        d_gg: 0.0,
+        d_gt: 0.0,
+        d_total: 0.0,
+        is_success: false,
+        failure: false,
+        left_world: None,
+        episode_return: 0.0,
+        curriculum: None,
+        friction_coeff: 0.0,
+        clutter_items: 0,
+    }
+}
+
+/// One environment.
+#[pyclass(module = "bge._bge", name = "NativeEnv")]
+struct NativeEnv {
+    env: Env,
+}
+
+#[pymethods]
+impl NativeEnv {
+    #[new]
+    #[pyo3(signature = (level, overrides=None, curriculum="progress"))]
+    fn new(level: &str, overrides: Option<&Bound<'_, PyDict>>, curriculum: &str) -> PyResult<Self> {
+        let lvl = level_with(level, overrides)?;
+        let mut env = Env::new(lvl).map_err(to_py_err)?;
+        env.set_curriculum_mode(curriculum_mode(curriculum)?);
+        Ok(NativeEnv { env })
+    }
+
+    /// `(channels, 84, 84)`.
+    #[getter]
+    fn obs_shape(&self) -> (usize, usize, usize) {
+        let s = self.env.obs_shape();
+        (s[0], s[1], s[2])
+    }
+
+    /// The level's name.
+    #[getter]
+    fn level_name(&self) -> String {
+        self.env.level().name.clone()
+    }
+
+    /// The SPEC §7 parameters in force.
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        config_dict(py, &self.env)
+    }
+
+    /// Starts an episode: `(obs, info)`.
+    #[pyo3(signature = (seed=None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> PyResult<(Bound<'py, PyArray3<u8>>, Bound<'py, PyDict>)> {
+        let env = &mut self.env;
+        let info = py.detach(|| env.reset(seed)).map_err(to_py_err)?;
+        Ok((self.obs(py)?, info_dict(py, &info)?))
+    }
+
+    /// One step: `(obs, reward, terminated, truncated, info)`.
+    fn step<'py>(&mut self, py: Python<'py>, action: &Bound<'py, PyAny>) -> PyResult<(Bound<'py, PyArray3<u8>>, f64, bool, bool, Bound<'py, PyDict>)> {
+        let a = action_of(action)?;
+        let env = &mut self.env;
+        let r = py.detach(|| env.step(a)).map_err(to_py_err)?;
+        Ok((self.obs(py)?, r.reward as f64, r.terminated, r.truncated, info_dict(py, &r.info)?))
+    }
+
+    /// A copy of the current observation.
+    fn obs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let s = self.env.obs_shape();
+        let a = PyArray1::from_slice(py, self.env.observation());
+        a.reshape([s[0], s[1], s[2]])
+    }
+
+    /// The 800 × 800 RGB frame, `uint8 [800, 800, 3]`.
+    fn render<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let frame = self.env.render().ok_or_else(|| PyRuntimeError::new_err("call reset() before render()"))?;
+        PyArray1::from_vec(py, frame).reshape([800, 800, 3])
+    }
+
+    /// Every body's pose and velocity: a list of `(name, (x, y, angle), (vx, vy, w))`.
+    fn body_states(&mut self) -> Vec<(String, (f32, f32, f32), (f32, f32, f32))> {
+        self.env
+            .body_states()
+            .into_iter()
+            .map(|b| (b.name, (b.pose[0], b.pose[1], b.pose[2]), (b.velocity[0], b.velocity[1], b.velocity[2])))
+            .collect()
+    }
+}
+
+/// Many environments stepped in Rust threads, writing into preallocated numpy arrays.
+#[pyclass(module = "bge._bge", name = "NativeVectorEnv")]
+struct NativeVectorEnv {
+    vec: VectorEnv,
+    obs: Py<PyArray4<u8>>,
+    final_obs: Py<PyArray4<u8>>,
+    rewards: Py<PyArray1<f32>>,
+    terminated: Py<PyArray1<bool>>,
+    truncated: Py<PyArray1<bool>>,
+    actions: Vec<i64>,
+}
+
+#[pymethods]
+impl NativeVectorEnv {
+    #[new]
+    #[pyo3(signature = (num_envs, level, overrides=None, curriculum="progress", threads=None, autoreset="next_step"))]
+    fn new(
+        py: Python<'_>,
+        num_envs: usize,
+        level: &str,
+        overrides: Option<&Bound<'_, PyDict>>,
+        curriculum: &str,
+        threads: Option<usize>,
+        autoreset: &str,
+    ) -> PyResult<Self> {
+        if num_envs == 0 {
+            return Err(PyValueError::new_err("num_envs must be at least 1"));
+        }
+        let mode = match autoreset {
+            "next_step" => Autoreset::NextStep,
+            "same_step" => Autoreset::SameStep,
+            other => return Err(PyValueError::new_err(format!("autoreset must be \"next_step\" or \"same_step\", found {other:?}"))),
+        };
+        let lvl = level_with(level, overrides)?;
+        let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).min(num_envs);
+        let c = lvl.config.obs_channels();
+        let vec = VectorEnv::new(&lvl, num_envs, threads, mode, curriculum_mode(curriculum)?).map_err(to_py_err)?;
+        let shape = [num_envs, c, 84, 84];
+        Ok(NativeVectorEnv {
+            vec,
+            obs: PyArray4::zeros(py, shape, false).unbind(),
+            final_obs: PyArray4::zeros(py, shape, false).unbind(),
+            rewards: PyArray1::zeros(py, num_envs, false).unbind(),
+            terminated: PyArray1::zeros(py, num_envs, false).unbind(),
+            truncated: PyArray1::zeros(py, num_envs, false).unbind(),
+            actions: vec![0; num_envs],
+        })
+    }
+
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.vec.len()
+    }
+
+    /// `(channels, 84, 84)` of one environment.
+    #[getter]
+    fn obs_shape(&self) -> (usize, usize, usize) {
+        let s = self.vec.env(0).obs_shape();
+        (s[0], s[1], s[2])
+    }
+
+    /// The SPEC §7 parameters in force.
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        config_dict(py, self.vec.env(0))
+    }
+
+    /// The preallocated buffers: `(obs, rewards, terminated, truncated, final_obs)`. Every
+    /// `reset`/`step` overwrites them in place.
+    fn buffers<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray4<u8>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray4<u8>>) {
+        (self.obs.bind(py).clone(), self.rewards.bind(py).clone(), self.terminated.bind(py).clone(), self.truncated.bind(py).clone(), self.final_obs.bind(py).clone())
+    }
+
+    /// Resets every environment; `seeds` is one seed (environment i gets seed + i), a list,
+    /// or None (each continues its own stream).
+    #[pyo3(signature = (seeds=None))]
+    fn reset(&mut self, py: Python<'_>, seeds: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let n = self.vec.len();
+        let seeds: Vec<Option<u64>> = match seeds {
+            None => vec![None; n],
+            Some(s) if s.is_none() => vec![None; n],
+            Some(s) => {
+                if let Ok(base) = s.extract::<u64>() {
+                    (0..n).map(|i| Some(base.wrapping_add(i as u64))).collect()
+                } else {
+                    let list: Vec<Option<u64>> = s.extract().map_err(|_| PyValueError::new_err("seed must be an int, a list of ints, or None"))?;
+                    if list.len() != n {
+                        return Err(PyValueError::new_err(format!("expected {n} seeds, found {}", list.len())));
+                    }
+                    list
+                }
+            }
+        };
+        let obs = self.obs.bind(py);
+        let mut rw = obs.readwrite();
+        let obs = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let vec = &mut self.vec;
+        py.detach(|| vec.reset(&seeds, obs)).map_err(to_py_err)
+    }
+
+    /// Steps every environment with its action (an int array of length num_envs).
+    fn step(&mut self, py: Python<'_>, actions: &Bound<'_, PyAny>) -> PyResult<()> {
+        let n = self.vec.len();
+        let arr = numpy::ndarray::Array1::<i64>::from(
+            actions
+                .try_iter()?
+                .map(|a| action_of(&a?))
+                .collect::<PyResult<Vec<i64>>>()?,
+        );
+        if arr.len() != n {
+            return Err(PyValueError::new_err(format!("expected {n} actions, one per environment, found {}", arr.len())));
+        }
+        self.actions.copy_from_slice(arr.as_slice().unwrap_or(&[]));
+        let (obs, fo, r, te, tr) = (self.obs.bind(py), self.final_obs.bind(py), self.rewards.bind(py), self.terminated.bind(py), self.truncated.bind(py));
+        let (mut obs, mut fo, mut r, mut te, mut tr) = (obs.readwrite(), fo.readwrite(), r.readwrite(), te.readwrite(), tr.readwrite());
+        let e = |e: numpy::AsSliceError| PyRuntimeError::new_err(e.to_string());
+        let out = StepOut {
+            obs: obs.as_slice_mut().map_err(e)?,
+            rewards: r.as_slice_mut().map_err(e)?,
+            terminated: te.as_slice_mut().map_err(e)?,
+            truncated: tr.as_slice_mut().map_err(e)?,
+            final_obs: Some(fo.as_slice_mut().map_err(e)?),
+        };
+        let (vec, actions) = (&mut self.vec, &self.actions);
+        py.detach(|| vec.step(actions, out)).map_err(to_py_err)
+    }
+
+    /// The info dict of each environment's last step or reset.
+    fn infos<'py>(&self, py: Python<'py>) -> PyResult<Vec<Option<Bound<'py, PyDict>>>> {
+        self.vec.infos().map(|i| i.map(|i| info_dict(py, i)).transpose()).collect()
+    }
+
+    /// The infos of the last step as Gymnasium's vector dict: a numpy array per key (object
+    /// arrays for `left_world` and `curriculum`), each with its `_key` mask.
+    fn info_arrays<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let infos: Vec<Info> = self.vec.infos().map(|i| i.cloned().unwrap_or_else(empty_info)).collect();
+        let d = PyDict::new(py);
+        let mask = PyArray1::from_vec(py, vec![true; infos.len()]);
+        macro_rules! col {
+            ($key:literal, $f:expr) => {{
+                let v: Vec<_> = infos.iter().map($f).collect();
+                d.set_item($key, PyArray1::from_vec(py, v))?;
+                d.set_item(concat!("_", $key), mask.clone())?;
+            }};
+        }
+        col!("steps", |i| i.steps);
+        col!("frames", |i| i.frames);
+        col!("d_gg", |i| i.d_gg);
+        col!("d_gt", |i| i.d_gt);
+        col!("d_total", |i| i.d_total);
+        col!("is_success", |i| i.is_success);
+        col!("failure", |i| i.failure);
+        col!("episode_return", |i| i.episode_return);
+        col!("friction_coeff", |i| i.friction_coeff);
+        col!("clutter_items", |i| i.clutter_items);
+        let left: Vec<Option<String>> = infos.iter().map(|i| i.left_world.map(|w| w.to_string())).collect();
+        d.set_item("left_world", left)?;
+        d.set_item("_left_world", mask.clone())?;
+        let cur: Vec<Option<(f32, u32, u32)>> = infos.iter().map(|i| i.curriculum.map(|c| (c.radius, c.clutter, c.successes))).collect();
+        d.set_item("curriculum", cur)?;
+        d.set_item("_curriculum", mask)?;
+        Ok(d)
+    }
+
+    /// With same_step autoreset: the info of the step that ended each episode (None where none ended).
+    fn final_infos<'py>(&self, py: Python<'py>) -> PyResult<Vec<Option<Bound<'py, PyDict>>>> {
+        self.vec.final_infos().map(|i| i.map(|i| info_dict(py, i)).transpose()).collect()
+    }
+
+    /// Per environment: whether its last step was a next-step autoreset.
+    fn was_reset(&self) -> Vec<bool> {
+        self.vec.was_reset().collect()
+    }
+
+    /// `is_success` of each environment's last step, as a list of bools (cheap).
+    fn successes(&self) -> Vec<bool> {
+        self.vec.infos().map(|i| i.is_some_and(|i| i.is_success)).collect()
+    }
+
+    /// The 800 × 800 RGB frame of environment `i`.
+    fn render<'py>(&mut self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        if i >= self.vec.len() {
+            return Err(PyValueError::new_err(format!("no environment {i}")));
+        }
+        let frame = self.vec.render(i).ok_or_else(|| PyRuntimeError::new_err("call reset() before render()"))?;
+        PyArray1::from_vec(py, frame).reshape([800, 800, 3])
+    }
+}
+
+#[pymodule]
+fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<NativeEnv>()?;
+    m.add_class::<NativeVectorEnv>()?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    let _ = m.py();
+    Ok(())
+}
+

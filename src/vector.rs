@@ -1,0 +1,202 @@
+//! Many [`Env`]s stepped together across threads, writing observations straight into one
+//! caller-owned buffer (the Python binding's preallocated numpy array).
+
+use crate::env::{CurriculumMode, Env, EnvError, Info};
+use crate::level::Level;
+use rayon::prelude::*;
+
+/// What happens to an environment whose episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Autoreset {
+    /// Gymnasium 1.x's default: the next `step` resets it (reward 0, no flags) instead of stepping.
+    NextStep,
+    /// Stable-Baselines3's: it is reset within the same step; the final observation is
+    /// written to the `final_obs` buffer.
+    SameStep,
+}
+
+/// The per-step outputs, one row per environment.
+pub struct StepOut<'a> {
+    /// `[n, C, 84, 84]` observations.
+    pub obs: &'a mut [u8],
+    /// Rewards.
+    pub rewards: &'a mut [f32],
+    /// Terminated flags.
+    pub terminated: &'a mut [bool],
+    /// Truncated flags.
+    pub truncated: &'a mut [bool],
+    /// With [`Autoreset::SameStep`]: the observation each ended episode ended on.
+    pub final_obs: Option<&'a mut [u8]>,
+}
+
+/// One environment's slot.
+struct Slot {
+    env: Env,
+    /// Its episode ended in the last step (NextStep mode resets it on the next).
+    pending_reset: bool,
+    /// The info of its last step or reset.
+    info: Option<Info>,
+    /// Whether the last step reset it (so the info belongs to a new episode).
+    was_reset: bool,
+    /// With SameStep: the info of the step that ended the episode.
+    final_info: Option<Info>,
+}
+
+/// A vector of environments over one level.
+pub struct VectorEnv {
+    slots: Vec<Slot>,
+    pool: rayon::ThreadPool,
+    mode: Autoreset,
+    obs_len: usize,
+}
+
+impl VectorEnv {
+    /// `n` environments of `level`, stepped by `threads` worker threads.
+    pub fn new(level: &Level, n: usize, threads: usize, mode: Autoreset, curriculum: CurriculumMode) -> Result<VectorEnv, EnvError> {
+        let mut slots = Vec::with_capacity(n);
+        for _ in 0..n {
+            let mut env = Env::new(level.clone())?;
+            env.set_curriculum_mode(curriculum);
+            slots.push(Slot { env, pending_reset: false, info: None, was_reset: false, final_info: None });
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .thread_name(|i| format!("bge-vector-{i}"))
+            .build()
+            .map_err(|e| EnvError::Config(crate::config::ConfigError::new("threads", e.to_string())))?;
+        let c = level.config.clone();
+        Ok(VectorEnv { slots, pool, mode, obs_len: c.obs_channels() * 84 * 84 })
+    }
+
+    /// Environments.
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    /// Values in one observation.
+    pub fn obs_len(&self) -> usize {
+        self.obs_len
+    }
+
+    /// The environments (e.g. for their configs).
+    pub fn env(&self, i: usize) -> &Env {
+        &self.slots[i].env
+    }
+
+    /// Resets every environment (`seeds[i]` as in [`Env::reset`]) and writes the observations.
+    pub fn reset(&mut self, seeds: &[Option<u64>], obs: &mut [u8]) -> Result<(), EnvError> {
+        let n = self.obs_len;
+        self.pool.install(|| {
+            self.slots.par_iter_mut().zip(obs.par_chunks_exact_mut(n)).enumerate().try_for_each(|(i, (slot, out))| {
+                let info = slot.env.reset(seeds.get(i).copied().flatten())?;
+                out.copy_from_slice(slot.env.observation());
+                slot.info = Some(info);
+                slot.pending_reset = false;
+                slot.was_reset = true;
+                slot.final_info = None;
+                Ok(())
+            })
+        })
+    }
+
+    /// Steps every environment with its action, autoresetting as the mode says.
+    pub fn step(&mut self, actions: &[i64], out: StepOut<'_>) -> Result<(), EnvError> {
+        let n = self.obs_len;
+        let mode = self.mode;
+        if actions.len() != self.slots.len() {
+            return Err(EnvError::Config(crate::config::ConfigError::new(
+                "actions",
+                format!("expected {} actions, one per environment, found {}", self.slots.len(), actions.len()),
+            )));
+        }
+        // Refuse a bad action before any environment moves.
+        if let Some(&a) = actions.iter().find(|a| !(0..4).contains(*a)) {
+            return Err(EnvError::InvalidAction(a));
+        }
+        if self.slots.iter().any(|s| s.env.needs_reset() && !(mode == Autoreset::NextStep && s.pending_reset)) {
+            return Err(EnvError::NeedsReset);
+        }
+        let StepOut { obs, rewards, terminated, truncated, final_obs } = out;
+        let mut dummy = Vec::new();
+        let final_obs: &mut [u8] = match final_obs {
+            Some(f) => f,
+            None => {
+                dummy.resize(obs.len(), 0);
+                &mut dummy
+            }
+        };
+        self.pool.install(|| {
+            self.slots
+                .par_iter_mut()
+                .zip(obs.par_chunks_exact_mut(n))
+                .zip(final_obs.par_chunks_exact_mut(n))
+                .zip(rewards.par_iter_mut())
+                .zip(terminated.par_iter_mut().zip(truncated.par_iter_mut()))
+                .zip(actions.par_iter())
+                .try_for_each(|(((((slot, o), fo), r), (te, tr)), &a)| {
+                    slot.final_info = None;
+                    if mode == Autoreset::NextStep && slot.pending_reset {
+                        let info = slot.env.reset(None)?;
+                        o.copy_from_slice(slot.env.observation());
+                        *r = 0.0;
+                        *te = false;
+                        *tr = false;
+                        slot.info = Some(info);
+                        slot.pending_reset = false;
+                        slot.was_reset = true;
+                        return Ok(());
+                    }
+                    let res = slot.env.step(a)?;
+                    *r = res.reward;
+                    *te = res.terminated;
+                    *tr = res.truncated;
+                    slot.was_reset = false;
+                    if res.terminated || res.truncated {
+                        match mode {
+                            Autoreset::NextStep => {
+                                o.copy_from_slice(slot.env.observation());
+                                slot.pending_reset = true;
+                                slot.info = Some(res.info);
+                            }
+                            Autoreset::SameStep => {
+                                fo.copy_from_slice(slot.env.observation());
+                                slot.final_info = Some(res.info);
+                                let info = slot.env.reset(None)?;
+                                o.copy_from_slice(slot.env.observation());
+                                slot.info = Some(info);
+                            }
+                        }
+                    } else {
+                        o.copy_from_slice(slot.env.observation());
+                        slot.info = Some(res.info);
+                    }
+                    Ok(())
+                })
+        })
+    }
+
+    /// The info of each environment's last step or reset.
+    pub fn infos(&self) -> impl Iterator<Item = Option<&Info>> {
+        self.slots.iter().map(|s| s.info.as_ref())
+    }
+
+    /// With SameStep: the info of the step that ended each environment's episode, if it ended.
+    pub fn final_infos(&self) -> impl Iterator<Item = Option<&Info>> {
+        self.slots.iter().map(|s| s.final_info.as_ref())
+    }
+
+    /// Whether each environment's last step was an autoreset (NextStep mode).
+    pub fn was_reset(&self) -> impl Iterator<Item = bool> + '_ {
+        self.slots.iter().map(|s| s.was_reset)
+    }
+
+    /// The full 800 × 800 RGB frame of environment `i`.
+    pub fn render(&mut self, i: usize) -> Option<Vec<u8>> {
+        self.slots.get_mut(i).and_then(|s| s.env.render())
+    }
+}
