@@ -394,12 +394,18 @@ impl NativeVectorEnv {
     }
 }
 
+/// The seed of episode `i` of a run seeded with `run_seed`, as `bge eval` uses it.
+#[pyfunction]
+fn episode_seed(run_seed: u64, i: u64) -> u64 {
+    crate::util::episode_seed(run_seed, i)
+}
+
 #[pymodule]
 fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
     m.add_class::<NativeEnv>()?;
     m.add_class::<NativeVectorEnv>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
-    let _ = m.py();
     Ok(())
 }
 

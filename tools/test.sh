@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
-# The test command: builds everything with one profile (release) and one feature set,
-# then runs the Rust tests (with ONNX Runtime from the onnxruntime wheel for the
-# second backend) and the Python tests.
+# The test command: builds everything with one profile (release), sharing one cargo target
+# dir (tools/env.sh), then runs the Rust tests (tract, and ONNX Runtime from the onnxruntime
+# wheel as the second backend) and the Python tests against the freshly built wheel.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . tools/env.sh
 
-venv=$(bash tools/venv.sh test tools/requirements-test.txt)
+venv=$(bash tools/venv.sh py tools/requirements.txt)
+py="$venv/bin/python"
 ort=$(ls "$venv"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* 2>/dev/null | head -n 1 || true)
 if [ -z "$ort" ]; then
     echo "test.sh: the onnxruntime wheel in $venv has no libonnxruntime.so" >&2
@@ -14,5 +15,16 @@ if [ -z "$ort" ]; then
 fi
 export BGE_ORT_DYLIB="$ort"
 
+echo "== cargo build (release)"
 cargo build --release --locked --bin bge
+echo "== cargo test (release)"
 cargo test --release --locked
+
+echo "== the Python wheel (maturin, same target dir and profile)"
+wheels="$BGE_CACHE/wheels"
+rm -f "$wheels"/bge-*.whl
+"$venv/bin/maturin" build --release --locked -i "$py" --out "$wheels"
+"$py" -m pip install --disable-pip-version-check -q --force-reinstall --no-deps "$wheels"/bge-*.whl
+echo "== pytest"
+export BGE_BIN
+"$py" -m pytest -q tests/python

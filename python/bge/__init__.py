@@ -37,9 +37,9 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from ._bge import NativeEnv, NativeVectorEnv, __version__
+from ._bge import NativeEnv, NativeVectorEnv, __version__, episode_seed
 
-__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "__version__"]
+__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "__version__", "episode_seed"]
 
 class GripperEnv(gym.Env):
     """One BGE environment (see the module docstring)."""
