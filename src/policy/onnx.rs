@@ -310,6 +310,8 @@ impl OnnxPolicy {
             .map_err(|e| be(e.to_string()))?
             .with_intra_threads(1)
             .map_err(|e| be(e.to_string()))?
+            .with_inter_threads(1)
+            .map_err(|e| be(e.to_string()))?
             .commit_from_memory(&bytes)
             .map_err(|e| be(e.to_string()))?;
         let inputs = session.inputs();
