@@ -4,6 +4,7 @@ use crate::config::{ConfigError, EnvConfig, Value};
 use crate::level::{Layout, Level, LevelError};
 use crate::observe::{self, ObsStack, Scene};
 use crate::sim::spawn::{self, DrawSpec, SpawnError};
+use crate::record::{BodyInfo, EpisodeMsg, RecordedEpisode, RecordedStep, StateMsg, StepMsg};
 use crate::sim::*;
 use bevy::prelude::*;
 use bevy_rapier2d::prelude::*;
@@ -108,6 +109,17 @@ pub struct Env {
     fixed_layout: Option<Layout>,
     needs_reset: bool,
     episode_seed: Option<u64>,
+    recording: Option<EpisodeRecorder>,
+}
+
+/// Buffers the running episode for an MCAP [`crate::record::Recorder`].
+struct EpisodeRecorder {
+    policy: String,
+    policy_sha256: Option<String>,
+    level_ron: String,
+    attachment: String,
+    current: Option<RecordedEpisode>,
+    finished: Option<RecordedEpisode>,
 }
 
 impl Env {
@@ -136,7 +148,7 @@ impl Env {
         app.cleanup();
         let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
-        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None })
+        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, recording: None })
     }
 
     /// An environment for a level file with `key=value` overrides.
@@ -219,6 +231,9 @@ impl Env {
         }
         world.run_schedule(ResetEnd);
         self.needs_reset = false;
+        if self.recording.is_some() {
+            self.record_reset(seed);
+        }
         Ok(self.info())
     }
 
@@ -245,7 +260,138 @@ impl Env {
         let terminated = matches!(outcome, Some(Outcome::Success | Outcome::Failure));
         let truncated = outcome == Some(Outcome::Truncated);
         self.needs_reset = terminated || truncated;
-        Ok(StepResult { reward, terminated, truncated, info: self.info() })
+        let result = StepResult { reward, terminated, truncated, info: self.info() };
+        if self.recording.is_some() {
+            self.record_step(action.index(), &result);
+        }
+        Ok(result)
+    }
+
+    /// Starts buffering every episode for an MCAP recording; `policy` names what drives it.
+    pub fn set_recording(&mut self, policy: &str, policy_sha256: Option<String>) {
+        let level_ron = self.level.to_ron();
+        let attachment = crate::record::level_attachment_name(&self.level.name, &level_ron);
+        self.recording = Some(EpisodeRecorder { policy: policy.to_owned(), policy_sha256, level_ron, attachment, current: None, finished: None });
+    }
+
+    /// The last finished episode's recording (or the running one's, cut off, when a reset
+    /// replaced it), once.
+    pub fn take_recording(&mut self) -> Option<RecordedEpisode> {
+        self.recording.as_mut().and_then(|r| r.finished.take())
+    }
+
+    /// The running episode's recording so far, ended here (for a recorder that stops early).
+    pub fn take_partial_recording(&mut self) -> Option<RecordedEpisode> {
+        self.recording.as_mut().and_then(|r| r.current.take())
+    }
+
+    /// Sets the curriculum's state (for re-simulating a recorded episode).
+    pub fn set_curriculum_state(&mut self, state: CurriculumState) {
+        if self.level.curriculum.is_some() {
+            self.world.insert_resource(state);
+        }
+    }
+
+    fn newest_frame(&self) -> Vec<u8> {
+        let c = self.level.config.frame_channels();
+        let obs = self.observation();
+        let n = 84 * 84;
+        let base = obs.len() - c * n;
+        if c == 1 { obs[base..].to_vec() } else { (0..n).flat_map(|i| [obs[base + i], obs[base + n + i], obs[base + 2 * n + i]]).collect() }
+    }
+
+    fn record_reset(&mut self, seed: Option<u64>) {
+        let bodies = self.body_states();
+        let mut halves: Vec<(String, [f32; 2])> = Vec::new();
+        if let Some(mut q) = self.world.try_query::<(&Name, &HalfExtents)>() {
+            halves = q.iter(&self.world).map(|(n, h)| (n.to_string(), [h.0.x, h.0.y])).collect();
+        }
+        let infos = bodies
+            .iter()
+            .map(|b| BodyInfo {
+                name: b.name.clone(),
+                half: halves.iter().find(|(n, _)| *n == b.name).map(|(_, h)| *h).unwrap_or([25.0, 40.0]),
+            })
+            .collect();
+        let target = {
+            let mut q = self.world.query::<(&Transform, &Target)>();
+            q.iter(&self.world).next().map(|(t, tg)| [t.translation.x, t.translation.y, tg.radius]).unwrap_or([0.0; 3])
+        };
+        let palette = self.world.get_resource::<EpisodeParams>().map(|p| p.palette).unwrap_or_default();
+        let curriculum = self.world.get_resource::<CurriculumState>().copied();
+        let frame = self.newest_frame();
+        let e = self.episode().clone();
+        let Some(rec) = self.recording.as_mut() else { return };
+        if let Some(cut) = rec.current.take() {
+            rec.finished = Some(cut);
+        }
+        let header = EpisodeMsg {
+            episode: 0,
+            seed,
+            level: self.level.name.clone(),
+            level_attachment: rec.attachment.clone(),
+            config: self.level.config.clone(),
+            curriculum,
+            policy: rec.policy.clone(),
+            policy_sha256: rec.policy_sha256.clone(),
+            start_time_ns: 0,
+            steps: 0,
+            outcome: None,
+            left_world: None,
+            episode_return: 0.0,
+            palette,
+            bodies: infos,
+            target,
+        };
+        let step = StepMsg {
+            episode: 0,
+            step: 0,
+            action: None,
+            reward: 0.0,
+            episode_return: 0.0,
+            terminated: false,
+            truncated: false,
+            success: false,
+            failure: false,
+            left_world: None,
+            d_gg: e.d_gg,
+            d_gt: e.d_gt,
+            frames: 0,
+        };
+        let state = StateMsg { episode: 0, step: 0, bodies };
+        rec.current = Some(RecordedEpisode { header, steps: vec![RecordedStep { step, state, frame }], level_ron: rec.level_ron.clone() });
+    }
+
+    fn record_step(&mut self, action: u8, r: &StepResult) {
+        let bodies = self.body_states();
+        let frame = self.newest_frame();
+        let outcome = self.episode().outcome;
+        let Some(rec) = self.recording.as_mut() else { return };
+        let Some(cur) = rec.current.as_mut() else { return };
+        let i = &r.info;
+        let step = StepMsg {
+            episode: 0,
+            step: i.steps,
+            action: Some(action),
+            reward: r.reward,
+            episode_return: i.episode_return,
+            terminated: r.terminated,
+            truncated: r.truncated,
+            success: i.is_success,
+            failure: i.failure,
+            left_world: i.left_world,
+            d_gg: i.d_gg,
+            d_gt: i.d_gt,
+            frames: i.frames,
+        };
+        cur.steps.push(RecordedStep { step, state: StateMsg { episode: 0, step: i.steps, bodies }, frame });
+        cur.header.steps = i.steps;
+        cur.header.episode_return = i.episode_return;
+        if r.terminated || r.truncated {
+            cur.header.outcome = outcome;
+            cur.header.left_world = i.left_world;
+            rec.finished = rec.current.take();
+        }
     }
 
     /// Whether the episode has ended (or never started).

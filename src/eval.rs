@@ -27,11 +27,13 @@ pub struct EvalOptions {
     pub batch: usize,
     /// A curriculum level is evaluated at its final stage (true) or from its first (false).
     pub curriculum_final: bool,
+    /// Added to every episode's index in the recording (several agents in one file).
+    pub record_offset: u64,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true }
+        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true, record_offset: 0 }
     }
 }
 
@@ -115,6 +117,18 @@ pub enum EvalError {
     /// The policy could not be loaded or run.
     #[error(transparent)]
     Policy(#[from] PolicyError),
+    /// The recording could not be written.
+    #[error(transparent)]
+    Record(#[from] crate::record::RecordError),
+}
+
+/// Where evaluation sends its episodes, and when it stops early.
+#[derive(Default, Clone, Copy)]
+pub struct EvalSinks<'a> {
+    /// Episodes are recorded here, in index order.
+    pub recorder: Option<&'a Mutex<crate::record::Recorder>>,
+    /// Once set, no new episode starts; running ones finish.
+    pub stop: Option<&'a std::sync::atomic::AtomicBool>,
 }
 
 /// The action RNG of an episode: a stream of its own, apart from the environment's.
@@ -138,6 +152,17 @@ pub fn evaluate(
     opts: &EvalOptions,
     on_done: &(dyn Fn(&EpisodeResult) + Sync),
 ) -> Result<(Vec<EpisodeResult>, Vec<String>), EvalError> {
+    evaluate_with(level, policy, opts, on_done, EvalSinks::default())
+}
+
+/// [`evaluate`], recording episodes and/or stopping early.
+pub fn evaluate_with(
+    level: &Level,
+    policy: &PolicySpec,
+    opts: &EvalOptions,
+    on_done: &(dyn Fn(&EpisodeResult) + Sync),
+    sinks: EvalSinks<'_>,
+) -> Result<(Vec<EpisodeResult>, Vec<String>), EvalError> {
     // Load once up front so a bad model fails before any thread starts.
     let (_, warnings) = policy.load(&level.config, &level.name)?;
     let next = AtomicUsize::new(0);
@@ -147,7 +172,7 @@ pub fn evaluate(
     std::thread::scope(|s| {
         for _ in 0..jobs {
             s.spawn(|| {
-                if let Err(e) = worker(level, policy, opts, &next, &results, on_done) {
+                if let Err(e) = worker(level, policy, opts, &next, &results, on_done, sinks) {
                     first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
                     next.store(usize::MAX / 2, Ordering::SeqCst);
                 }
@@ -169,11 +194,21 @@ fn worker(
     next: &AtomicUsize,
     results: &Mutex<Vec<EpisodeResult>>,
     on_done: &(dyn Fn(&EpisodeResult) + Sync),
+    sinks: EvalSinks<'_>,
 ) -> Result<(), EvalError> {
     let (mut policy, _) = spec.load(&level.config, &level.name)?;
+    let sha = match spec {
+        PolicySpec::Random => None,
+        PolicySpec::Onnx { path, .. } => std::fs::read(path).ok().map(|b| crate::util::sha256_hex(&b)),
+    };
+    let policy_name = match spec {
+        PolicySpec::Random => "random".to_owned(),
+        PolicySpec::Onnx { path, .. } => path.display().to_string(),
+    };
     let mode = if opts.curriculum_final { CurriculumMode::Final } else { CurriculumMode::Progress };
     let take = |slot: &mut Slot| -> Result<(), EvalError> {
-        let i = next.fetch_add(1, Ordering::SeqCst);
+        let stopped = sinks.stop.is_some_and(|s| s.load(Ordering::SeqCst));
+        let i = if stopped { usize::MAX } else { next.fetch_add(1, Ordering::SeqCst) };
         if i >= opts.episodes {
             slot.episode = None;
             return Ok(());
@@ -188,6 +223,9 @@ fn worker(
     let mut slots = Vec::with_capacity(opts.batch.max(1));
     for _ in 0..opts.batch.max(1) {
         let mut slot = Slot { env: Env::new(level.clone())?, rng: action_rng(0), episode: None };
+        if sinks.recorder.is_some() {
+            slot.env.set_recording(&policy_name, sha.clone());
+        }
         take(&mut slot)?;
         if slot.episode.is_some() {
             slots.push(slot);
@@ -225,6 +263,9 @@ fn worker(
                     outcome: e.outcome.unwrap_or(Outcome::Truncated),
                     left_world: e.left_world,
                 };
+                if let (Some(rec), Some(ep)) = (sinks.recorder, slot.env.take_recording()) {
+                    rec.lock().unwrap_or_else(|p| p.into_inner()).submit(opts.record_offset + index as u64, ep)?;
+                }
                 on_done(&result);
                 results.lock().unwrap_or_else(|p| p.into_inner()).push(result);
                 take(slot)?;

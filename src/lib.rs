@@ -18,6 +18,7 @@ pub mod eval;
 pub mod level;
 pub mod observe;
 pub mod policy;
+pub mod record;
 pub mod reward;
 pub mod sim;
 pub mod util;

@@ -1,6 +1,6 @@
 //! `bge eval LEVEL --policy P… --episodes N --seed S --jobs J`: the SPEC §9 table.
 
-use crate::eval::{EpisodeResult, EvalOptions, Metrics, evaluate};
+use crate::eval::{EpisodeResult, EvalOptions, Metrics};
 use crate::policy::{PolicySpec, Selection};
 use anyhow::Context;
 use clap::Args;
@@ -50,10 +50,17 @@ pub struct EvalArgs {
     /// Write the metrics as CSV, one row per agent.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
+    /// Record every episode to this MCAP file (Ctrl-C stops starting episodes and
+    /// finishes the file).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     /// Config overrides, `key=value`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
 }
+
+/// Set by Ctrl-C while recording: no new episode starts, the file is finished.
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 #[derive(Serialize)]
 struct AgentReport {
@@ -115,7 +122,18 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         specs.push(PolicySpec::Random);
     }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    let opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: a.batch, curriculum_final: !a.curriculum_start };
+    let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: a.batch, curriculum_final: !a.curriculum_start, record_offset: 0 };
+    let recorder = match &a.record {
+        Some(p) => {
+            let r = crate::record::Recorder::create(p)?;
+            // The handler is process-global: installed once, here in the binary's code path.
+            ctrlc::set_handler(|| STOP.store(true, std::sync::atomic::Ordering::SeqCst))
+                .map_err(|e| anyhow::anyhow!("cannot install the Ctrl-C handler: {e}"))?;
+            Some(std::sync::Mutex::new(r))
+        }
+        None => None,
+    };
+    let sinks = crate::eval::EvalSinks { recorder: recorder.as_ref(), stop: recorder.as_ref().map(|_| &STOP) };
     let check_name = if a.any_level { String::new() } else { level.name.clone() };
     let bar = ProgressBar::new((a.episodes * specs.len()) as u64);
     bar.set_style(
@@ -124,10 +142,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             .progress_chars("=> "),
     );
     let mut agents = Vec::new();
-    for spec in &specs {
+    for (k, spec) in specs.iter().enumerate() {
         bar.set_message(spec.label());
+        opts.record_offset = (k * a.episodes) as u64;
         let name = std::mem::replace(&mut level.name, check_name.clone());
-        let res = evaluate(&level, spec, &opts, &|_r| bar.inc(1));
+        let res = crate::eval::evaluate_with(&level, spec, &opts, &|_r| bar.inc(1), sinks);
         level.name = name;
         let (results, warnings) = res.with_context(|| format!("evaluating {}", spec.label()))?;
         for w in warnings {
@@ -143,6 +162,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         agents.push(AgentReport { name: spec.label(), policy, sha256, metrics: Metrics::of(&results), episodes: results });
     }
     bar.finish_and_clear();
+    let interrupted = STOP.load(std::sync::atomic::Ordering::SeqCst);
+    if let Some(r) = recorder {
+        let mut r = r.into_inner().unwrap_or_else(|p| p.into_inner());
+        r.finish()?;
+        eprintln!("recorded {} episodes to {}{}", r.episodes(), r.path().display(), if interrupted { " (interrupted)" } else { "" });
+    }
     let names: Vec<String> = agents.iter().map(|r| r.name.clone()).collect();
     let metrics: Vec<Metrics> = agents.iter().map(|r| r.metrics.clone()).collect();
     let stage = if level.curriculum.is_none() { "none" } else if a.curriculum_start { "first" } else { "final" };
@@ -190,5 +215,5 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("csv: {e}"))?;
         crate::util::write_atomic(p, &bytes).with_context(|| format!("writing {}", p.display()))?;
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(if interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }

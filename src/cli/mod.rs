@@ -6,6 +6,7 @@ mod eval;
 mod level;
 mod model;
 mod obs;
+mod record;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -34,6 +35,10 @@ pub enum Command {
     },
     /// Measure environment and policy throughput.
     Bench(bench::BenchArgs),
+    /// Re-simulate every episode of a recording and report "identical" or the first difference.
+    Verify(record::VerifyArgs),
+    /// Render a recorded episode as an animated GIF or a PNG sequence (headless, no GPU).
+    Render(record::RenderArgs),
     /// ONNX models: inspect them, check them against reference outputs.
     Model {
         /// What to do with a model.
@@ -71,6 +76,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Level { command } => level::run(command),
         Command::Bench(a) => bench::run(a),
         Command::Model { command } => model::run(command),
+        Command::Verify(a) => record::run_verify(a),
+        Command::Render(a) => record::run_render(a),
     }
 }
 

@@ -5,6 +5,7 @@ mod determinism;
 mod golden;
 mod levels;
 mod onnx;
+mod record;
 mod scenarios;
 
 use std::path::PathBuf;

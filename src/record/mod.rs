@@ -1,0 +1,325 @@
+//! Episodes recorded to MCAP (the mcap crate): chunked and zstd-compressed, one channel per
+//! topic registered once, log time = simulated time, episodes one after another.
+//!
+//! | topic | schema | per |
+//! |---|---|---|
+//! | `/bge/episode` | `bge.Episode` (JSON) | episode: level, seed, config, policy and its sha256, bodies, outcome |
+//! | `/bge/step` | `bge.Step` (JSON) | agent step: action, reward, return, flags, distances |
+//! | `/bge/state` | `bge.State` (JSON) | agent step: every body's pose and velocity |
+//! | `/bge/obs` | `foxglove.RawImage` (JSON) | agent step: the newest observation frame (mono8 / rgb8) |
+//! | `/bge/scene` | `foxglove.SceneUpdate` (JSON) | agent step: the table from above, for Foxglove / Lichtblick's 3-D panel |
+//!
+//! The level's RON text is an attachment. Step 0 of an episode is the state after the
+//! reset's no-ops (its action is null).
+
+pub mod read;
+mod schemas;
+
+use crate::config::EnvConfig;
+use crate::env::BodyState;
+use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+/// A recording could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The file could not be opened, read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The MCAP layer refused.
+    #[error("{path}: MCAP: {message}")]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// What the mcap crate said.
+        message: String,
+    },
+    /// The file is MCAP but not a BGE recording, or a message does not decode.
+    #[error("{path}: {message}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// A body of the scene, as the episode header lists it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BodyInfo {
+    /// `gripper`, `goal` or `clutter N`.
+    pub name: String,
+    /// Half extents of a rectangle (goal, clutter); the gripper's are its U's bounds.
+    pub half: [f32; 2],
+}
+
+/// `bge.Episode`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeMsg {
+    /// Index in the recording.
+    pub episode: u64,
+    /// The seed the episode was reset with (None: reset without one, not reproducible).
+    pub seed: Option<u64>,
+    /// The level's name.
+    pub level: String,
+    /// The attachment holding the level's RON text.
+    pub level_attachment: String,
+    /// The config in force (the level's after overrides).
+    pub config: EnvConfig,
+    /// The curriculum's state at the reset.
+    pub curriculum: Option<CurriculumState>,
+    /// `random`, a model path, or `keyboard`.
+    pub policy: String,
+    /// sha256 of the model file.
+    pub policy_sha256: Option<String>,
+    /// Log time of step 0, ns.
+    pub start_time_ns: u64,
+    /// Agent steps.
+    pub steps: u32,
+    /// How it ended (None when the recording stopped mid-episode).
+    pub outcome: Option<Outcome>,
+    /// Which body left, for a failure.
+    pub left_world: Option<LeftWorld>,
+    /// The episode's return.
+    pub episode_return: f32,
+    /// Colours in force.
+    pub palette: Palette,
+    /// The dynamic and kinematic bodies, in state order.
+    pub bodies: Vec<BodyInfo>,
+    /// Target centre and radius.
+    pub target: [f32; 3],
+}
+
+/// `bge.Step`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepMsg {
+    /// Episode index.
+    pub episode: u64,
+    /// Step number (0 = after the reset).
+    pub step: u32,
+    /// The action taken to reach this step (None for step 0).
+    pub action: Option<u8>,
+    /// The step's reward.
+    pub reward: f32,
+    /// Return so far.
+    pub episode_return: f32,
+    /// Success or failure.
+    pub terminated: bool,
+    /// `max_timesteps` reached.
+    pub truncated: bool,
+    /// The goal reached the target.
+    pub success: bool,
+    /// A body left the world.
+    pub failure: bool,
+    /// Which body.
+    pub left_world: Option<LeftWorld>,
+    /// Distances, px.
+    pub d_gg: f32,
+    /// See `d_gg`.
+    pub d_gt: f32,
+    /// Physics frames since the reset.
+    pub frames: u64,
+}
+
+/// `bge.State`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateMsg {
+    /// Episode index.
+    pub episode: u64,
+    /// Step number.
+    pub step: u32,
+    /// Every body, in the header's order.
+    pub bodies: Vec<BodyState>,
+}
+
+/// One recorded step, kept in memory until its episode is written.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedStep {
+    /// The step.
+    pub step: StepMsg,
+    /// The bodies.
+    pub state: StateMsg,
+    /// The newest observation frame, interleaved (84 × 84 × channels).
+    pub frame: Vec<u8>,
+}
+
+/// One episode, buffered.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedEpisode {
+    /// The header (its time and index are set when written).
+    pub header: EpisodeMsg,
+    /// Steps 0..=n.
+    pub steps: Vec<RecordedStep>,
+    /// The level's RON text.
+    pub level_ron: String,
+}
+
+const NS_PER_FRAME: u64 = 20_000_000;
+
+struct Channels {
+    episode: u16,
+    step: u16,
+    state: u16,
+    obs: u16,
+    scene: u16,
+}
+
+/// An MCAP file being written. Call [`Recorder::finish`]: the mcap writer's `Drop`
+/// swallows errors.
+pub struct Recorder {
+    path: PathBuf,
+    writer: Option<mcap::Writer<BufWriter<std::fs::File>>>,
+    ch: Channels,
+    time_ns: u64,
+    episodes: u64,
+    sequence: u32,
+    attached: BTreeMap<String, ()>,
+    pending: BTreeMap<u64, RecordedEpisode>,
+    next: u64,
+}
+
+impl Recorder {
+    /// Creates the file and registers the schemas and channels.
+    pub fn create(path: &Path) -> Result<Recorder, RecordError> {
+        let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.to_owned(), message: e.to_string() };
+        let file = std::fs::File::create(path).map_err(|source| RecordError::Io { path: path.to_owned(), source })?;
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(1 << 20))
+            .profile("")
+            .library(concat!("bge ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(mcap_err)?;
+        let no_meta = BTreeMap::new();
+        let chan = |w: &mut mcap::Writer<_>, schema: &str, topic: &str, text: &str| -> Result<u16, RecordError> {
+            let sid = w.add_schema(schema, "jsonschema", text.as_bytes()).map_err(mcap_err)?;
+            w.add_channel(sid, topic, "json", &no_meta).map_err(mcap_err)
+        };
+        let ch = Channels {
+            episode: chan(&mut w, "bge.Episode", "/bge/episode", schemas::EPISODE)?,
+            step: chan(&mut w, "bge.Step", "/bge/step", schemas::STEP)?,
+            state: chan(&mut w, "bge.State", "/bge/state", schemas::STATE)?,
+            obs: chan(&mut w, "foxglove.RawImage", "/bge/obs", schemas::RAW_IMAGE)?,
+            scene: chan(&mut w, "foxglove.SceneUpdate", "/bge/scene", schemas::SCENE_UPDATE)?,
+        };
+        Ok(Recorder {
+            path: path.to_owned(),
+            writer: Some(w),
+            ch,
+            time_ns: 0,
+            episodes: 0,
+            sequence: 0,
+            attached: BTreeMap::new(),
+            pending: BTreeMap::new(),
+            next: 0,
+        })
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Episodes written so far.
+    pub fn episodes(&self) -> u64 {
+        self.episodes
+    }
+
+    /// Queues episode `index` and writes every episode that is now next in order, so
+    /// parallel workers still give a file with episodes one after another.
+    pub fn submit(&mut self, index: u64, episode: RecordedEpisode) -> Result<(), RecordError> {
+        self.pending.insert(index, episode);
+        while let Some(ep) = self.pending.remove(&self.next) {
+            self.write_episode(ep)?;
+            self.next += 1;
+        }
+        Ok(())
+    }
+
+    /// Writes one episode now, after the ones before it.
+    pub fn write_episode(&mut self, mut ep: RecordedEpisode) -> Result<(), RecordError> {
+        let path = self.path.clone();
+        let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.clone(), message: e.to_string() };
+        let w = self.writer.as_mut().ok_or_else(|| RecordError::Format { path: path.clone(), message: "the recording is finished".into() })?;
+        let index = self.episodes;
+        let t0 = self.time_ns;
+        if !self.attached.contains_key(&ep.header.level_attachment) {
+            w.attach(&mcap::Attachment {
+                log_time: t0,
+                create_time: t0,
+                name: ep.header.level_attachment.clone(),
+                media_type: "text/x-ron".into(),
+                data: std::borrow::Cow::Borrowed(ep.level_ron.as_bytes()),
+            })
+            .map_err(mcap_err)?;
+            self.attached.insert(ep.header.level_attachment.clone(), ());
+        }
+        ep.header.episode = index;
+        ep.header.start_time_ns = t0;
+        let json = |v: &dyn erased::Json| v.to_json();
+        let mut seq = self.sequence;
+        let mut put = |w: &mut mcap::Writer<_>, channel_id: u16, t: u64, data: &[u8]| -> Result<(), RecordError> {
+            seq = seq.wrapping_add(1);
+            w.write_to_known_channel(&mcap::records::MessageHeader { channel_id, sequence: seq, log_time: t, publish_time: t }, data).map_err(mcap_err)
+        };
+        put(w, self.ch.episode, t0, &json(&ep.header))?;
+        let channels = ep.header.config.frame_channels();
+        let mut last_t = t0;
+        for s in &mut ep.steps {
+            s.step.episode = index;
+            s.state.episode = index;
+            let t = t0 + s.step.frames * NS_PER_FRAME;
+            last_t = t;
+            put(w, self.ch.step, t, &json(&s.step))?;
+            put(w, self.ch.state, t, &json(&s.state))?;
+            put(w, self.ch.obs, t, schemas::raw_image(t, &s.frame, channels).as_bytes())?;
+            put(w, self.ch.scene, t, schemas::scene_update(t, &ep.header, &s.state).as_bytes())?;
+        }
+        self.sequence = seq;
+        // The next episode starts after this one's last frame and the next reset's no-ops.
+        self.time_ns = last_t + (ep.header.config.noops as u64 + 1) * NS_PER_FRAME;
+        self.episodes += 1;
+        Ok(())
+    }
+
+    /// Writes the summary and index and closes the file. Episodes still waiting for an
+    /// earlier one are written in order first.
+    pub fn finish(&mut self) -> Result<(), RecordError> {
+        let pending = std::mem::take(&mut self.pending);
+        for (_, ep) in pending {
+            self.write_episode(ep)?;
+        }
+        if let Some(mut w) = self.writer.take() {
+            w.finish().map_err(|e| RecordError::Mcap { path: self.path.clone(), message: e.to_string() })?;
+            let mut inner = w.into_inner();
+            use std::io::Write;
+            inner.flush().map_err(|source| RecordError::Io { path: self.path.clone(), source })?;
+        }
+        Ok(())
+    }
+}
+
+mod erased {
+    //! `serde_json::to_vec` behind a trait object, for the writer's closure.
+    pub trait Json {
+        fn to_json(&self) -> Vec<u8>;
+    }
+    impl<T: serde::Serialize> Json for T {
+        fn to_json(&self) -> Vec<u8> {
+            serde_json::to_vec(self).unwrap_or_default()
+        }
+    }
+}
+
+/// Sha256 of a level's RON text, which names its attachment.
+pub fn level_attachment_name(level_name: &str, ron_text: &str) -> String {
+    format!("level/{level_name}-{}.ron", &crate::util::sha256_hex(ron_text.as_bytes())[..12])
+}

@@ -1,0 +1,145 @@
+//! MCAP recording: round trip, `bge verify` (identical, and a doctored file), a truncated
+//! file, `bge render`.
+
+use crate::{env_for, repo};
+use bge::eval::action_rng;
+use bge::record::read::Recording;
+use bge::record::{RecordedEpisode, Recorder};
+use rand::Rng;
+use std::process::Command;
+
+fn record_episodes(level: &str, n: u64, max_steps: usize) -> Vec<RecordedEpisode> {
+    let mut env = env_for(level, &[]);
+    env.set_recording("random", None);
+    let mut out = Vec::new();
+    for e in 0..n {
+        env.reset(Some(40 + e)).unwrap();
+        let mut rng = action_rng(40 + e);
+        for _ in 0..max_steps {
+            if env.needs_reset() {
+                break;
+            }
+            env.step(rng.random_range(0..4)).unwrap();
+        }
+        out.push(env.take_recording().or_else(|| env.take_partial_recording()).unwrap());
+    }
+    out
+}
+
+fn write(path: &std::path::Path, eps: &[RecordedEpisode]) {
+    let mut r = Recorder::create(path).unwrap();
+    for (i, e) in eps.iter().enumerate() {
+        r.submit(i as u64, e.clone()).unwrap();
+    }
+    r.finish().unwrap();
+}
+
+#[test]
+fn round_trip_keeps_every_state_and_step() {
+    let dir = crate::scratch("record-rt");
+    let path = dir.join("rt.mcap");
+    let eps = record_episodes("levels/exp3.ron", 3, 400);
+    // Submitted out of order, written in order.
+    let mut r = Recorder::create(&path).unwrap();
+    r.submit(1, eps[1].clone()).unwrap();
+    r.submit(2, eps[2].clone()).unwrap();
+    assert_eq!(r.episodes(), 0);
+    r.submit(0, eps[0].clone()).unwrap();
+    assert_eq!(r.episodes(), 3);
+    r.finish().unwrap();
+    let rec = Recording::open(&path).unwrap();
+    assert!(!rec.truncated);
+    assert_eq!(rec.episodes.len(), 3);
+    for (k, (want, got)) in eps.iter().zip(&rec.episodes).enumerate() {
+        assert_eq!(got.header.episode, k as u64);
+        assert_eq!(got.header.seed, want.header.seed);
+        assert_eq!(got.header.outcome, want.header.outcome);
+        assert_eq!(got.steps.len(), want.steps.len());
+        for ((a, b), st) in want.steps.iter().zip(&got.steps).zip(&got.states) {
+            assert_eq!(a.state.bodies, st.bodies, "states survive bit for bit");
+            let mut s = a.step.clone();
+            s.episode = k as u64;
+            assert_eq!(s, *b);
+        }
+        assert_eq!(got.frames.len(), want.steps.len());
+        assert_eq!(got.frames[3], want.steps[3].frame);
+    }
+    assert_eq!(rec.attachments.len(), 1, "the level is attached once");
+    let level_text = rec.attachments.values().next().unwrap();
+    assert!(bge::level::Level::parse(level_text, std::path::Path::new("a.ron")).is_ok());
+    // Log times are simulated time: 20 ms per physics frame, episodes one after another.
+    let bytes = std::fs::read(&path).unwrap();
+    let h1 = &rec.episodes[1].header;
+    let last0 = rec.episodes[0].steps.last().unwrap().frames * 20_000_000;
+    assert!(h1.start_time_ns > last0);
+    let at = bge::record::read::messages_at(&bytes, h1.start_time_ns + 20_000_000 * rec.episodes[1].steps[2].frames).unwrap();
+    assert!(at.iter().any(|(t, _)| t == "/bge/state"), "seeking through the chunk index finds the step");
+}
+
+fn bge(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_bge")).args(args).current_dir(repo("")).output().unwrap()
+}
+
+#[test]
+fn verify_passes_on_a_fresh_recording_and_catches_a_doctored_one() {
+    let dir = crate::scratch("record-verify");
+    let path = dir.join("eval.mcap");
+    let p = path.to_str().unwrap();
+    let o = bge(&["eval", "levels/exp6.ron", "--episodes", "4", "--jobs", "2", "--record", p, "--no-baseline", "--curriculum-start"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = bge(&["verify", p]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success() && out.contains("identical: 4 episodes"), "{out}");
+
+    let mut eps = record_episodes("levels/exp3.ron", 2, 30);
+    eps[1].steps[5].state.bodies[1].pose[0] += 0.001;
+    let doctored = dir.join("doctored.mcap");
+    write(&doctored, &eps);
+    let o = bge(&["verify", doctored.to_str().unwrap()]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("episode 1: step 5: body `goal` differs"), "{out}");
+}
+
+#[test]
+fn a_truncated_recording_still_reads_its_complete_chunks() {
+    let dir = crate::scratch("record-trunc");
+    let path = dir.join("long.mcap");
+    let eps = record_episodes("levels/exp3.ron", 25, 300);
+    write(&path, &eps);
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let rec = Recording::open(&cut).unwrap();
+    assert!(rec.truncated);
+    assert!(!rec.episodes.is_empty() && rec.episodes.len() < 25, "{}", rec.episodes.len());
+    let full = Recording::open(&path).unwrap();
+    assert_eq!(rec.episodes[0], full.episodes[0]);
+    let o = bge(&["verify", cut.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    // Not a recording at all.
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"not mcap").unwrap();
+    let e = Recording::open(&junk).unwrap_err().to_string();
+    assert!(e.contains("junk.mcap") && e.contains("not an MCAP file"), "{e}");
+}
+
+#[test]
+fn render_writes_a_gif_and_a_png_sequence() {
+    let dir = crate::scratch("record-render");
+    let path = dir.join("r.mcap");
+    write(&path, &record_episodes("levels/exp3.ron", 2, 12));
+    let gif = dir.join("ep.gif");
+    let o = bge(&["render", path.to_str().unwrap(), "--episode", "1", "--out", gif.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&gif).unwrap();
+    assert!(bytes.starts_with(b"GIF89a"));
+    let pngs = dir.join("frames");
+    let o = bge(&["render", path.to_str().unwrap(), "--view", "agent", "--out", pngs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let f = tiny_skia::Pixmap::load_png(pngs.join("frame_0000.png")).unwrap();
+    assert_eq!((f.width(), f.height()), (336, 336));
+    let o = bge(&["render", path.to_str().unwrap(), "--episode", "9", "--out", gif.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no episode 9"));
+}
