@@ -264,7 +264,10 @@ fn worker(
                     left_world: e.left_world,
                 };
                 if let (Some(rec), Some(ep)) = (sinks.recorder, slot.env.take_recording()) {
-                    rec.lock().unwrap_or_else(|p| p.into_inner()).submit(opts.record_offset + index as u64, ep)?;
+                    // Serialise here, in parallel; the lock only orders and writes.
+                    let k = opts.record_offset + index as u64;
+                    let encoded = ep.encode(k);
+                    rec.lock().unwrap_or_else(|p| p.into_inner()).submit_encoded(k, encoded)?;
                 }
                 on_done(&result);
                 results.lock().unwrap_or_else(|p| p.into_inner()).push(result);

@@ -27,6 +27,10 @@ pub struct BenchArgs {
     /// Threads for the all-cores figure (default: all cores).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// Also time seeking in this MCAP recording: random steps looked up through its chunk
+    /// index (what the replay tool's timeline does).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub seek: Option<PathBuf>,
     /// Config overrides, `key=value`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -66,6 +70,37 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     let total = total?;
     println!("  {jobs} threads: {:>9.0} steps/s", total as f64 / a.seconds);
 
+    if let Some(file) = &a.seek {
+        let t = Instant::now();
+        let bytes = std::fs::read(file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+        let chunks = crate::record::read::chunk_times(&bytes).ok_or_else(|| anyhow::anyhow!("{}: no summary (truncated?)", file.display()))?;
+        let open = t.elapsed();
+        let (t0, t1) = (chunks.first().map(|c| c.0).unwrap_or(0), chunks.last().map(|c| c.1).unwrap_or(0));
+        let mut rng = action_rng(7);
+        let mut worst = Duration::ZERO;
+        let mut total = Duration::ZERO;
+        let n = 50;
+        let mut found = 0;
+        for _ in 0..n {
+            // A frame time: the recorded log times are multiples of 20 ms.
+            let want = rng.random_range(t0..=t1) / 20_000_000 * 20_000_000;
+            let s = Instant::now();
+            let msgs = crate::record::read::messages_at(&bytes, want).unwrap_or_default();
+            let d = s.elapsed();
+            found += (!msgs.is_empty()) as usize;
+            worst = worst.max(d);
+            total += d;
+        }
+        println!(
+            "{}: {} bytes, {} chunks; read + summary {:.1} ms; {n} random seeks: mean {:.2} ms, max {:.2} ms ({found} landed on a step)",
+            file.display(),
+            bytes.len(),
+            chunks.len(),
+            open.as_secs_f64() * 1e3,
+            total.as_secs_f64() * 1e3 / n as f64,
+            worst.as_secs_f64() * 1e3
+        );
+    }
     if let Some(model) = &a.policy {
         let backend = crate::policy::onnx::backend()?.name.clone();
         println!("{}: backend {backend}", model.display());

@@ -164,6 +164,50 @@ pub struct RecordedEpisode {
 
 const NS_PER_FRAME: u64 = 20_000_000;
 
+/// One step serialised, but for the timestamps, which the writer adds.
+#[derive(Debug, Clone)]
+pub struct EncodedStep {
+    frames: u64,
+    step: Vec<u8>,
+    state: Vec<u8>,
+    obs_tail: String,
+    scene_tail: String,
+}
+
+/// An episode serialised (in the worker that ran it, in parallel with the others), but for
+/// its place in time, which only the writer knows.
+#[derive(Debug, Clone)]
+pub struct EncodedEpisode {
+    header: EpisodeMsg,
+    steps: Vec<EncodedStep>,
+    level_ron: String,
+}
+
+impl RecordedEpisode {
+    /// Serialises the episode as episode `index` of its recording.
+    pub fn encode(mut self, index: u64) -> EncodedEpisode {
+        self.header.episode = index;
+        let channels = self.header.config.frame_channels();
+        let header = self.header;
+        let steps = self
+            .steps
+            .into_iter()
+            .map(|mut s| {
+                s.step.episode = index;
+                s.state.episode = index;
+                EncodedStep {
+                    frames: s.step.frames,
+                    step: serde_json::to_vec(&s.step).unwrap_or_default(),
+                    state: serde_json::to_vec(&s.state).unwrap_or_default(),
+                    obs_tail: schemas::raw_image_tail(&s.frame, channels),
+                    scene_tail: schemas::scene_update_tail(&header, &s.state),
+                }
+            })
+            .collect();
+        EncodedEpisode { header, steps, level_ron: self.level_ron }
+    }
+}
+
 struct Channels {
     episode: u16,
     step: u16,
@@ -182,7 +226,7 @@ pub struct Recorder {
     episodes: u64,
     sequence: u32,
     attached: BTreeMap<String, ()>,
-    pending: BTreeMap<u64, RecordedEpisode>,
+    pending: BTreeMap<u64, EncodedEpisode>,
     next: u64,
 }
 
@@ -193,6 +237,7 @@ impl Recorder {
         let file = std::fs::File::create(path).map_err(|source| RecordError::Io { path: path.to_owned(), source })?;
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            .compression_level(1)
             .chunk_size(Some(1 << 20))
             .profile("")
             .library(concat!("bge ", env!("CARGO_PKG_VERSION")))
@@ -236,16 +281,27 @@ impl Recorder {
     /// Queues episode `index` and writes every episode that is now next in order, so
     /// parallel workers still give a file with episodes one after another.
     pub fn submit(&mut self, index: u64, episode: RecordedEpisode) -> Result<(), RecordError> {
+        self.submit_encoded(index, episode.encode(index))
+    }
+
+    /// [`Recorder::submit`] for an episode already encoded (by [`RecordedEpisode::encode`]
+    /// with the same index) outside the recorder's lock.
+    pub fn submit_encoded(&mut self, index: u64, episode: EncodedEpisode) -> Result<(), RecordError> {
         self.pending.insert(index, episode);
         while let Some(ep) = self.pending.remove(&self.next) {
-            self.write_episode(ep)?;
+            self.write_encoded(ep)?;
             self.next += 1;
         }
         Ok(())
     }
 
     /// Writes one episode now, after the ones before it.
-    pub fn write_episode(&mut self, mut ep: RecordedEpisode) -> Result<(), RecordError> {
+    pub fn write_episode(&mut self, ep: RecordedEpisode) -> Result<(), RecordError> {
+        let index = self.episodes;
+        self.write_encoded(ep.encode(index))
+    }
+
+    fn write_encoded(&mut self, mut ep: EncodedEpisode) -> Result<(), RecordError> {
         let path = self.path.clone();
         let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.clone(), message: e.to_string() };
         let w = self.writer.as_mut().ok_or_else(|| RecordError::Format { path: path.clone(), message: "the recording is finished".into() })?;
@@ -264,24 +320,25 @@ impl Recorder {
         }
         ep.header.episode = index;
         ep.header.start_time_ns = t0;
-        let json = |v: &dyn erased::Json| v.to_json();
         let mut seq = self.sequence;
         let mut put = |w: &mut mcap::Writer<_>, channel_id: u16, t: u64, data: &[u8]| -> Result<(), RecordError> {
             seq = seq.wrapping_add(1);
             w.write_to_known_channel(&mcap::records::MessageHeader { channel_id, sequence: seq, log_time: t, publish_time: t }, data).map_err(mcap_err)
         };
-        put(w, self.ch.episode, t0, &json(&ep.header))?;
-        let channels = ep.header.config.frame_channels();
+        put(w, self.ch.episode, t0, &serde_json::to_vec(&ep.header).unwrap_or_default())?;
         let mut last_t = t0;
-        for s in &mut ep.steps {
-            s.step.episode = index;
-            s.state.episode = index;
-            let t = t0 + s.step.frames * NS_PER_FRAME;
+        let mut buf = String::new();
+        for s in &ep.steps {
+            let t = t0 + s.frames * NS_PER_FRAME;
             last_t = t;
-            put(w, self.ch.step, t, &json(&s.step))?;
-            put(w, self.ch.state, t, &json(&s.state))?;
-            put(w, self.ch.obs, t, schemas::raw_image(t, &s.frame, channels).as_bytes())?;
-            put(w, self.ch.scene, t, schemas::scene_update(t, &ep.header, &s.state).as_bytes())?;
+            put(w, self.ch.step, t, &s.step)?;
+            put(w, self.ch.state, t, &s.state)?;
+            buf.clear();
+            schemas::with_timestamp(&mut buf, t, &s.obs_tail);
+            put(w, self.ch.obs, t, buf.as_bytes())?;
+            buf.clear();
+            schemas::with_timestamp(&mut buf, t, &s.scene_tail);
+            put(w, self.ch.scene, t, buf.as_bytes())?;
         }
         self.sequence = seq;
         // The next episode starts after this one's last frame and the next reset's no-ops.
@@ -295,7 +352,7 @@ impl Recorder {
     pub fn finish(&mut self) -> Result<(), RecordError> {
         let pending = std::mem::take(&mut self.pending);
         for (_, ep) in pending {
-            self.write_episode(ep)?;
+            self.write_encoded(ep)?;
         }
         if let Some(mut w) = self.writer.take() {
             w.finish().map_err(|e| RecordError::Mcap { path: self.path.clone(), message: e.to_string() })?;
@@ -304,18 +361,6 @@ impl Recorder {
             inner.flush().map_err(|source| RecordError::Io { path: self.path.clone(), source })?;
         }
         Ok(())
-    }
-}
-
-mod erased {
-    //! `serde_json::to_vec` behind a trait object, for the writer's closure.
-    pub trait Json {
-        fn to_json(&self) -> Vec<u8>;
-    }
-    impl<T: serde::Serialize> Json for T {
-        fn to_json(&self) -> Vec<u8> {
-            serde_json::to_vec(self).unwrap_or_default()
-        }
     }
 }
 

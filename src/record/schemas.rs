@@ -34,6 +34,7 @@ pub const RAW_IMAGE: &str = concat!(
 
 /// `foxglove.SceneUpdate` (the parts BGE writes: cubes and a cylinder).
 pub const SCENE_UPDATE: &str = r#"{"title":"foxglove.SceneUpdate","type":"object","properties":{
+"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
 "deletions":{"type":"array","items":{"type":"object"}},
 "entities":{"type":"array","items":{"type":"object","properties":{
 "timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
@@ -45,22 +46,29 @@ pub const SCENE_UPDATE: &str = r#"{"title":"foxglove.SceneUpdate","type":"object
 "cylinders":{"type":"array","items":{"type":"object","properties":{"pose":{"type":"object"},"size":{"type":"object"},"bottom_scale":{"type":"number"},"top_scale":{"type":"number"},"color":{"type":"object"}}}},
 "lines":{"type":"array"},"triangles":{"type":"array"},"texts":{"type":"array"},"models":{"type":"array"}}}}}}"#;
 
-fn time(t: u64) -> serde_json::Value {
-    serde_json::json!({"sec": t / 1_000_000_000, "nsec": t % 1_000_000_000})
+/// Prepends `{"timestamp":{"sec":S,"nsec":N},` to a message tail.
+pub fn with_timestamp(out: &mut String, t: u64, tail: &str) {
+    use std::fmt::Write;
+    let _ = write!(out, "{{\"timestamp\":{{\"sec\":{},\"nsec\":{}}},", t / 1_000_000_000, t % 1_000_000_000);
+    out.push_str(tail);
 }
 
-/// A `foxglove.RawImage` for an interleaved 84 × 84 frame.
-pub fn raw_image(t: u64, frame: &[u8], channels: usize) -> String {
-    serde_json::json!({
-        "timestamp": time(t),
+/// The JSON object without its opening brace.
+fn tail(v: serde_json::Value) -> String {
+    let s = v.to_string();
+    s[1..].to_owned()
+}
+
+/// A `foxglove.RawImage` for an interleaved 84 × 84 frame, but for its timestamp.
+pub fn raw_image_tail(frame: &[u8], channels: usize) -> String {
+    tail(serde_json::json!({
         "frame_id": "agent",
         "width": 84,
         "height": 84,
         "encoding": if channels == 1 { "mono8" } else { "rgb8" },
         "step": 84 * channels,
         "data": base64::engine::general_purpose::STANDARD.encode(frame),
-    })
-    .to_string()
+    }))
 }
 
 fn rgba(c: [u8; 3]) -> serde_json::Value {
@@ -75,9 +83,10 @@ fn pose(x: f32, y: f32, angle: f32, z: f64) -> serde_json::Value {
     serde_json::json!({"position": {"x": x as f64 * M, "y": y as f64 * M, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": h.sin(), "w": h.cos()}})
 }
 
-/// A `foxglove.SceneUpdate` of the table seen from above: the table, the target disc,
-/// the clutter and goal boxes and the gripper's three parts.
-pub fn scene_update(t: u64, ep: &EpisodeMsg, state: &StateMsg) -> String {
+/// A `foxglove.SceneUpdate` of the table seen from above (the table, the target disc,
+/// the clutter and goal boxes and the gripper's three parts), but for its timestamp. The
+/// entity's own timestamp is left out: it defaults to the message's.
+pub fn scene_update_tail(ep: &EpisodeMsg, state: &StateMsg) -> String {
     let pal = &ep.palette;
     let mut cubes = vec![serde_json::json!({
         "pose": pose(400.0, 400.0, 0.0, -0.01), "size": {"x": 8.0, "y": 8.0, "z": 0.01}, "color": rgba(pal.background)
@@ -104,13 +113,12 @@ pub fn scene_update(t: u64, ep: &EpisodeMsg, state: &StateMsg) -> String {
         "pose": pose(tx, ty, 0.0, 0.0), "size": {"x": 2.0 * tr as f64 * M, "y": 2.0 * tr as f64 * M, "z": 0.005},
         "bottom_scale": 1.0, "top_scale": 1.0, "color": rgba(pal.target)
     })];
-    serde_json::json!({
+    tail(serde_json::json!({
         "deletions": [],
         "entities": [{
-            "timestamp": time(t), "frame_id": "world", "id": "table", "lifetime": {"sec": 0, "nsec": 0},
+            "frame_id": "world", "id": "table", "lifetime": {"sec": 0, "nsec": 0},
             "frame_locked": false, "metadata": [], "arrows": [], "cubes": cubes, "spheres": [],
             "cylinders": cylinders, "lines": [], "triangles": [], "texts": [], "models": []
         }]
-    })
-    .to_string()
+    }))
 }
