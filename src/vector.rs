@@ -3,7 +3,6 @@
 
 use crate::env::{CurriculumMode, Env, EnvError, Info};
 use crate::level::Level;
-use rayon::prelude::*;
 
 /// What happens to an environment whose episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,7 +44,9 @@ struct Slot {
 /// A vector of environments over one level.
 pub struct VectorEnv {
     slots: Vec<Slot>,
-    pool: rayon::ThreadPool,
+    /// `threads - 1` workers; the calling thread does one share itself (no pool for 1 thread).
+    pool: Option<rayon::ThreadPool>,
+    threads: usize,
     mode: Autoreset,
     obs_len: usize,
 }
@@ -59,13 +60,20 @@ impl VectorEnv {
             env.set_curriculum_mode(curriculum);
             slots.push(Slot { env, pending_reset: false, info: None, was_reset: false, final_info: None });
         }
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads.max(1))
-            .thread_name(|i| format!("bge-vector-{i}"))
-            .build()
-            .map_err(|e| EnvError::Config(crate::config::ConfigError::new("threads", e.to_string())))?;
+        let threads = threads.clamp(1, n.max(1));
+        let pool = if threads > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads - 1)
+                    .thread_name(|i| format!("bge-vector-{i}"))
+                    .build()
+                    .map_err(|e| EnvError::Config(crate::config::ConfigError::new("threads", e.to_string())))?,
+            )
+        } else {
+            None
+        };
         let c = level.config.clone();
-        Ok(VectorEnv { slots, pool, mode, obs_len: c.obs_channels() * 84 * 84 })
+        Ok(VectorEnv { slots, pool, threads, mode, obs_len: c.obs_channels() * 84 * 84 })
     }
 
     /// Environments.
@@ -91,16 +99,15 @@ impl VectorEnv {
     /// Resets every environment (`seeds[i]` as in [`Env::reset`]) and writes the observations.
     pub fn reset(&mut self, seeds: &[Option<u64>], obs: &mut [u8]) -> Result<(), EnvError> {
         let n = self.obs_len;
-        self.pool.install(|| {
-            self.slots.par_iter_mut().zip(obs.par_chunks_exact_mut(n)).enumerate().try_for_each(|(i, (slot, out))| {
-                let info = slot.env.reset(seeds.get(i).copied().flatten())?;
-                out.copy_from_slice(slot.env.observation());
-                slot.info = Some(info);
-                slot.pending_reset = false;
-                slot.was_reset = true;
-                slot.final_info = None;
-                Ok(())
-            })
+        let mut items: Vec<_> = self.slots.iter_mut().zip(obs.chunks_exact_mut(n)).enumerate().collect();
+        run_chunked(self.pool.as_ref(), self.threads, &mut items, |(i, (slot, out))| {
+            let info = slot.env.reset(seeds.get(*i).copied().flatten())?;
+            out.copy_from_slice(slot.env.observation());
+            slot.info = Some(info);
+            slot.pending_reset = false;
+            slot.was_reset = true;
+            slot.final_info = None;
+            Ok(())
         })
     }
 
@@ -130,53 +137,54 @@ impl VectorEnv {
                 &mut dummy
             }
         };
-        self.pool.install(|| {
-            self.slots
-                .par_iter_mut()
-                .zip(obs.par_chunks_exact_mut(n))
-                .zip(final_obs.par_chunks_exact_mut(n))
-                .zip(rewards.par_iter_mut())
-                .zip(terminated.par_iter_mut().zip(truncated.par_iter_mut()))
-                .zip(actions.par_iter())
-                .try_for_each(|(((((slot, o), fo), r), (te, tr)), &a)| {
-                    slot.final_info = None;
-                    if mode == Autoreset::NextStep && slot.pending_reset {
-                        let info = slot.env.reset(None)?;
+        let mut items: Vec<_> = self
+            .slots
+            .iter_mut()
+            .zip(obs.chunks_exact_mut(n))
+            .zip(final_obs.chunks_exact_mut(n))
+            .zip(rewards.iter_mut())
+            .zip(terminated.iter_mut().zip(truncated.iter_mut()))
+            .zip(actions.iter())
+            .collect();
+        run_chunked(self.pool.as_ref(), self.threads, &mut items, |(((((slot, o), fo), r), (te, tr)), a)| {
+            let a = **a;
+            slot.final_info = None;
+            if mode == Autoreset::NextStep && slot.pending_reset {
+                let info = slot.env.reset(None)?;
+                o.copy_from_slice(slot.env.observation());
+                **r = 0.0;
+                **te = false;
+                **tr = false;
+                slot.info = Some(info);
+                slot.pending_reset = false;
+                slot.was_reset = true;
+                return Ok(());
+            }
+            let res = slot.env.step(a)?;
+            **r = res.reward;
+            **te = res.terminated;
+            **tr = res.truncated;
+            slot.was_reset = false;
+            if res.terminated || res.truncated {
+                match mode {
+                    Autoreset::NextStep => {
                         o.copy_from_slice(slot.env.observation());
-                        *r = 0.0;
-                        *te = false;
-                        *tr = false;
-                        slot.info = Some(info);
-                        slot.pending_reset = false;
-                        slot.was_reset = true;
-                        return Ok(());
-                    }
-                    let res = slot.env.step(a)?;
-                    *r = res.reward;
-                    *te = res.terminated;
-                    *tr = res.truncated;
-                    slot.was_reset = false;
-                    if res.terminated || res.truncated {
-                        match mode {
-                            Autoreset::NextStep => {
-                                o.copy_from_slice(slot.env.observation());
-                                slot.pending_reset = true;
-                                slot.info = Some(res.info);
-                            }
-                            Autoreset::SameStep => {
-                                fo.copy_from_slice(slot.env.observation());
-                                slot.final_info = Some(res.info);
-                                let info = slot.env.reset(None)?;
-                                o.copy_from_slice(slot.env.observation());
-                                slot.info = Some(info);
-                            }
-                        }
-                    } else {
-                        o.copy_from_slice(slot.env.observation());
+                        slot.pending_reset = true;
                         slot.info = Some(res.info);
                     }
-                    Ok(())
-                })
+                    Autoreset::SameStep => {
+                        fo.copy_from_slice(slot.env.observation());
+                        slot.final_info = Some(res.info);
+                        let info = slot.env.reset(None)?;
+                        o.copy_from_slice(slot.env.observation());
+                        slot.info = Some(info);
+                    }
+                }
+            } else {
+                o.copy_from_slice(slot.env.observation());
+                slot.info = Some(res.info);
+            }
+            Ok(())
         })
     }
 
@@ -198,5 +206,41 @@ impl VectorEnv {
     /// The full 800 × 800 RGB frame of environment `i`.
     pub fn render(&mut self, i: usize) -> Option<Vec<u8>> {
         self.slots.get_mut(i).and_then(|s| s.env.render())
+    }
+}
+
+/// Runs `f` on every item, split into `threads` contiguous shares: the calling thread does
+/// the first itself, the pool's workers the rest (so one thread needs no hand-off at all).
+fn run_chunked<T: Send>(
+    pool: Option<&rayon::ThreadPool>,
+    threads: usize,
+    items: &mut [T],
+    f: impl Fn(&mut T) -> Result<(), EnvError> + Sync,
+) -> Result<(), EnvError> {
+    let Some(pool) = pool else {
+        return items.iter_mut().try_for_each(&f);
+    };
+    let per = items.len().div_ceil(threads.max(1)).max(1);
+    let first_error = std::sync::Mutex::new(None);
+    let mut chunks = items.chunks_mut(per);
+    let mine = chunks.next();
+    pool.in_place_scope(|s| {
+        for chunk in chunks {
+            let (f, first_error) = (&f, &first_error);
+            s.spawn(move |_| {
+                if let Err(e) = chunk.iter_mut().try_for_each(f) {
+                    first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+                }
+            });
+        }
+        if let Some(chunk) = mine {
+            if let Err(e) = chunk.iter_mut().try_for_each(&f) {
+                first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+            }
+        }
+    });
+    match first_error.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        Some(e) => Err(e),
+        None => Ok(()),
     }
 }

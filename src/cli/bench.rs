@@ -27,6 +27,10 @@ pub struct BenchArgs {
     /// Threads for the all-cores figure (default: all cores).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// Also time the vector env (the Python binding's engine): this many envs stepped
+    /// together on 1 and on all threads.
+    #[arg(long, value_name = "N")]
+    pub vector: Option<usize>,
     /// Also time seeking in this MCAP recording: random steps looked up through its chunk
     /// index (what the replay tool's timeline does).
     #[arg(long, value_name = "FILE.mcap")]
@@ -70,6 +74,29 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     let total = total?;
     println!("  {jobs} threads: {:>9.0} steps/s", total as f64 / a.seconds);
 
+    if let Some(n) = a.vector {
+        for threads in [1, jobs] {
+            let mut v = crate::vector::VectorEnv::new(&level, n, threads, crate::vector::Autoreset::SameStep, crate::env::CurriculumMode::Progress)?;
+            let len = v.obs_len() * n;
+            let (mut obs, mut fin) = (vec![0u8; len], vec![0u8; len]);
+            let (mut r, mut te, mut tr) = (vec![0f32; n], vec![false; n], vec![false; n]);
+            v.reset(&(0..n as u64).map(Some).collect::<Vec<_>>(), &mut obs)?;
+            let mut rng = action_rng(3);
+            let mut acts = vec![0i64; n];
+            let deadline = Instant::now() + Duration::from_secs_f64(a.seconds);
+            let mut steps = 0u64;
+            let t = Instant::now();
+            while Instant::now() < deadline {
+                for x in acts.iter_mut() {
+                    *x = rng.random_range(0..4);
+                }
+                let out = crate::vector::StepOut { obs: &mut obs, rewards: &mut r, terminated: &mut te, truncated: &mut tr, final_obs: Some(&mut fin) };
+                v.step(&acts, out)?;
+                steps += n as u64;
+            }
+            println!("  vector of {n}, {threads} thread(s): {:>9.0} steps/s", steps as f64 / t.elapsed().as_secs_f64());
+        }
+    }
     if let Some(file) = &a.seek {
         let t = Instant::now();
         let bytes = std::fs::read(file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;

@@ -27,8 +27,10 @@ pub struct EvalArgs {
     #[arg(long)]
     pub jobs: Option<usize>,
     /// Environments per worker stepped together (one policy call per step for all).
-    #[arg(long, default_value_t = 8)]
-    pub batch: usize,
+    /// Default: 8 for a model (inference is cheaper per observation in batches), 1 for
+    /// `random` (one env per worker stays in cache). Results do not depend on it.
+    #[arg(long)]
+    pub batch: Option<usize>,
     /// Draw actions from softmax(logits) instead of argmax.
     #[arg(long)]
     pub sample: bool,
@@ -107,7 +109,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     if a.episodes == 0 {
         anyhow::bail!("--episodes must be at least 1");
     }
-    if a.batch == 0 {
+    if a.batch == Some(0) {
         anyhow::bail!("--batch must be at least 1");
     }
     let selection = match (a.sample, a.epsilon) {
@@ -122,7 +124,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         specs.push(PolicySpec::Random);
     }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: a.batch, curriculum_final: !a.curriculum_start, record_offset: 0 };
+    let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: 1, curriculum_final: !a.curriculum_start, record_offset: 0 };
     let recorder = match &a.record {
         Some(p) => {
             let r = crate::record::Recorder::create(p)?;
@@ -145,6 +147,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     for (k, spec) in specs.iter().enumerate() {
         bar.set_message(spec.label());
         opts.record_offset = (k * a.episodes) as u64;
+        opts.batch = a.batch.unwrap_or(if *spec == PolicySpec::Random { 1 } else { 8 });
         let name = std::mem::replace(&mut level.name, check_name.clone());
         let res = crate::eval::evaluate_with(&level, spec, &opts, &|_r| bar.inc(1), sinks);
         level.name = name;
