@@ -400,14 +400,11 @@ mod tests {
 
     #[test]
     fn out_of_range_names_the_key() {
-        let mut c = EnvConfig::default();
-        c.agent_act_repeat = 0;
+        let c = EnvConfig { agent_act_repeat: 0, ..EnvConfig::default() };
         assert_eq!(c.validate().unwrap_err().key, "agent_act_repeat");
-        let mut c = EnvConfig::default();
-        c.agent_speed = f32::NAN;
+        let c = EnvConfig { agent_speed: f32::NAN, ..EnvConfig::default() };
         assert_eq!(c.validate().unwrap_err().key, "agent_speed");
-        let mut c = EnvConfig::default();
-        c.clutter_items = 400;
+        let c = EnvConfig { clutter_items: 400, ..EnvConfig::default() };
         let e = c.validate().unwrap_err();
         assert!(e.to_string().contains("more clutter than fits"), "{e}");
     }

@@ -361,10 +361,10 @@ impl Level {
                 if !(1.0..=400.0).contains(&it.w) || !(1.0..=400.0).contains(&it.h) {
                     return Err(ConfigError::new("clutter", format!("item {i}: sides must lie in [1, 400] px, found {} × {}", it.w, it.h)));
                 }
-                if let Some(m) = it.mass {
-                    if !(m.is_finite() && m > 0.0 && m <= 1000.0) {
-                        return Err(ConfigError::new("mass", format!("item {i}: mass must be finite, > 0 and <= 1000, found {m}")));
-                    }
+                if let Some(m) = it.mass
+                    && !(m.is_finite() && m > 0.0 && m <= 1000.0)
+                {
+                    return Err(ConfigError::new("mass", format!("item {i}: mass must be finite, > 0 and <= 1000, found {m}")));
                 }
             }
         }

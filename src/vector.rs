@@ -233,10 +233,10 @@ fn run_chunked<T: Send>(
                 }
             });
         }
-        if let Some(chunk) = mine {
-            if let Err(e) = chunk.iter_mut().try_for_each(&f) {
-                first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
-            }
+        if let Some(chunk) = mine
+            && let Err(e) = chunk.iter_mut().try_for_each(&f)
+        {
+            first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
         }
     });
     match first_error.into_inner().unwrap_or_else(|p| p.into_inner()) {

@@ -90,6 +90,6 @@ pub fn run(a: ObsArgs) -> anyhow::Result<ExitCode> {
         let img = frame_image(&obs, k, c);
         write(&a.out.join(format!("obs_{k}.png")), &png_bytes(84, 84, c, &img, a.scale)?)?;
     }
-    println!("wrote {} and {frames} observation frames (oldest first) to {}", "full.png", a.out.display());
+    println!("wrote full.png and {frames} observation frames (oldest first) to {}", a.out.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -123,8 +123,7 @@ impl Affine {
 }
 
 fn paint(rgb: [u8; 3]) -> Paint<'static> {
-    let mut p = Paint::default();
-    p.anti_alias = false;
+    let mut p = Paint { anti_alias: false, ..Paint::default() };
     p.set_color_rgba8(rgb[0], rgb[1], rgb[2], 255);
     p
 }

@@ -418,10 +418,11 @@ impl OnnxPolicy {
                 return Err(mismatch("bge.algo vs outputs", format!("{algo} with a `{}` output", self.output.name()), "—".into()));
             }
         }
-        if let (Some(l), false) = (&self.meta.level, level_name.is_empty()) {
-            if l != level_name {
-                return Err(mismatch("bge.level (pass --any-level to evaluate it on another level)", l.clone(), level_name.to_owned()));
-            }
+        if let Some(l) = &self.meta.level
+            && !level_name.is_empty()
+            && l != level_name
+        {
+            return Err(mismatch("bge.level (pass --any-level to evaluate it on another level)", l.clone(), level_name.to_owned()));
         }
         Ok(warnings)
     }

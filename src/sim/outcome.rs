@@ -104,10 +104,10 @@ pub fn measure(
     } else {
         None
     };
-    if e.outcome == Some(Outcome::Success) {
-        if let (Some(cur), Some(mut state)) = (&config.curriculum, curriculum) {
-            state.on_success(cur, config.env.clutter_items);
-        }
+    if e.outcome == Some(Outcome::Success)
+        && let (Some(cur), Some(mut state)) = (&config.curriculum, curriculum)
+    {
+        state.on_success(cur, config.env.clutter_items);
     }
 }
 
@@ -144,6 +144,7 @@ mod tests {
         assert!(!moved([0.0, 0.0, 0.0], [0.3, 0.3, 0.005]));
         assert!(moved([0.0, 0.0, 0.0], [0.5, 0.0, 0.0]));
         assert!(moved([0.0, 0.0, 0.0], [0.0, 0.0, 0.01]));
-        assert!(!moved([0.0, 0.0, 3.14159], [0.0, 0.0, -3.14159]));
+        let pi = std::f32::consts::PI - 1e-5;
+        assert!(!moved([0.0, 0.0, pi], [0.0, 0.0, -pi]), "angles wrap around");
     }
 }
