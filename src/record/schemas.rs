@@ -53,72 +53,99 @@ pub fn with_timestamp(out: &mut String, t: u64, tail: &str) {
     out.push_str(tail);
 }
 
-/// The JSON object without its opening brace.
-fn tail(v: serde_json::Value) -> String {
-    let s = v.to_string();
-    s[1..].to_owned()
-}
-
 /// A `foxglove.RawImage` for an interleaved 84 × 84 frame, but for its timestamp.
 pub fn raw_image_tail(frame: &[u8], channels: usize) -> String {
-    tail(serde_json::json!({
-        "frame_id": "agent",
-        "width": 84,
-        "height": 84,
-        "encoding": if channels == 1 { "mono8" } else { "rgb8" },
-        "step": 84 * channels,
-        "data": base64::engine::general_purpose::STANDARD.encode(frame),
-    }))
-}
-
-fn rgba(c: [u8; 3]) -> serde_json::Value {
-    serde_json::json!({"r": c[0] as f64 / 255.0, "g": c[1] as f64 / 255.0, "b": c[2] as f64 / 255.0, "a": 1.0})
+    let encoding = if channels == 1 { "mono8" } else { "rgb8" };
+    let mut out = String::with_capacity(frame.len() * 4 / 3 + 96);
+    out.push_str(r#""frame_id":"agent","width":84,"height":84,"encoding":""#);
+    out.push_str(encoding);
+    out.push_str(r#"","step":"#);
+    out.push_str(&(84 * channels).to_string());
+    out.push_str(r#","data":""#);
+    base64::engine::general_purpose::STANDARD.encode_string(frame, &mut out);
+    out.push_str("\"}");
+    out
 }
 
 /// Metres per world pixel in the 3-D scene (100 px = 1 m).
 const M: f64 = 0.01;
 
-fn pose(x: f32, y: f32, angle: f32, z: f64) -> serde_json::Value {
+fn colour(out: &mut String, c: [u8; 3]) {
+    use std::fmt::Write;
+    let _ = write!(out, r#"{{"r":{},"g":{},"b":{},"a":1}}"#, c[0] as f64 / 255.0, c[1] as f64 / 255.0, c[2] as f64 / 255.0);
+}
+
+/// One cube: centre (world px), rotation, size (m), height and colour.
+fn cube(out: &mut String, x: f32, y: f32, angle: f32, z: f64, sx: f64, sy: f64, sz: f64, c: [u8; 3]) {
+    use std::fmt::Write;
+    if !out.ends_with('[') {
+        out.push(',');
+    }
     let h = angle as f64 / 2.0;
-    serde_json::json!({"position": {"x": x as f64 * M, "y": y as f64 * M, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": h.sin(), "w": h.cos()}})
+    let _ = write!(
+        out,
+        r#"{{"pose":{{"position":{{"x":{},"y":{},"z":{}}},"orientation":{{"x":0,"y":0,"z":{},"w":{}}}}},"size":{{"x":{},"y":{},"z":{}}},"color":"#,
+        x as f64 * M,
+        y as f64 * M,
+        z,
+        h.sin(),
+        h.cos(),
+        sx,
+        sy,
+        sz
+    );
+    colour(out, c);
+    out.push('}');
 }
 
 /// A `foxglove.SceneUpdate` of the table seen from above (the table, the target disc,
 /// the clutter and goal boxes and the gripper's three parts), but for its timestamp. The
 /// entity's own timestamp is left out: it defaults to the message's.
 pub fn scene_update_tail(ep: &EpisodeMsg, state: &StateMsg) -> String {
+    use std::fmt::Write;
     let pal = &ep.palette;
-    let mut cubes = vec![serde_json::json!({
-        "pose": pose(400.0, 400.0, 0.0, -0.01), "size": {"x": 8.0, "y": 8.0, "z": 0.01}, "color": rgba(pal.background)
-    })];
+    let mut out = String::with_capacity(2048);
+    out.push_str(r#""deletions":[],"entities":[{"frame_id":"world","id":"table","lifetime":{"sec":0,"nsec":0},"frame_locked":false,"metadata":[],"arrows":[],"cubes":["#);
+    cube(&mut out, 400.0, 400.0, 0.0, -0.01, 8.0, 8.0, 0.01, pal.background);
     for (b, info) in state.bodies.iter().zip(&ep.bodies) {
         let [x, y, a] = b.pose;
         if b.name == "gripper" {
             let (s, c) = a.sin_cos();
             for &(px, py, hx, hy) in &crate::sim::GRIPPER_PARTS {
                 let (wx, wy) = (x + c * px - s * py, y + s * px + c * py);
-                cubes.push(serde_json::json!({
-                    "pose": pose(wx, wy, a, 0.2), "size": {"x": 2.0 * hx as f64 * M, "y": 2.0 * hy as f64 * M, "z": 0.4}, "color": rgba(pal.gripper)
-                }));
+                cube(&mut out, wx, wy, a, 0.2, 2.0 * hx as f64 * M, 2.0 * hy as f64 * M, 0.4, pal.gripper);
             }
         } else {
-            let colour = if b.name == "goal" { pal.goal } else { pal.clutter };
-            cubes.push(serde_json::json!({
-                "pose": pose(x, y, a, 0.1), "size": {"x": 2.0 * info.half[0] as f64 * M, "y": 2.0 * info.half[1] as f64 * M, "z": 0.2}, "color": rgba(colour)
-            }));
+            let c = if b.name == "goal" { pal.goal } else { pal.clutter };
+            cube(&mut out, x, y, a, 0.1, 2.0 * info.half[0] as f64 * M, 2.0 * info.half[1] as f64 * M, 0.2, c);
         }
     }
     let [tx, ty, tr] = ep.target;
-    let cylinders = vec![serde_json::json!({
-        "pose": pose(tx, ty, 0.0, 0.0), "size": {"x": 2.0 * tr as f64 * M, "y": 2.0 * tr as f64 * M, "z": 0.005},
-        "bottom_scale": 1.0, "top_scale": 1.0, "color": rgba(pal.target)
-    })];
-    tail(serde_json::json!({
-        "deletions": [],
-        "entities": [{
-            "frame_id": "world", "id": "table", "lifetime": {"sec": 0, "nsec": 0},
-            "frame_locked": false, "metadata": [], "arrows": [], "cubes": cubes, "spheres": [],
-            "cylinders": cylinders, "lines": [], "triangles": [], "texts": [], "models": []
-        }]
-    }))
+    let d = 2.0 * tr as f64 * M;
+    let _ = write!(
+        out,
+        r#"],"spheres":[],"cylinders":[{{"pose":{{"position":{{"x":{},"y":{},"z":0}},"orientation":{{"x":0,"y":0,"z":0,"w":1}}}},"size":{{"x":{d},"y":{d},"z":0.005}},"bottom_scale":1,"top_scale":1,"color":"#,
+        tx as f64 * M,
+        ty as f64 * M
+    );
+    colour(&mut out, pal.target);
+    out.push_str(r#"}],"lines":[],"triangles":[],"texts":[],"models":[]}]}"#);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_written_json_parses() {
+        let img: serde_json::Value = serde_json::from_str(&format!("{{{}", raw_image_tail(&[1, 2, 3], 3))).unwrap();
+        assert_eq!(img["encoding"], "rgb8");
+        assert_eq!(img["data"], "AQID");
+        let mut s = String::new();
+        with_timestamp(&mut s, 1_500_000_000, &raw_image_tail(&[0; 4], 1));
+        let v: serde_json::Value = serde_json::from_str(&s).unwrap();
+        assert_eq!(v["timestamp"]["sec"], 1);
+        assert_eq!(v["timestamp"]["nsec"], 500_000_000);
+    }
 }
