@@ -13,6 +13,7 @@
 //! with the metrics of SPEC §9) driven by a [`policy`].
 
 pub mod config;
+pub mod editor;
 pub mod env;
 pub mod eval;
 pub mod level;

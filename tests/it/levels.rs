@@ -91,3 +91,31 @@ fn levels_round_trip_through_save() {
         assert_eq!(Level::load(&out).unwrap(), l, "{f}");
     }
 }
+
+#[test]
+fn editor_saves_what_level_check_accepts_and_refuses_a_bad_layout() {
+    use bge::editor::{Edit, Editor, Target};
+    let dir = crate::scratch("editor");
+    let mut e = Editor::new_from(&repo("levels/default.ron")).unwrap();
+    assert!(e.is_dirty(), "a new level is unsaved");
+    assert!(e.save().is_err(), "no file yet");
+    e.apply(Edit::Set("randomise".into(), bge::config::Value::Bool(false))).unwrap();
+    e.apply(Edit::Move(Target::Goal, 420.0, 380.0)).unwrap();
+    e.apply(Edit::Rotate(Target::Gripper, 0.7)).unwrap();
+    e.apply(Edit::DeleteClutter(3)).unwrap();
+    let path = dir.join("new.ron");
+    e.save_as(&path).unwrap();
+    assert!(!e.is_dirty());
+    let back = Level::load(&path).unwrap();
+    assert_eq!(&back, e.level());
+    assert_eq!(back.config.clutter_items, 9);
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_bge")).args(["level", "check", path.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success());
+    // Out of bounds: the save is refused and the file on disk is untouched.
+    e.apply(Edit::Move(Target::Clutter(0), 950.0, 100.0)).unwrap();
+    assert!(e.save().is_err());
+    assert_eq!(Level::load(&path).unwrap(), back);
+    assert!(e.is_dirty());
+    let leftovers: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|d| d.unwrap().file_name()).collect();
+    assert_eq!(leftovers.len(), 1, "no temp files left: {leftovers:?}");
+}
