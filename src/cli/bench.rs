@@ -4,7 +4,7 @@
 
 use crate::env::Env;
 use crate::eval::action_rng;
-use crate::policy::{OnnxPolicy, Policy, Selection};
+use crate::policy::{OnnxPolicy, Selection};
 use clap::Args;
 use rand::Rng;
 use std::path::PathBuf;
@@ -157,45 +157,25 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
                 hs.into_iter().map(|h| h.join().map_err(|_| anyhow::anyhow!("a bench thread panicked"))?).sum()
             });
             let infer = infer? as f64 / a.seconds;
-            // Policy-driven stepping: `jobs` workers, each b envs in lockstep.
-            let stepped: anyhow::Result<u64> = std::thread::scope(|s| {
-                let hs: Vec<_> = (0..jobs)
-                    .map(|j| {
-                        let level = &level;
-                        s.spawn(move || -> anyhow::Result<u64> {
-                            let mut p = OnnxPolicy::load(model, Selection::Greedy)?;
-                            let mut envs = Vec::new();
-                            for k in 0..b {
-                                let mut e = Env::new(level.clone())?;
-                                e.reset(Some((j * 1000 + k) as u64))?;
-                                envs.push(e);
-                            }
-                            let mut rngs: Vec<_> = (0..b).map(|k| action_rng(k as u64)).collect();
-                            let mut actions = Vec::new();
-                            let deadline = Instant::now() + Duration::from_secs_f64(a.seconds);
-                            let mut n = 0u64;
-                            let mut episode = 0u64;
-                            while Instant::now() < deadline {
-                                {
-                                    let obs: Vec<&[u8]> = envs.iter().map(|e| e.observation()).collect();
-                                    p.act(&obs, &mut rngs, &mut actions)?;
-                                }
-                                for (e, &act) in envs.iter_mut().zip(&actions) {
-                                    e.step(act as i64)?;
-                                    if e.needs_reset() {
-                                        episode += 1;
-                                        e.reset(Some(episode))?;
-                                    }
-                                }
-                                n += b as u64;
-                            }
-                            Ok(n)
-                        })
-                    })
-                    .collect();
-                hs.into_iter().map(|h| h.join().map_err(|_| anyhow::anyhow!("a bench thread panicked"))?).sum()
-            });
-            let stepped = stepped? as f64 / a.seconds;
+            // Policy-driven evaluation through the real evaluator (`bge eval`'s code path):
+            // `jobs` workers, each stepping b envs in lockstep with one policy call per step.
+            // Grow the episode count until a run takes at least the measurement time.
+            let spec = crate::policy::PolicySpec::Onnx { path: model.clone(), selection: Selection::Greedy };
+            let mut lvl = level.clone();
+            lvl.name = String::new(); // measure any level, whatever the model's bge.level
+            let mut episodes = jobs * b;
+            let stepped: anyhow::Result<f64> = loop {
+                let opts = crate::eval::EvalOptions { episodes, seed: 11, jobs, batch: b, curriculum_final: true, record_offset: 0 };
+                let t = Instant::now();
+                let (results, _) = crate::eval::evaluate(&lvl, &spec, &opts, &|_| {})?;
+                let secs = t.elapsed().as_secs_f64();
+                let steps: u64 = results.iter().map(|r| r.length as u64).sum();
+                if secs >= a.seconds || episodes > 1_000_000 {
+                    break Ok(steps as f64 / secs);
+                }
+                episodes = (episodes as f64 * (a.seconds / secs.max(1e-3)) * 1.2).ceil() as usize + 1;
+            };
+            let stepped = stepped?;
             println!(
                 "  batch {b:>3}: evaluation {stepped:>8.0} steps/s | bare inference {infer:>8.0} obs/s | evaluation at {:.0}% of inference",
                 100.0 * stepped / infer
