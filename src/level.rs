@@ -122,12 +122,12 @@ pub struct Location {
 #[derive(Debug, thiserror::Error)]
 pub enum LevelError {
     /// The file could not be read.
-    #[error("{path}: cannot read the level: {source}")]
+    #[error("{path}: cannot read the level: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The RON does not parse, or has an unknown key or a value of the wrong type.
     #[error("{path}:{}:{}: {}{message}", at.line, at.col, key.as_ref().map(|k| format!("`{k}`: ")).unwrap_or_default())]
@@ -279,7 +279,7 @@ impl Level {
     /// Reads and validates a level file.
     pub fn load(path: impl AsRef<Path>) -> Result<Level, LevelError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| LevelError::Io { path: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|error| LevelError::Io { path: path.to_owned(), error })?;
         Level::parse(&text, path)
     }
 

@@ -14,7 +14,7 @@ use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
 
 fn to_py_err(e: EnvError) -> PyErr {
     match e {
-        EnvError::Level(LevelError::Io { path, source }) if source.kind() == std::io::ErrorKind::NotFound => {
+        EnvError::Level(LevelError::Io { path, error }) if error.kind() == std::io::ErrorKind::NotFound => {
             PyFileNotFoundError::new_err(format!("{}: no such level file", path.display()))
         }
         EnvError::NeedsReset => PyRuntimeError::new_err(e.to_string()),

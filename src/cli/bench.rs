@@ -63,6 +63,9 @@ fn random_steps(level: &crate::level::Level, secs: f64, seed: u64) -> anyhow::Re
 
 pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     let level = super::load_level(&a.level, &a.set)?;
+    if !(a.seconds.is_finite() && a.seconds > 0.0 && a.seconds <= 3600.0) {
+        anyhow::bail!("--seconds must be a number in (0, 3600], found {}", a.seconds);
+    }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     println!("{}: random actions, {}-channel observations, resets included", level.name, level.config.obs_channels());
     let one = random_steps(&level, a.seconds, 1)?;

@@ -22,7 +22,7 @@ pub struct ObsArgs {
     #[arg(long, default_value_t = 0)]
     pub steps: u32,
     /// Upscale factor for the observation PNGs (1 writes them at 84 × 84).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=32))]
     pub scale: u32,
     /// Config overrides, `key=value`.
     #[arg(long = "set", value_name = "KEY=VALUE")]

@@ -37,7 +37,7 @@ pub struct RenderArgs {
     #[arg(long, value_enum, default_value_t = RenderView::Full)]
     pub view: RenderView,
     /// Upscale factor for the agent view.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=32))]
     pub scale: u32,
 }
 

@@ -27,12 +27,12 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// The file could not be opened, read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The MCAP layer refused.
     #[error("{path}: MCAP: {message}")]
@@ -234,7 +234,7 @@ impl Recorder {
     /// Creates the file and registers the schemas and channels.
     pub fn create(path: &Path) -> Result<Recorder, RecordError> {
         let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.to_owned(), message: e.to_string() };
-        let file = std::fs::File::create(path).map_err(|source| RecordError::Io { path: path.to_owned(), source })?;
+        let file = std::fs::File::create(path).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(1)
@@ -358,7 +358,7 @@ impl Recorder {
             w.finish().map_err(|e| RecordError::Mcap { path: self.path.clone(), message: e.to_string() })?;
             let mut inner = w.into_inner();
             use std::io::Write;
-            inner.flush().map_err(|source| RecordError::Io { path: self.path.clone(), source })?;
+            inner.flush().map_err(|error| RecordError::Io { path: self.path.clone(), error })?;
         }
         Ok(())
     }

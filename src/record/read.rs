@@ -40,7 +40,7 @@ struct RawImageMsg {
 impl Recording {
     /// Reads every message of a recording.
     pub fn open(path: &Path) -> Result<Recording, RecordError> {
-        let bytes = std::fs::read(path).map_err(|source| RecordError::Io { path: path.to_owned(), source })?;
+        let bytes = std::fs::read(path).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
         Recording::from_bytes(path, &bytes)
     }
 
