@@ -157,8 +157,9 @@ fn build_scene(
     }
 }
 
-/// Renders the step's frame and pushes it onto the stack.
-pub fn capture_observation(
+/// Renders the frame of the scene as it is now. At the end of a step (`RESET = false`) it
+/// is pushed onto the stack; at the end of a reset (`RESET = true`) it fills every slot.
+pub fn capture_observation<const RESET: bool>(
     config: Res<SimConfig>,
     params: Res<EpisodeParams>,
     mut renderer: ResMut<Renderer>,
@@ -172,32 +173,14 @@ pub fn capture_observation(
     let scene = build_scene(&gripper, &goal, *target, &clutter, &params, &mut scratch);
     let stack = &mut *stack;
     renderer.observe(&scene, config.env.transpose, config.env.grayscale, &mut stack.frame);
-    stack.push();
-}
-
-/// Renders the frame seen after the no-ops into every slot of the stack.
-pub fn reset_observation(
-    config: Res<SimConfig>,
-    params: Res<EpisodeParams>,
-    mut renderer: ResMut<Renderer>,
-    mut stack: ResMut<ObsStack>,
-    gripper: Single<&Transform, With<Gripper>>,
-    goal: Single<&Transform, With<GoalObject>>,
-    target: Single<(&Transform, &Target)>,
-    clutter: Query<(&Transform, &HalfExtents, &Clutter)>,
-    mut scratch: Local<Vec<(usize, SceneBox)>>,
-) {
-    let scene = build_scene(&gripper, &goal, *target, &clutter, &params, &mut scratch);
-    let stack = &mut *stack;
-    renderer.observe(&scene, config.env.transpose, config.env.grayscale, &mut stack.frame);
-    stack.fill();
+    if RESET { stack.fill() } else { stack.push() }
 }
 
 /// Registers the observation systems.
 pub fn plugin(app: &mut App) {
     app.init_resource::<Renderer>();
-    app.add_systems(StepEnd, capture_observation.in_set(SimSystems::Observe));
-    app.add_systems(ResetEnd, reset_observation.in_set(SimSystems::Observe));
+    app.add_systems(StepEnd, capture_observation::<false>.in_set(SimSystems::Observe));
+    app.add_systems(ResetEnd, capture_observation::<true>.in_set(SimSystems::Observe));
 }
 
 #[cfg(test)]
