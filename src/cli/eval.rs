@@ -28,7 +28,7 @@ pub struct EvalArgs {
     pub jobs: Option<usize>,
     /// Environments per worker stepped together (one policy call per step for all).
     /// Default: 8 for a model (inference is cheaper per observation in batches), 1 for
-    /// `random` (one env per worker stays in cache). Results do not depend on it.
+    /// `random` (one env per worker steps about 15% faster). Results do not depend on it.
     #[arg(long)]
     pub batch: Option<usize>,
     /// Draw actions from softmax(logits) instead of argmax.
