@@ -143,3 +143,34 @@ fn render_writes_a_gif_and_a_png_sequence() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no episode 9"));
 }
+
+#[test]
+fn ctrl_c_finishes_the_recording() {
+    let dir = crate::scratch("record-sigint");
+    let path = dir.join("long.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bge"))
+        .args(["eval", "levels/exp3.ron", "--episodes", "1000000", "--no-baseline", "--jobs", "2", "--record", path.to_str().unwrap()])
+        .current_dir(repo(""))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until episodes are being written, then interrupt.
+    let t0 = std::time::Instant::now();
+    while std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0) < 2_000_000 {
+        assert!(t0.elapsed().as_secs() < 120, "the recording never grew");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(kill.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("(interrupted)"));
+    // A finished file: summary and index present, every episode complete.
+    let rec = Recording::open(&path).unwrap();
+    assert!(!rec.truncated, "Ctrl-C finished the file");
+    assert!(!rec.episodes.is_empty());
+    assert!(rec.episodes.iter().all(|e| e.header.outcome.is_some()));
+    let bytes = std::fs::read(&path).unwrap();
+    assert!(bge::record::read::chunk_times(&bytes).is_some());
+}
