@@ -148,7 +148,7 @@ fn render_writes_a_gif_and_a_png_sequence() {
 fn ctrl_c_finishes_the_recording() {
     let dir = crate::scratch("record-sigint");
     let path = dir.join("long.mcap");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bge"))
+    let child = Command::new(env!("CARGO_BIN_EXE_bge"))
         .args(["eval", "levels/exp3.ron", "--episodes", "1000000", "--no-baseline", "--jobs", "2", "--record", path.to_str().unwrap()])
         .current_dir(repo(""))
         .stdout(std::process::Stdio::null())
