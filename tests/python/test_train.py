@@ -29,3 +29,13 @@ def test_short_ppo_run_trains_exports_and_evaluates(tmp_path):
     r = run_bge("eval", "levels/exp2.ron", "--policy", model, "--episodes", "3", "--jobs", "1")
     assert r.returncode == 0, r.stderr
     assert "| metric | best | random |" in r.stdout
+    # The model card: the model copied beside it, the evaluation table, the commands.
+    models = tmp_path / "models"
+    r = subprocess.run([sys.executable, "tools/model_card.py", str(out), "exp2-ppo-test", "--episodes", "5",
+                        "--models-dir", str(models)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    card = (models / "exp2-ppo-test.md").read_text()
+    assert (models / "exp2-ppo-test.onnx").exists()
+    for needle in ("**Level:** `levels/exp2.ron`", "**Algorithm:** PPO", "**Timesteps:**", "| n_steps | 256 |",
+                   "| metric | exp2-ppo-test | random |", "| success rate |", "bge eval levels/exp2.ron"):
+        assert needle in card, (needle, card)
