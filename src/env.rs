@@ -293,11 +293,8 @@ impl Env {
     }
 
     fn newest_frame(&self) -> Vec<u8> {
-        let c = self.level.config.frame_channels();
-        let obs = self.observation();
-        let n = 84 * 84;
-        let base = obs.len() - c * n;
-        if c == 1 { obs[base..].to_vec() } else { (0..n).flat_map(|i| [obs[base + i], obs[base + n + i], obs[base + 2 * n + i]]).collect() }
+        let c = &self.level.config;
+        observe::frame_image(self.observation(), c.agent_history_len as usize - 1, c.frame_channels())
     }
 
     fn record_reset(&mut self, seed: Option<u64>) {

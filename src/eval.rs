@@ -199,14 +199,7 @@ fn worker(
     sinks: EvalSinks<'_>,
 ) -> Result<(), EvalError> {
     let (policy, _) = spec.load(&level.config, &level.name)?;
-    let sha = match spec {
-        PolicySpec::Random => None,
-        PolicySpec::Onnx { path, .. } => std::fs::read(path).ok().map(|b| crate::util::sha256_hex(&b)),
-    };
-    let policy_name = match spec {
-        PolicySpec::Random => "random".to_owned(),
-        PolicySpec::Onnx { path, .. } => path.display().to_string(),
-    };
+    let (policy_name, sha) = spec.identity()?;
     let mode = if opts.curriculum_final { CurriculumMode::Final } else { CurriculumMode::Progress };
     let take = |slot: &mut Slot| -> Result<(), EvalError> {
         let stopped = sinks.stop.is_some_and(|s| s.load(Ordering::SeqCst));

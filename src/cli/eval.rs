@@ -155,13 +155,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         for w in warnings {
             bar.suspend(|| eprintln!("warning: {w}"));
         }
-        let (policy, sha256) = match spec {
-            PolicySpec::Random => ("random".to_owned(), None),
-            PolicySpec::Onnx { path, .. } => {
-                let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-                (path.display().to_string(), Some(crate::util::sha256_hex(&bytes)))
-            }
-        };
+        let (policy, sha256) = spec.identity()?;
         agents.push(AgentReport { name: spec.label(), policy, sha256, metrics: Metrics::of(&results), episodes: results });
     }
     bar.finish_and_clear();

@@ -54,17 +54,6 @@ pub fn png_bytes(w: usize, h: usize, channels: usize, data: &[u8], scale: u32) -
     pm.encode_png().context("encoding PNG")
 }
 
-/// One stacked frame of an observation as an interleaved image (gray, or RGB from planes).
-pub fn frame_image(obs: &[u8], frame: usize, channels: usize) -> Vec<u8> {
-    let n = 84 * 84;
-    let base = frame * channels * n;
-    if channels == 1 {
-        obs[base..base + n].to_vec()
-    } else {
-        (0..n).flat_map(|i| [obs[base + i], obs[base + n + i], obs[base + 2 * n + i]]).collect()
-    }
-}
-
 fn write(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     crate::util::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
@@ -87,7 +76,7 @@ pub fn run(a: ObsArgs) -> anyhow::Result<ExitCode> {
     let frames = env.config().agent_history_len as usize;
     let obs = env.observation().to_vec();
     for k in 0..frames {
-        let img = frame_image(&obs, k, c);
+        let img = crate::observe::frame_image(&obs, k, c);
         write(&a.out.join(format!("obs_{k}.png")), &png_bytes(84, 84, c, &img, a.scale)?)?;
     }
     println!("wrote full.png and {frames} observation frames (oldest first) to {}", a.out.display());

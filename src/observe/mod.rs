@@ -8,6 +8,7 @@ pub use raster::{Scene, SceneBox, View, render_rgb};
 
 use crate::sim::{Clutter, EpisodeParams, GoalObject, Gripper, HalfExtents, ResetEnd, SimConfig, SimSystems, StepEnd, Target};
 use crate::sim::control::heading;
+use bevy::ecs::system::SystemState;
 use bevy::prelude::*;
 
 /// Side of an observation frame, px.
@@ -64,6 +65,18 @@ impl ObsStack {
     }
 }
 
+/// Stacked frame `frame` of an observation as an interleaved image: gray as it is, RGB
+/// gathered from its three planes.
+pub fn frame_image(obs: &[u8], frame: usize, channels: usize) -> Vec<u8> {
+    let n = OBS_SIZE * OBS_SIZE;
+    let base = frame * channels * n;
+    if channels == 1 {
+        obs[base..base + n].to_vec()
+    } else {
+        (0..n).flat_map(|i| [obs[base + i], obs[base + n + i], obs[base + 2 * n + i]]).collect()
+    }
+}
+
 /// The rasteriser's reusable buffers.
 #[derive(Resource)]
 pub struct Renderer {
@@ -108,28 +121,18 @@ pub fn full_frame(scene: &Scene) -> Vec<u8> {
     pm.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect()
 }
 
-/// The scene as the ECS holds it at the end of a step.
+/// The scene as the ECS holds it at the end of a step (`None` before the first reset).
 pub fn scene_of(world: &mut World) -> Option<Scene> {
-    let mut q = world.query_filtered::<&Transform, With<Gripper>>();
-    let g = *q.iter(world).next()?;
-    let mut q = world.query_filtered::<&Transform, With<GoalObject>>();
-    let o = *q.iter(world).next()?;
-    let mut q = world.query::<(&Transform, &Target)>();
-    let (t, target) = q.iter(world).next()?;
-    let (t, radius) = (*t, target.radius);
-    let mut q = world.query::<(&Transform, &HalfExtents, &Clutter)>();
-    let mut clutter: Vec<(usize, SceneBox)> =
-        q.iter(world).map(|(t, h, c)| (c.index, SceneBox { pose: pose(t), half: h.0.into() })).collect();
-    clutter.sort_by_key(|(i, _)| *i);
-    let palette = world.get_resource::<EpisodeParams>().map(|p| p.palette).unwrap_or_default();
-    Some(Scene {
-        gripper: pose(&g),
-        goal: SceneBox { pose: pose(&o), half: [crate::sim::GOAL_HALF; 2] },
-        target: [t.translation.x, t.translation.y],
-        target_radius: radius,
-        clutter: clutter.into_iter().map(|(_, b)| b).collect(),
-        palette,
-    })
+    let mut state: SystemState<(
+        Query<&Transform, With<Gripper>>,
+        Query<&Transform, With<GoalObject>>,
+        Query<(&Transform, &Target)>,
+        Query<(&Transform, &HalfExtents, &Clutter)>,
+        Option<Res<EpisodeParams>>,
+    )> = SystemState::new(world);
+    let (gripper, goal, target, clutter, params) = state.get(world).ok()?;
+    let mut scratch = Vec::new();
+    Some(build_scene(gripper.iter().next()?, goal.iter().next()?, target.iter().next()?, &clutter, params.as_deref()?, &mut scratch))
 }
 
 fn pose(t: &Transform) -> [f32; 3] {

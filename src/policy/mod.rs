@@ -61,6 +61,18 @@ impl PolicySpec {
         }
     }
 
+    /// What the policy is, for reports and recordings: `random` or the model's path, and
+    /// the model file's sha256.
+    pub fn identity(&self) -> Result<(String, Option<String>), PolicyError> {
+        match self {
+            PolicySpec::Random => Ok(("random".into(), None)),
+            PolicySpec::Onnx { path, .. } => {
+                let bytes = std::fs::read(path).map_err(|e| PolicyError::Io { path: path.clone(), message: e.to_string() })?;
+                Ok((path.display().to_string(), Some(crate::util::sha256_hex(&bytes))))
+            }
+        }
+    }
+
     /// Loads the policy and checks it against the level before the first step. Returns
     /// the policy and any warnings (a model without metadata).
     pub fn load(&self, config: &EnvConfig, level_name: &str) -> Result<(Box<dyn Policy>, Vec<String>), PolicyError> {
