@@ -137,8 +137,18 @@ impl Env {
             }
             (None, true) => None,
         };
+        // With bevy's `multi_threaded` feature (on in `window` builds, or in a host app that
+        // embeds BGE) some systems (transform propagation) iterate in parallel on the
+        // ComputeTaskPool, which a bare World does not set up. If nobody has, an empty pool
+        // makes them run serially on the calling thread, as in the headless build; a host
+        // app's own pool is used as it is.
+        bevy::tasks::ComputeTaskPool::get_or_init(|| bevy::tasks::TaskPoolBuilder::new().num_threads(0).build());
         let mut app = App::new();
         app.add_plugins((crate::sim::plugin, crate::reward::plugin, crate::observe::plugin));
+        // bevy_rapier's writeback propagates transforms with bevy_transform's systems; their
+        // parallel variant (`multi_threaded`) reads this resource, which TransformPlugin
+        // would otherwise insert.
+        app.init_resource::<bevy::transform::StaticTransformOptimizations>();
         app.insert_resource(SimConfig { env: c.clone(), layout: level.layout.clone(), curriculum: level.curriculum });
         app.insert_resource(ObsStack::new(c.agent_history_len as usize, c.frame_channels()));
         if let Some(cur) = &level.curriculum {

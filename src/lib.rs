@@ -24,6 +24,8 @@ pub mod reward;
 pub mod sim;
 pub mod util;
 pub mod vector;
+#[cfg(feature = "window")]
+pub mod window;
 #[cfg(feature = "python")]
 mod python;
 pub mod cli;

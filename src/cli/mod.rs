@@ -7,6 +7,7 @@ mod level;
 mod model;
 mod obs;
 mod record;
+pub mod window;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -39,6 +40,12 @@ pub enum Command {
     Verify(record::VerifyArgs),
     /// Render a recorded episode as an animated GIF or a PNG sequence (headless, no GPU).
     Render(record::RenderArgs),
+    /// Scrub through a recording: timeline, episodes, observations, reward plots (window).
+    Replay(window::ReplayArgs),
+    /// Watch a policy act live, or drive with the keyboard (window).
+    Play(window::PlayArgs),
+    /// The level editor (window).
+    Edit(window::EditArgs),
     /// ONNX models: inspect them, check them against reference outputs.
     Model {
         /// What to do with a model.
@@ -78,6 +85,9 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Model { command } => model::run(command),
         Command::Verify(a) => record::run_verify(a),
         Command::Render(a) => record::run_render(a),
+        Command::Replay(a) => window::replay(a),
+        Command::Play(a) => window::play(a),
+        Command::Edit(a) => window::edit(a),
     }
 }
 

@@ -2,7 +2,7 @@
 
 use crate::env::Env;
 use crate::level::Level;
-use crate::observe::{Scene, SceneBox, View, render_rgb};
+use crate::observe::{View, render_rgb};
 use crate::record::read::{EpisodeRecord, Recording};
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
@@ -39,23 +39,6 @@ pub struct RenderArgs {
     /// Upscale factor for the agent view.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=32))]
     pub scale: u32,
-}
-
-/// The scene of a recorded state.
-pub fn scene_of(ep: &EpisodeRecord, k: usize) -> Option<Scene> {
-    let st = ep.states.get(k)?;
-    let h = &ep.header;
-    let mut gripper = None;
-    let mut goal = None;
-    let mut clutter = Vec::new();
-    for (b, info) in st.bodies.iter().zip(&h.bodies) {
-        match b.name.as_str() {
-            "gripper" => gripper = Some(b.pose),
-            "goal" => goal = Some(SceneBox { pose: b.pose, half: info.half }),
-            _ => clutter.push(SceneBox { pose: b.pose, half: info.half }),
-        }
-    }
-    Some(Scene { gripper: gripper?, goal: goal?, target: [h.target[0], h.target[1]], target_radius: h.target[2], clutter, palette: h.palette })
 }
 
 /// Re-simulates every episode of a recording from its level, seed and actions.
@@ -131,7 +114,7 @@ fn frames(ep: &EpisodeRecord, view: RenderView, scale: u32) -> anyhow::Result<(u
             let mut pm = tiny_skia::Pixmap::new(800, 800).context("pixmap")?;
             let mut out = Vec::new();
             for k in 0..ep.states.len() {
-                let scene = scene_of(ep, k).context("a recorded state lacks the gripper or the goal")?;
+                let scene = ep.scene(k).context("a recorded state lacks the gripper or the goal")?;
                 render_rgb(&mut pm, &scene, View::Fixed);
                 out.push(pm.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect());
             }

@@ -1,6 +1,6 @@
 //! The level editor's model, without a window: edits as commands, undo/redo, validation
 //! and warnings, snapping, previews of randomised layouts, and atomic saves. The window
-//! front end (not built yet) drives this through the same commands.
+//! front end (`bge edit`, `crate::window::edit`) drives this through the same commands.
 
 use crate::config::{ConfigError, EnvConfig, Value};
 use crate::level::{ClutterItem, Layout, Level, LevelError, Point, Pose};
@@ -90,18 +90,51 @@ pub fn snap_angle(a: f32, step_deg: f32) -> f32 {
     snap(a.to_degrees(), step_deg).to_radians()
 }
 
+/// A level's overlapping bodies and bodies outside the world (what the editor flags).
+pub fn warnings(level: &Level) -> Vec<Warning> {
+    let mut out: Vec<Warning> = level.layout_overlaps().into_iter().map(|(a, b)| Warning::Overlap(a, b)).collect();
+    if let Some(l) = &level.layout {
+        let inside = |x: f32, y: f32| (0.0..=crate::WORLD_SIZE).contains(&x) && (0.0..=crate::WORLD_SIZE).contains(&y);
+        let mut check = |name: String, x: f32, y: f32| {
+            if !inside(x, y) {
+                out.push(Warning::OutOfBounds(name));
+            }
+        };
+        check("gripper".into(), l.gripper.x, l.gripper.y);
+        check("goal".into(), l.goal.x, l.goal.y);
+        check("target".into(), l.target.x, l.target.y);
+        for (i, c) in l.clutter.iter().enumerate() {
+            check(format!("clutter {i}"), c.x, c.y);
+        }
+    }
+    out
+}
+
 impl Editor {
     /// Opens a level file.
+    ///
+    /// A static level without a layout (`randomise: false`, bodies drawn from `seed`) is
+    /// given the layout its seed draws, the one every episode uses, so that its bodies
+    /// can be placed; saving writes that layout out.
     pub fn open(path: &Path) -> Result<Editor, LevelError> {
-        let level = Level::load(path)?;
+        let level = Self::placeable(Level::load(path)?, path)?;
         Ok(Editor { saved: Some(level.clone()), level, path: Some(path.to_owned()), undo: Vec::new(), redo: Vec::new() })
     }
 
     /// A new, unsaved level starting from a template (normally `levels/default.ron`).
     pub fn new_from(template: &Path) -> Result<Editor, LevelError> {
-        let mut level = Level::load(template)?;
+        let mut level = Self::placeable(Level::load(template)?, template)?;
         level.name = "untitled".into();
         Ok(Editor { level, path: None, undo: Vec::new(), redo: Vec::new(), saved: None })
+    }
+
+    fn placeable(mut level: Level, path: &Path) -> Result<Level, LevelError> {
+        if !level.config.randomise && level.layout.is_none() {
+            let layout = Self::draw(&level.config, level.config.seed)
+                .map_err(|message| LevelError::Write { path: path.to_owned(), message: format!("cannot draw the layout of seed {}: {message}", level.config.seed) })?;
+            level.layout = Some(layout);
+        }
+        Ok(level)
     }
 
     /// The level as edited.
@@ -253,22 +286,7 @@ impl Editor {
 
     /// Overlapping bodies and bodies outside the world.
     pub fn warnings(&self) -> Vec<Warning> {
-        let mut out: Vec<Warning> = self.level.layout_overlaps().into_iter().map(|(a, b)| Warning::Overlap(a, b)).collect();
-        if let Some(l) = &self.level.layout {
-            let inside = |x: f32, y: f32| (0.0..=crate::WORLD_SIZE).contains(&x) && (0.0..=crate::WORLD_SIZE).contains(&y);
-            let mut check = |name: String, x: f32, y: f32| {
-                if !inside(x, y) {
-                    out.push(Warning::OutOfBounds(name));
-                }
-            };
-            check("gripper".into(), l.gripper.x, l.gripper.y);
-            check("goal".into(), l.goal.x, l.goal.y);
-            check("target".into(), l.target.x, l.target.y);
-            for (i, c) in l.clutter.iter().enumerate() {
-                check(format!("clutter {i}"), c.x, c.y);
-            }
-        }
-        out
+        warnings(&self.level)
     }
 
     /// Saves to the level's file (atomically; refused if the level does not validate).

@@ -2,6 +2,7 @@
 //! complete chunk still reads), and per-episode access.
 
 use super::{EpisodeMsg, RecordError, StateMsg, StepMsg};
+use crate::observe::{Scene, SceneBox};
 use base64::Engine;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -47,13 +48,8 @@ impl Recording {
     /// Reads every message of recording bytes; `path` names it in messages.
     pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Recording, RecordError> {
         let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
-        let mut headers: BTreeMap<u64, EpisodeMsg> = BTreeMap::new();
-        let mut steps: BTreeMap<u64, Vec<StepMsg>> = BTreeMap::new();
-        let mut states: BTreeMap<u64, Vec<StateMsg>> = BTreeMap::new();
-        let mut frames: BTreeMap<u64, Vec<Vec<u8>>> = BTreeMap::new();
         let mut attachments = BTreeMap::new();
         let mut truncated = false;
-        let mut current_obs_episode = 0u64;
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
         }
@@ -71,39 +67,17 @@ impl Recording {
             }
         }
         // Messages (in chunks) through the message stream, which decompresses them.
+        let mut acc = Accumulator::default();
         for m in mcap::MessageStream::new(bytes).map_err(|e| fmt(format!("not an MCAP file: {e}")))? {
-            let m = match m {
-                Ok(m) => m,
+            match m {
+                Ok(m) => acc.add(path, &m.channel.topic, &m.data)?,
                 Err(_) => {
                     truncated = true;
                     break;
                 }
-            };
-            let bad = |what: &str, e: serde_json::Error| fmt(format!("a {what} message does not decode: {e}"));
-            match m.channel.topic.as_str() {
-                "/bge/episode" => {
-                    let h: EpisodeMsg = serde_json::from_slice(&m.data).map_err(|e| bad("bge.Episode", e))?;
-                    current_obs_episode = h.episode;
-                    headers.insert(h.episode, h);
-                }
-                "/bge/step" => {
-                    let s: StepMsg = serde_json::from_slice(&m.data).map_err(|e| bad("bge.Step", e))?;
-                    steps.entry(s.episode).or_default().push(s);
-                }
-                "/bge/state" => {
-                    let s: StateMsg = serde_json::from_slice(&m.data).map_err(|e| bad("bge.State", e))?;
-                    states.entry(s.episode).or_default().push(s);
-                }
-                "/bge/obs" => {
-                    let img: RawImageMsg = serde_json::from_slice(&m.data).map_err(|e| bad("foxglove.RawImage", e))?;
-                    let data = base64::engine::general_purpose::STANDARD
-                        .decode(img.data.as_bytes())
-                        .map_err(|e| fmt(format!("an observation's data is not base64: {e}")))?;
-                    frames.entry(current_obs_episode).or_default().push(data);
-                }
-                _ => {}
             }
         }
+        let Accumulator { headers, mut steps, mut states, mut frames, .. } = acc;
         if headers.is_empty() {
             return Err(fmt(if truncated {
                 "the file ends before its first complete chunk: no episode to read".into()
@@ -116,9 +90,7 @@ impl Recording {
             let st = steps.remove(&i).unwrap_or_default();
             let sa = states.remove(&i).unwrap_or_default();
             let fr = frames.remove(&i).unwrap_or_default();
-            // An episode cut off by truncation keeps the steps that have their state.
-            let n = st.len().min(sa.len());
-            episodes.push(EpisodeRecord { header, steps: st[..n].to_vec(), states: sa[..n].to_vec(), frames: fr });
+            episodes.push(EpisodeRecord::assemble(header, st, sa, fr));
         }
         Ok(Recording { path: path.to_owned(), episodes, attachments, truncated })
     }
@@ -129,6 +101,180 @@ impl Recording {
             path: self.path.clone(),
             message: format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len()),
         })
+    }
+}
+
+/// Decoded messages, gathered by episode.
+#[derive(Default)]
+struct Accumulator {
+    headers: BTreeMap<u64, EpisodeMsg>,
+    steps: BTreeMap<u64, Vec<StepMsg>>,
+    states: BTreeMap<u64, Vec<StateMsg>>,
+    frames: BTreeMap<u64, Vec<Vec<u8>>>,
+    /// Observations carry no episode number: they belong to the last header seen.
+    current_obs_episode: u64,
+}
+
+impl Accumulator {
+    fn add(&mut self, path: &Path, topic: &str, data: &[u8]) -> Result<(), RecordError> {
+        let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
+        let bad = |what: &str, e: serde_json::Error| fmt(format!("a {what} message does not decode: {e}"));
+        match topic {
+            "/bge/episode" => {
+                let h: EpisodeMsg = serde_json::from_slice(data).map_err(|e| bad("bge.Episode", e))?;
+                self.current_obs_episode = h.episode;
+                self.headers.insert(h.episode, h);
+            }
+            "/bge/step" => {
+                let s: StepMsg = serde_json::from_slice(data).map_err(|e| bad("bge.Step", e))?;
+                self.steps.entry(s.episode).or_default().push(s);
+            }
+            "/bge/state" => {
+                let s: StateMsg = serde_json::from_slice(data).map_err(|e| bad("bge.State", e))?;
+                self.states.entry(s.episode).or_default().push(s);
+            }
+            "/bge/obs" => {
+                let img: RawImageMsg = serde_json::from_slice(data).map_err(|e| bad("foxglove.RawImage", e))?;
+                let bytes = base64::engine::general_purpose::STANDARD
+                    .decode(img.data.as_bytes())
+                    .map_err(|e| fmt(format!("an observation's data is not base64: {e}")))?;
+                self.frames.entry(self.current_obs_episode).or_default().push(bytes);
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+impl EpisodeRecord {
+    fn assemble(header: EpisodeMsg, steps: Vec<StepMsg>, states: Vec<StateMsg>, frames: Vec<Vec<u8>>) -> EpisodeRecord {
+        // An episode cut off by truncation keeps the steps that have their state.
+        let n = steps.len().min(states.len());
+        let (mut steps, mut states) = (steps, states);
+        steps.truncate(n);
+        states.truncate(n);
+        EpisodeRecord { header, steps, states, frames }
+    }
+
+    /// The scene of recorded step `k`, drawn from the recorded state (not re-simulated).
+    pub fn scene(&self, k: usize) -> Option<Scene> {
+        let st = self.states.get(k)?;
+        let h = &self.header;
+        let mut gripper = None;
+        let mut goal = None;
+        let mut clutter = Vec::new();
+        for (b, info) in st.bodies.iter().zip(&h.bodies) {
+            match b.name.as_str() {
+                "gripper" => gripper = Some(b.pose),
+                "goal" => goal = Some(SceneBox { pose: b.pose, half: info.half }),
+                _ => clutter.push(SceneBox { pose: b.pose, half: info.half }),
+            }
+        }
+        Some(Scene { gripper: gripper?, goal: goal?, target: [h.target[0], h.target[1]], target_radius: h.target[2], clutter, palette: h.palette })
+    }
+}
+
+/// A recording opened for random access: the episode list up front, each episode's
+/// messages read on demand through the summary's chunk index (only the chunks that
+/// overlap the episode's time range are decompressed). A file without a summary (a
+/// recorder that was killed) is read whole instead, every complete chunk of it.
+pub struct IndexedRecording {
+    /// The file.
+    pub path: PathBuf,
+    /// Every episode's header, in order.
+    pub episodes: Vec<EpisodeMsg>,
+    /// The levels' RON text by attachment name.
+    pub attachments: BTreeMap<String, String>,
+    /// The file ended early (no summary).
+    pub truncated: bool,
+    source: Source,
+}
+
+enum Source {
+    Indexed { bytes: Vec<u8>, summary: Box<mcap::Summary> },
+    Whole(Recording),
+}
+
+impl IndexedRecording {
+    /// Opens a recording: reads the summary and the episode headers.
+    pub fn open(path: &Path) -> Result<IndexedRecording, RecordError> {
+        let bytes = std::fs::read(path).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
+        let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
+        if !bytes.starts_with(mcap::MAGIC) {
+            return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
+        }
+        let summary = match mcap::Summary::read(&bytes) {
+            Ok(Some(s)) if !s.chunk_indexes.is_empty() => s,
+            _ => {
+                let rec = Recording::from_bytes(path, &bytes)?;
+                return Ok(IndexedRecording {
+                    path: path.to_owned(),
+                    episodes: rec.episodes.iter().map(|e| e.header.clone()).collect(),
+                    attachments: rec.attachments.clone(),
+                    truncated: rec.truncated,
+                    source: Source::Whole(rec),
+                });
+            }
+        };
+        let mut acc = Accumulator::default();
+        for c in &summary.chunk_indexes {
+            let stream = summary.stream_chunk(&bytes, c).map_err(|e| fmt(format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset)))?;
+            for m in stream {
+                let m = m.map_err(|e| fmt(format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset)))?;
+                if m.channel.topic == "/bge/episode" {
+                    acc.add(path, &m.channel.topic, &m.data)?;
+                }
+            }
+        }
+        if acc.headers.is_empty() {
+            return Err(fmt("no /bge/episode messages: not a BGE recording".into()));
+        }
+        let mut attachments = BTreeMap::new();
+        for a in &summary.attachment_indexes {
+            if let Ok(att) = mcap::read::attachment(&bytes, a) {
+                attachments.insert(att.name.clone(), String::from_utf8_lossy(&att.data).into_owned());
+            }
+        }
+        Ok(IndexedRecording {
+            path: path.to_owned(),
+            episodes: acc.headers.into_values().collect(),
+            attachments,
+            truncated: false,
+            source: Source::Indexed { bytes, summary: Box::new(summary) },
+        })
+    }
+
+    /// Episode `k` in full: steps, states and observation frames.
+    pub fn load(&self, k: usize) -> Result<EpisodeRecord, RecordError> {
+        let fmt = |message: String| RecordError::Format { path: self.path.clone(), message };
+        let header = self
+            .episodes
+            .get(k)
+            .ok_or_else(|| fmt(format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len())))?;
+        match &self.source {
+            Source::Whole(rec) => rec.episode(k).cloned(),
+            Source::Indexed { bytes, summary } => {
+                let t0 = header.start_time_ns;
+                let t1 = self.episodes.get(k + 1).map_or(u64::MAX, |h| h.start_time_ns);
+                let mut acc = Accumulator { current_obs_episode: header.episode, ..Default::default() };
+                for c in summary.chunk_indexes.iter().filter(|c| c.message_start_time < t1 && c.message_end_time >= t0) {
+                    let stream = summary.stream_chunk(bytes, c).map_err(|e| fmt(format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset)))?;
+                    for m in stream {
+                        let m = m.map_err(|e| fmt(format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset)))?;
+                        if (t0..t1).contains(&m.log_time) && m.channel.topic != "/bge/episode" {
+                            acc.add(&self.path, &m.channel.topic, &m.data)?;
+                        }
+                    }
+                }
+                let i = header.episode;
+                Ok(EpisodeRecord::assemble(
+                    header.clone(),
+                    acc.steps.remove(&i).unwrap_or_default(),
+                    acc.states.remove(&i).unwrap_or_default(),
+                    acc.frames.remove(&i).unwrap_or_default(),
+                ))
+            }
+        }
     }
 }
 

@@ -1,0 +1,107 @@
+//! The window commands' arguments. The commands need the `window` cargo feature; a
+//! headless build says so instead of running them.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// `bge replay`'s arguments.
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// The recording.
+    pub file: PathBuf,
+    /// Episode to open.
+    #[arg(long, default_value_t = 0)]
+    pub episode: usize,
+    /// Step to open at.
+    #[arg(long, default_value_t = 0)]
+    pub step: usize,
+    /// Start playing at once.
+    #[arg(long)]
+    pub play: bool,
+    /// Start in the agent-centric view.
+    #[arg(long)]
+    pub agent_view: bool,
+    /// Drive the window from a script of input events (see `bge::window::script`).
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+}
+
+/// `bge play`'s arguments.
+#[derive(Debug, clap::Args)]
+pub struct PlayArgs {
+    /// The level file.
+    pub level: PathBuf,
+    /// `random` or an ONNX model; without it, the keyboard drives.
+    #[arg(long)]
+    pub policy: Option<String>,
+    /// Sample actions from the policy's distribution instead of the greedy choice.
+    #[arg(long)]
+    pub sample: bool,
+    /// Run seed: episode i is reset with the seed `bge eval --seed` gives it.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Config overrides, `key=value` (SPEC §7 keys).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Start paused.
+    #[arg(long)]
+    pub paused: bool,
+    /// Start in the agent-centric view.
+    #[arg(long)]
+    pub agent_view: bool,
+    /// Drive the window from a script of input events (see `bge::window::script`).
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+}
+
+/// `bge edit`'s arguments.
+#[derive(Debug, clap::Args)]
+pub struct EditArgs {
+    /// The level to open; without it, a new level starts from `levels/default.ron`.
+    pub level: Option<PathBuf>,
+    /// The template of a new level.
+    #[arg(long, default_value = "levels/default.ron")]
+    pub template: PathBuf,
+    /// Drive the window from a script of input events (see `bge::window::script`).
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+}
+
+#[cfg(not(feature = "window"))]
+fn headless(what: &str) -> anyhow::Result<ExitCode> {
+    eprintln!("error: `bge {what}` opens a window, and this bge was built without one: rebuild with `cargo build --release --features window`");
+    Ok(ExitCode::from(2))
+}
+
+/// `bge replay`.
+pub fn replay(a: ReplayArgs) -> anyhow::Result<ExitCode> {
+    #[cfg(feature = "window")]
+    return crate::window::replay::run(a);
+    #[cfg(not(feature = "window"))]
+    {
+        let _ = a;
+        headless("replay")
+    }
+}
+
+/// `bge play`.
+pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
+    #[cfg(feature = "window")]
+    return crate::window::play::run(a);
+    #[cfg(not(feature = "window"))]
+    {
+        let _ = a;
+        headless("play")
+    }
+}
+
+/// `bge edit`.
+pub fn edit(a: EditArgs) -> anyhow::Result<ExitCode> {
+    #[cfg(feature = "window")]
+    return crate::window::edit::run(a);
+    #[cfg(not(feature = "window"))]
+    {
+        let _ = a;
+        headless("edit")
+    }
+}

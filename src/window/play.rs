@@ -1,0 +1,86 @@
+//! `bge play LEVEL [--policy P]`: watch a policy act live, or drive with the keyboard.
+//! See [`super::live`] for the keys.
+
+use super::live::Live;
+use super::script::{QuitRequested, Script};
+use super::table::{TableScene, WorldCamera};
+use super::{UiFocus, base_app, run_app};
+use crate::config::parse_override;
+use crate::level::Level;
+use crate::policy::{PolicySpec, Selection};
+use bevy::prelude::*;
+use bevy::window::PrimaryWindow;
+use bevy_egui::{EguiContexts, EguiPrimaryContextPass, egui};
+use crate::cli::window::PlayArgs;
+use std::process::ExitCode;
+
+/// The live session of `bge play` (behind a mutex: a policy may be `Send` without
+/// being `Sync`; systems reach it through `&mut`, so the lock is never taken).
+#[derive(Resource)]
+pub struct Playing(std::sync::Mutex<Live>);
+
+impl Playing {
+    fn live(&mut self) -> &mut Live {
+        self.0.get_mut().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// Opens the live window.
+pub fn run(a: PlayArgs) -> anyhow::Result<ExitCode> {
+    let overrides = a.overrides.iter().map(|o| parse_override(o)).collect::<Result<Vec<_>, _>>()?;
+    let level = Level::load(&a.level)?.with_overrides(&overrides).map_err(|e| anyhow::anyhow!("{}: {e}", a.level.display()))?;
+    let spec = a.policy.as_deref().map(|p| PolicySpec::parse(p, if a.sample { Selection::Sample } else { Selection::Greedy }));
+    let script = a.script.as_deref().map(Script::load).transpose()?;
+    // The app first: its task pools are the process's (the environment uses them).
+    let mut app = base_app(&format!("bge play — {}", a.level.display()), script);
+    let mut live = Live::new(level, spec.as_ref(), a.seed)?;
+    live.paused = a.paused;
+    app.insert_resource(Playing(std::sync::Mutex::new(live)));
+    app.world_mut().resource_mut::<TableScene>().agent_view = a.agent_view;
+    app.add_systems(Update, (advance, super::quit_on_request).chain());
+    app.add_systems(EguiPrimaryContextPass, ui);
+    Ok(run_app(app))
+}
+
+fn advance(time: Res<Time>, keys: Res<ButtonInput<KeyCode>>, focus: Res<UiFocus>, mut p: ResMut<Playing>, mut table: ResMut<TableScene>, mut quit: ResMut<QuitRequested>) {
+    if !focus.keyboard {
+        if keys.just_pressed(KeyCode::KeyV) {
+            table.agent_view = !table.agent_view;
+        }
+        if keys.any_just_pressed([KeyCode::KeyQ, KeyCode::Escape]) {
+            quit.0 = true;
+        }
+    }
+    p.live().update(time.delta_secs(), &keys, focus.keyboard);
+    table.scene = p.live().scene();
+}
+
+fn ui(
+    mut contexts: EguiContexts,
+    mut p: ResMut<Playing>,
+    mut table: ResMut<TableScene>,
+    mut focus: ResMut<UiFocus>,
+    mut camera: Query<&mut Camera, With<WorldCamera>>,
+    window: Query<&Window, With<PrimaryWindow>>,
+) -> Result {
+    let ctx = contexts.ctx_mut()?.clone();
+    let mut root = egui::Ui::new(ctx.clone(), "play".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+    let mut agent_view = table.agent_view;
+    let right = egui::Panel::right("live")
+        .resizable(true)
+        .default_size(330.0)
+        .show(&mut root, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| p.live().panel(ui, &mut agent_view));
+        })
+        .response
+        .rect
+        .width();
+    if agent_view != table.agent_view {
+        table.agent_view = agent_view;
+    }
+    *focus = UiFocus::of(&ctx);
+    if let (Ok(mut cam), Ok(win)) = (camera.single_mut(), window.single()) {
+        super::table::fit_viewport(&mut cam, win, 0.0, right, 0.0, 0.0);
+    }
+    Ok(())
+}

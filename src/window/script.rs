@@ -1,0 +1,382 @@
+//! Scripted input for the window tools (`--script FILE`): mouse and keyboard events fed
+//! into Bevy's own input messages, exactly where the windowing backend puts real ones, so
+//! a script drives the same code paths as a person (egui included). Also screenshots
+//! (`Screenshot` written as PNG) and quitting, so tests and demos need no human.
+//!
+//! One command per line; `#` starts a comment:
+//!
+//! | command | does |
+//! |---|---|
+//! | `wait N` | lets N frames pass |
+//! | `cursor X Y` | moves the mouse to window position (X, Y), logical px from the top left |
+//! | `cursor-world X Y` | moves the mouse over world point (X, Y) of the table |
+//! | `press left\|right\|middle` / `release …` | a mouse button |
+//! | `key K [K …]` | presses the keys together (a chord, e.g. `key ControlLeft KeyS`) and releases them on the next frame |
+//! | `hold K` / `up K` | presses / releases one key |
+//! | `type TEXT` | types text into the focused text field |
+//! | `screenshot FILE.png` | saves the window as a PNG, then goes on |
+//! | `quit` | leaves (through the tool's own quit path: unsaved changes are asked about) |
+//! | `exit` | leaves at once |
+//!
+//! Key names are Bevy's `KeyCode` names (`KeyS`, `Space`, `ArrowLeft`, `ControlLeft`, …).
+
+use super::table::WorldCamera;
+use bevy::input::ButtonState;
+use bevy::input::keyboard::{Key, KeyboardInput};
+use bevy::input::mouse::MouseButtonInput;
+use bevy::prelude::*;
+use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
+use bevy::window::{CursorMoved, PrimaryWindow};
+use std::path::{Path, PathBuf};
+
+/// One scripted command.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Cmd {
+    /// Let frames pass.
+    Wait(u32),
+    /// Mouse to a window position (logical px).
+    Cursor(Vec2),
+    /// Mouse over a world point.
+    CursorWorld(Vec2),
+    /// A mouse button goes down.
+    Press(MouseButton),
+    /// A mouse button goes up.
+    Release(MouseButton),
+    /// Keys pressed together, released on the next frame.
+    Chord(Vec<KeyCode>),
+    /// A key goes down.
+    Hold(KeyCode),
+    /// A key goes up.
+    Up(KeyCode),
+    /// Text typed.
+    Type(String),
+    /// Save a screenshot.
+    Screenshot(PathBuf),
+    /// Quit through the tool's quit path.
+    Quit,
+    /// Quit at once.
+    Exit,
+}
+
+/// A script being played.
+#[derive(Resource, Debug)]
+pub struct Script {
+    path: PathBuf,
+    cmds: Vec<(usize, Cmd)>,
+    next: usize,
+    wait: u32,
+    release: Vec<KeyCode>,
+    shooting: Option<PathBuf>,
+    /// Set once a screenshot has been written (or failed).
+    shot_done: bool,
+    /// A screenshot could not be written: the message.
+    pub failed: Option<String>,
+}
+
+/// Raised when a script says `quit`: each tool handles it as its own quit request.
+#[derive(Resource, Default, Debug)]
+pub struct QuitRequested(pub bool);
+
+fn key_code(name: &str) -> Option<KeyCode> {
+    use KeyCode::*;
+    let k = match name {
+        "Space" => Space,
+        "Enter" => Enter,
+        "Escape" => Escape,
+        "Tab" => Tab,
+        "Backspace" => Backspace,
+        "Delete" => Delete,
+        "Home" => Home,
+        "End" => End,
+        "PageUp" => PageUp,
+        "PageDown" => PageDown,
+        "ArrowLeft" => ArrowLeft,
+        "ArrowRight" => ArrowRight,
+        "ArrowUp" => ArrowUp,
+        "ArrowDown" => ArrowDown,
+        "ShiftLeft" => ShiftLeft,
+        "ShiftRight" => ShiftRight,
+        "ControlLeft" => ControlLeft,
+        "ControlRight" => ControlRight,
+        "AltLeft" => AltLeft,
+        "Equal" => Equal,
+        "Minus" => Minus,
+        "BracketLeft" => BracketLeft,
+        "BracketRight" => BracketRight,
+        _ => {
+            if let Some(c) = name.strip_prefix("Key").filter(|c| c.len() == 1) {
+                return letter(c.chars().next()?);
+            }
+            if let Some(d) = name.strip_prefix("Digit").filter(|c| c.len() == 1) {
+                return digit(d.chars().next()?);
+            }
+            return None;
+        }
+    };
+    Some(k)
+}
+
+fn letter(c: char) -> Option<KeyCode> {
+    use KeyCode::*;
+    const L: [KeyCode; 26] = [
+        KeyA, KeyB, KeyC, KeyD, KeyE, KeyF, KeyG, KeyH, KeyI, KeyJ, KeyK, KeyL, KeyM, KeyN, KeyO, KeyP, KeyQ, KeyR, KeyS, KeyT, KeyU, KeyV, KeyW, KeyX,
+        KeyY, KeyZ,
+    ];
+    let c = c.to_ascii_uppercase();
+    c.is_ascii_uppercase().then(|| L[(c as u8 - b'A') as usize])
+}
+
+fn digit(c: char) -> Option<KeyCode> {
+    use KeyCode::*;
+    const D: [KeyCode; 10] = [Digit0, Digit1, Digit2, Digit3, Digit4, Digit5, Digit6, Digit7, Digit8, Digit9];
+    c.to_digit(10).map(|d| D[d as usize])
+}
+
+/// The logical key a key code types (what egui reads for shortcuts and text).
+fn logical(code: KeyCode, shift: bool) -> Key {
+    use KeyCode::*;
+    match code {
+        Space => Key::Space,
+        Enter => Key::Enter,
+        Escape => Key::Escape,
+        Tab => Key::Tab,
+        Backspace => Key::Backspace,
+        Delete => Key::Delete,
+        Home => Key::Home,
+        End => Key::End,
+        PageUp => Key::PageUp,
+        PageDown => Key::PageDown,
+        ArrowLeft => Key::ArrowLeft,
+        ArrowRight => Key::ArrowRight,
+        ArrowUp => Key::ArrowUp,
+        ArrowDown => Key::ArrowDown,
+        ShiftLeft | ShiftRight => Key::Shift,
+        ControlLeft | ControlRight => Key::Control,
+        AltLeft => Key::Alt,
+        Equal => Key::Character("=".into()),
+        Minus => Key::Character("-".into()),
+        other => {
+            let name = format!("{other:?}");
+            let ch = name.strip_prefix("Key").or_else(|| name.strip_prefix("Digit")).unwrap_or("");
+            let ch = if shift { ch.to_uppercase() } else { ch.to_lowercase() };
+            Key::Character(ch.into())
+        }
+    }
+}
+
+fn button(name: &str) -> Option<MouseButton> {
+    match name {
+        "left" => Some(MouseButton::Left),
+        "right" => Some(MouseButton::Right),
+        "middle" => Some(MouseButton::Middle),
+        _ => None,
+    }
+}
+
+impl Script {
+    /// Reads a script; errors name the file and line.
+    pub fn load(path: &Path) -> anyhow::Result<Script> {
+        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Script::parse(&text, path)
+    }
+
+    /// Parses a script's text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> anyhow::Result<Script> {
+        let mut cmds = Vec::new();
+        for (i, raw) in text.lines().enumerate() {
+            let line = raw.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let err = |m: String| anyhow::anyhow!("{}:{}: {m}", path.display(), i + 1);
+            let (word, rest) = line.split_once(char::is_whitespace).map_or((line, ""), |(a, b)| (a, b.trim()));
+            let args: Vec<&str> = rest.split_whitespace().collect();
+            let xy = || -> anyhow::Result<Vec2> {
+                match args.as_slice() {
+                    [x, y] => match (x.parse::<f32>(), y.parse::<f32>()) {
+                        (Ok(x), Ok(y)) if x.is_finite() && y.is_finite() => Ok(Vec2::new(x, y)),
+                        _ => Err(err(format!("`{word}` wants two numbers, found `{rest}`"))),
+                    },
+                    _ => Err(err(format!("`{word}` wants two numbers, found `{rest}`"))),
+                }
+            };
+            let one_key = || -> anyhow::Result<KeyCode> {
+                match args.as_slice() {
+                    [k] => key_code(k).ok_or_else(|| err(format!("unknown key `{k}` (Bevy KeyCode names: KeyS, Space, ArrowLeft, ControlLeft, …)"))),
+                    _ => Err(err(format!("`{word}` wants one key name"))),
+                }
+            };
+            let cmd = match word {
+                "wait" => Cmd::Wait(rest.parse().map_err(|_| err(format!("`wait` wants a frame count, found `{rest}`")))?),
+                "cursor" => Cmd::Cursor(xy()?),
+                "cursor-world" => Cmd::CursorWorld(xy()?),
+                "press" | "release" => {
+                    let b = button(rest).ok_or_else(|| err(format!("unknown mouse button `{rest}` (left, right, middle)")))?;
+                    if word == "press" { Cmd::Press(b) } else { Cmd::Release(b) }
+                }
+                "key" => {
+                    if args.is_empty() {
+                        return Err(err("`key` wants at least one key name".into()));
+                    }
+                    let keys = args.iter().map(|k| key_code(k).ok_or_else(|| err(format!("unknown key `{k}`")))).collect::<anyhow::Result<Vec<_>>>()?;
+                    Cmd::Chord(keys)
+                }
+                "hold" => Cmd::Hold(one_key()?),
+                "up" => Cmd::Up(one_key()?),
+                "type" => Cmd::Type(rest.to_string()),
+                "screenshot" if !rest.is_empty() => Cmd::Screenshot(PathBuf::from(rest)),
+                "quit" => Cmd::Quit,
+                "exit" => Cmd::Exit,
+                other => return Err(err(format!("unknown command `{other}`"))),
+            };
+            cmds.push((i + 1, cmd));
+        }
+        Ok(Script { path: path.to_owned(), cmds, next: 0, wait: 0, release: Vec::new(), shooting: None, shot_done: false, failed: None })
+    }
+
+    /// Whether every command has run.
+    pub fn finished(&self) -> bool {
+        self.next >= self.cmds.len() && self.shooting.is_none()
+    }
+}
+
+/// Adds the script runner (when a script is given) and the quit flag.
+pub fn plugin(app: &mut App, script: Option<Script>) {
+    app.init_resource::<QuitRequested>();
+    if let Some(s) = script {
+        app.insert_resource(s).add_systems(PreUpdate, run_script.before(bevy::input::InputSystems));
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_script(
+    mut commands: Commands,
+    mut script: ResMut<Script>,
+    mut window: Query<(Entity, &mut Window), With<PrimaryWindow>>,
+    camera: Query<(&Camera, &GlobalTransform), With<WorldCamera>>,
+    mut cursor: MessageWriter<CursorMoved>,
+    mut mouse: MessageWriter<MouseButtonInput>,
+    mut keys: MessageWriter<KeyboardInput>,
+    mut quit: ResMut<QuitRequested>,
+    mut exit: MessageWriter<AppExit>,
+) {
+    let Ok((win, mut w)) = window.single_mut() else { return };
+    let mut shift = false;
+    let key_msg = |keys: &mut MessageWriter<KeyboardInput>, code: KeyCode, state: ButtonState, shift: bool| {
+        let logical_key = logical(code, shift);
+        let text = match (&logical_key, state) {
+            (Key::Character(c), ButtonState::Pressed) => Some(c.clone()),
+            (Key::Space, ButtonState::Pressed) => Some(" ".into()),
+            _ => None,
+        };
+        keys.write(KeyboardInput { key_code: code, logical_key, state, text, repeat: false, window: win });
+    };
+    for code in std::mem::take(&mut script.release) {
+        key_msg(&mut keys, code, ButtonState::Released, false);
+    }
+    if let Some(path) = &script.shooting {
+        if !script.shot_done {
+            return;
+        }
+        info!("script: screenshot {}", path.display());
+        script.shooting = None;
+    }
+    if script.wait > 0 {
+        script.wait -= 1;
+        return;
+    }
+    while let Some((line, cmd)) = script.cmds.get(script.next).cloned() {
+        script.next += 1;
+        match cmd {
+            Cmd::Wait(n) => {
+                script.wait = n.saturating_sub(1);
+                return;
+            }
+            Cmd::Cursor(p) => {
+                w.set_cursor_position(Some(p));
+                cursor.write(CursorMoved { window: win, position: p, delta: None });
+            }
+            Cmd::CursorWorld(p) => {
+                let Ok((cam, gt)) = camera.single() else { return };
+                match cam.world_to_viewport(gt, p.extend(0.0)) {
+                    Ok(v) => {
+                        w.set_cursor_position(Some(v));
+                        cursor.write(CursorMoved { window: win, position: v, delta: None });
+                    }
+                    Err(e) => warn!("{}:{line}: world point {p} is not on screen: {e:?}", script.path.display()),
+                }
+            }
+            Cmd::Press(b) | Cmd::Release(b) => {
+                let state = if matches!(cmd, Cmd::Press(_)) { ButtonState::Pressed } else { ButtonState::Released };
+                mouse.write(MouseButtonInput { button: b, state, window: win });
+                // One button change per frame, as a real pointer makes them.
+                return;
+            }
+            Cmd::Chord(codes) => {
+                for c in &codes {
+                    shift |= matches!(c, KeyCode::ShiftLeft | KeyCode::ShiftRight);
+                    key_msg(&mut keys, *c, ButtonState::Pressed, shift);
+                }
+                script.release = codes.into_iter().rev().collect();
+                return;
+            }
+            Cmd::Hold(c) => key_msg(&mut keys, c, ButtonState::Pressed, false),
+            Cmd::Up(c) => key_msg(&mut keys, c, ButtonState::Released, false),
+            Cmd::Type(t) => {
+                for ch in t.chars() {
+                    keys.write(KeyboardInput {
+                        key_code: KeyCode::Unidentified(bevy::input::keyboard::NativeKeyCode::Unidentified),
+                        logical_key: Key::Character(ch.to_string().into()),
+                        state: ButtonState::Pressed,
+                        text: Some(ch.to_string().into()),
+                        repeat: false,
+                        window: win,
+                    });
+                }
+                return;
+            }
+            Cmd::Screenshot(path) => {
+                script.shooting = Some(path.clone());
+                script.shot_done = false;
+                commands.spawn(Screenshot::primary_window()).observe(move |captured: On<ScreenshotCaptured>, mut script: ResMut<Script>| {
+                    if let Err(e) = save_png(&captured.image, &path) {
+                        error!("{e}");
+                        script.failed = Some(e);
+                    }
+                    script.shot_done = true;
+                });
+                return;
+            }
+            Cmd::Quit => {
+                quit.0 = true;
+                return;
+            }
+            Cmd::Exit => {
+                exit.write(AppExit::Success);
+                return;
+            }
+        }
+    }
+}
+
+/// Writes a captured window image as an RGB PNG (atomically).
+pub fn save_png(image: &Image, path: &Path) -> Result<(), String> {
+    use bevy::render::render_resource::TextureFormat;
+    let (w, h) = (image.width(), image.height());
+    let data = image.data.as_ref().ok_or_else(|| format!("{}: the screenshot has no pixels", path.display()))?;
+    let bgra = match image.texture_descriptor.format {
+        TextureFormat::Bgra8Unorm | TextureFormat::Bgra8UnormSrgb => true,
+        TextureFormat::Rgba8Unorm | TextureFormat::Rgba8UnormSrgb => false,
+        other => return Err(format!("{}: screenshot format {other:?} is not 8-bit RGBA/BGRA", path.display())),
+    };
+    if data.len() < (w * h * 4) as usize {
+        return Err(format!("{}: the screenshot holds {} bytes for {w}×{h} pixels", path.display(), data.len()));
+    }
+    let mut pm = tiny_skia::Pixmap::new(w, h).ok_or_else(|| format!("{}: empty screenshot", path.display()))?;
+    for (dst, src) in pm.data_mut().chunks_exact_mut(4).zip(data.chunks_exact(4)) {
+        let (r, g, b) = if bgra { (src[2], src[1], src[0]) } else { (src[0], src[1], src[2]) };
+        dst.copy_from_slice(&[r, g, b, 255]);
+    }
+    let png = pm.encode_png().map_err(|e| format!("{}: {e}", path.display()))?;
+    crate::util::write_atomic(path, &png).map_err(|e| format!("{}: {e}", path.display()))
+}
