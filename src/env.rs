@@ -145,10 +145,13 @@ impl Env {
         bevy::tasks::ComputeTaskPool::get_or_init(|| bevy::tasks::TaskPoolBuilder::new().num_threads(0).build());
         let mut app = App::new();
         app.add_plugins((crate::sim::plugin, crate::reward::plugin, crate::observe::plugin));
-        // bevy_rapier's writeback propagates transforms with bevy_transform's systems; their
-        // parallel variant (`multi_threaded`) reads this resource, which TransformPlugin
-        // would otherwise insert.
-        app.init_resource::<bevy::transform::StaticTransformOptimizations>();
+        // bevy_rapier propagates transforms with bevy_transform's systems; their parallel
+        // variant (`multi_threaded`) reads this resource, which TransformPlugin would
+        // otherwise insert. Disabled: always propagate, as the serial variant does. It is
+        // inserted in every build, so the world (and so the episode: resources are entities
+        // in bevy 0.19, and entity ids order some of rapier's work) is the same whatever
+        // bevy's features.
+        app.insert_resource(bevy::transform::StaticTransformOptimizations::Disabled);
         app.insert_resource(SimConfig { env: c.clone(), layout: level.layout.clone(), curriculum: level.curriculum });
         app.insert_resource(ObsStack::new(c.agent_history_len as usize, c.frame_channels()));
         if let Some(cur) = &level.curriculum {

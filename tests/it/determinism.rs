@@ -37,8 +37,8 @@ and paste the printed hash here. If it is not meant to, you have found a regress
 #[test]
 fn determinism_hash_over_800_seeded_steps() {
     for (level, expected) in [
-        ("levels/exp3.ron", "bb3351b8b82ced77d8328f1410d8cf29772f176f4559f45c8f8dbcca0c9c27b1"),
-        ("levels/exp4.ron", "1dfd5c1ec2f8f5b78c164dfa2c1140c98f8b0d2b0badc04073bd5686e118732d"),
+        ("levels/exp3.ron", "acb640393605ee069c9ff56112b98c8e0b8aa82e7858731cc6c0222b3ab996a0"),
+        ("levels/exp4.ron", "aa020447b7b88ba265a1cc134648c210d56a9f0d1d36ba5fabc85c137de727c0"),
     ] {
         let got = trace_hash(level, &[], 7, 800);
         println!("{level}: {got}");

@@ -7,6 +7,8 @@ mod levels;
 mod onnx;
 mod record;
 mod scenarios;
+#[cfg(feature = "window")]
+mod window;
 
 use std::path::PathBuf;
 

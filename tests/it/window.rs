@@ -1,0 +1,238 @@
+//! The window tools in a real window: Xvfb, with Mesa's software Vulkan (lavapipe). Each
+//! test runs `bge replay|edit|play --script`, which feeds mouse and keyboard events through
+//! Bevy's input messages and saves screenshots, then checks the screenshots' pixels and
+//! the files the tool wrote. Built with the `window` feature only; needs `xvfb-run`
+//! (`.ci/run` installs it).
+
+use crate::{repo, scratch};
+use bge::record::read::Recording;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Runs bge under a fresh X server; panics with its output when it fails.
+fn bge_x(dir: &Path, args: &[&str]) -> String {
+    let xdg = dir.join("xdg");
+    std::fs::create_dir_all(&xdg).unwrap();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&xdg, std::fs::Permissions::from_mode(0o700)).unwrap();
+    }
+    let out = Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 1400x900x24", env!("CARGO_BIN_EXE_bge")])
+        .args(args)
+        .current_dir(repo(""))
+        .env("XDG_RUNTIME_DIR", &xdg)
+        .output()
+        .expect("xvfb-run is needed for the window tests (apt install xvfb xauth mesa-vulkan-drivers)");
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "bge {args:?} failed ({}):\n{text}", out.status);
+    text
+}
+
+struct Shot {
+    w: usize,
+    h: usize,
+    px: Vec<[u8; 3]>,
+}
+
+impl Shot {
+    fn load(path: &Path) -> Shot {
+        let pm = tiny_skia::Pixmap::load_png(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let px = pm.pixels().iter().map(|p| [p.red(), p.green(), p.blue()]).collect();
+        Shot { w: pm.width() as usize, h: pm.height() as usize, px }
+    }
+
+    fn at(&self, x: usize, y: usize) -> [u8; 3] {
+        self.px[y * self.w + x]
+    }
+
+    /// The table's white background: its bounding box in pixels. Columns holding a long
+    /// run of white (panel text never does) are grouped into contiguous runs, and the
+    /// widest is the table (the agent's observation in a side panel is the other one);
+    /// rows are then counted inside those columns.
+    fn table_box(&self) -> (f32, f32, f32, f32) {
+        let white = |c: [u8; 3]| c.iter().all(|&v| v >= 250);
+        let cols: Vec<usize> = (0..self.w).filter(|&x| (0..self.h).filter(|&y| white(self.at(x, y))).count() > 150).collect();
+        let mut runs: Vec<(usize, usize)> = Vec::new();
+        for &x in &cols {
+            match runs.last_mut() {
+                Some(r) if r.1 + 1 == x => r.1 = x,
+                _ => runs.push((x, x)),
+            }
+        }
+        let &(x0, x1) = runs.iter().max_by_key(|r| r.1 - r.0).expect("no white table in the screenshot");
+        let rows: Vec<usize> = (0..self.h).filter(|&y| (x0..=x1).filter(|&x| white(self.at(x, y))).count() > 150).collect();
+        assert!(!rows.is_empty(), "no white table in the screenshot");
+        (x0 as f32, x1 as f32 + 1.0, rows[0] as f32, *rows.last().unwrap() as f32 + 1.0)
+    }
+
+    /// Centroid and count of the pixels of one colour (± 3 per channel) inside a box.
+    fn centroid(&self, c: [u8; 3], b: (f32, f32, f32, f32)) -> Option<([f32; 2], usize)> {
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+        for y in b.2 as usize..(b.3 as usize).min(self.h) {
+            for x in b.0 as usize..(b.1 as usize).min(self.w) {
+                let p = self.at(x, y);
+                if p.iter().zip(c).all(|(&a, b)| a.abs_diff(b) <= 3) {
+                    sx += x as f32;
+                    sy += y as f32;
+                    n += 1;
+                }
+            }
+        }
+        (n > 0).then(|| ([sx / n as f32 + 0.5, sy / n as f32 + 0.5], n))
+    }
+}
+
+/// The fixed view's world → pixel map, from the table's white box (world [4, 796]² inside
+/// the 4 px border line).
+fn world_to_px(b: (f32, f32, f32, f32)) -> impl Fn([f32; 2]) -> [f32; 2] {
+    let s = (b.1 - b.0) / 792.0;
+    let (x0, y0) = (b.0 - 4.0 * s, b.2 - 4.0 * s);
+    move |p: [f32; 2]| [x0 + p[0] * s, y0 + (800.0 - p[1]) * s]
+}
+
+fn near(a: [f32; 2], b: [f32; 2], tol: f32) -> bool {
+    (a[0] - b[0]).hypot(a[1] - b[1]) <= tol
+}
+
+fn script(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn replay_opens_a_recording_seeks_and_shows_the_scene() {
+    let dir = scratch("window-replay");
+    let rec = dir.join("rec.mcap");
+    let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+        .args(["eval", "levels/exp3.ron", "--episodes", "3", "--no-baseline", "--record", rec.to_str().unwrap()])
+        .current_dir(repo(""))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let recording = Recording::open(&rec).unwrap();
+    // Episode 2 at a step where the gripper is clear of the goal; reached with the keys:
+    // open at step 0, End, then back with Left until the step.
+    let ep = &recording.episodes[2];
+    let k = (1..ep.states.len()).find(|&k| ep.steps[k].d_gg > 90.0).expect("a step with the gripper away from the goal");
+    let back = ep.states.len() - 1 - k;
+    let mut s = String::from("wait 15\nkey ArrowDown\nwait 2\nkey ArrowDown\nwait 2\nkey End\nwait 2\n");
+    for _ in 0..back / 10 {
+        s.push_str("key ShiftLeft ArrowLeft\nwait 1\n");
+    }
+    for _ in 0..back % 10 {
+        s.push_str("key ArrowLeft\nwait 1\n");
+    }
+    let shot = dir.join("replay.png");
+    s.push_str(&format!("wait 5\nscreenshot {}\nexit\n", shot.display()));
+    let sc = script(&dir, "replay.txt", &s);
+    bge_x(&dir, &["replay", rec.to_str().unwrap(), "--script", sc.to_str().unwrap()]);
+
+    let img = Shot::load(&shot);
+    let b = img.table_box();
+    let map = world_to_px(b);
+    assert!((b.1 - b.0 - (b.3 - b.2)).abs() <= 2.0, "the table is square: {b:?}");
+    let scene = ep.scene(k).unwrap();
+    let tol = 4.0;
+    let (goal, n) = img.centroid([0, 200, 0], b).expect("the goal's green is on screen");
+    assert!(near(goal, map([scene.goal.pose[0], scene.goal.pose[1]]), tol), "goal at {goal:?}, expected {:?} ({n} px)", map([scene.goal.pose[0], scene.goal.pose[1]]));
+    let (target, _) = img.centroid([255, 255, 0], b).expect("the target's yellow is on screen");
+    assert!(near(target, map(scene.target), tol + 2.0), "target at {target:?}, expected {:?}", map(scene.target));
+    // The U's centroid sits 12.5 px behind the mouth's centre, along the heading.
+    let [gx, gy, ga] = scene.gripper;
+    let want = map([gx - 12.5 * ga.cos(), gy - 12.5 * ga.sin()]);
+    let (gripper, _) = img.centroid([255, 0, 0], b).expect("the gripper's red is on screen");
+    assert!(near(gripper, want, tol), "gripper at {gripper:?}, expected {want:?}");
+}
+
+fn layout(path: &Path) -> bge::level::Layout {
+    bge::level::Level::load(path).unwrap_or_else(|e| panic!("{e}")).layout.expect("a layout")
+}
+
+#[test]
+fn editor_moves_adds_undoes_and_saves_through_its_input_path() {
+    let dir = scratch("window-edit");
+    let level = dir.join("edited.ron");
+    std::fs::copy(repo("levels/exp1.ron"), &level).unwrap();
+    let before = bge::editor::Editor::open(&level).unwrap().level().layout.clone().unwrap();
+    let (gx, gy) = (before.goal.x, before.goal.y);
+    let shot = dir.join("edit.png");
+    let s = format!(
+        "wait 15
+cursor-world {gx} {gy}
+wait 2
+press left
+wait 2
+cursor-world 450 300
+wait 2
+cursor-world 403 247
+hold ShiftLeft
+wait 2
+release left
+wait 2
+up ShiftLeft
+wait 3
+key KeyA
+wait 3
+key ControlLeft KeyZ
+wait 3
+key ControlLeft KeyS
+wait 5
+screenshot {}
+quit
+wait 30
+exit
+",
+        shot.display()
+    );
+    let sc = script(&dir, "edit.txt", &s);
+    bge_x(&dir, &["edit", level.to_str().unwrap(), "--script", sc.to_str().unwrap()]);
+
+    let after = layout(&level);
+    assert_eq!((after.goal.x, after.goal.y), (400.0, 250.0), "the drag moved the goal, snapped to the 10 px grid (Shift)");
+    assert_eq!(after.clutter.len(), before.clutter.len(), "the added clutter item was undone");
+    assert_eq!(after.gripper, before.gripper);
+    assert_eq!(after.target, before.target);
+    let o = Command::new(env!("CARGO_BIN_EXE_bge")).args(["level", "check", level.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let img = Shot::load(&shot);
+    let b = img.table_box();
+    let (goal, _) = img.centroid([0, 200, 0], b).expect("the goal's green is on screen");
+    assert!(near(goal, world_to_px(b)([400.0, 250.0]), 4.0), "the goal is drawn where it was dropped: {goal:?}");
+}
+
+#[test]
+fn editor_asks_before_quitting_with_unsaved_changes() {
+    let dir = scratch("window-edit-quit");
+    let level = dir.join("kept.ron");
+    std::fs::copy(repo("tests/levels/push_straight.ron"), &level).unwrap();
+    let original = std::fs::read(&level).unwrap();
+    let l = layout(&level);
+    let shot = dir.join("asked.png");
+    let s = format!(
+        "wait 15\ncursor-world {} {}\nwait 2\npress left\nwait 2\ncursor-world 300 650\nwait 2\nrelease left\nwait 3\nquit\nwait 10\nscreenshot {}\nexit\n",
+        l.target.x,
+        l.target.y,
+        shot.display()
+    );
+    let sc = script(&dir, "quit.txt", &s);
+    bge_x(&dir, &["edit", level.to_str().unwrap(), "--script", sc.to_str().unwrap()]);
+    assert!(shot.exists(), "the editor was still open after the quit request (it asks first)");
+    assert_eq!(std::fs::read(&level).unwrap(), original, "nothing was written without a save");
+}
+
+#[test]
+fn play_shows_a_policy_acting_live() {
+    let dir = scratch("window-play");
+    let shot = dir.join("play.png");
+    let sc = script(&dir, "play.txt", &format!("wait 40\nkey KeyV\nwait 5\nscreenshot {}\nexit\n", shot.display()));
+    let out = bge_x(&dir, &["play", "levels/exp3.ron", "--policy", "tests/fixtures/ppo_gray.onnx", "--script", sc.to_str().unwrap()]);
+    let img = Shot::load(&shot);
+    // The agent view (V): the gripper is on screen, drawn by the live environment.
+    let all = (0.0, img.w as f32, 0.0, img.h as f32);
+    let (_, red) = img.centroid([255, 0, 0], all).unwrap_or_else(|| panic!("no gripper on screen\n{out}"));
+    assert!(red > 200, "the gripper is drawn ({red} px)");
+}
