@@ -3,5 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . tools/env.sh
-cargo build --release --locked --bin bge >&2
+cargo build --release --locked --features "$BGE_FEATURES" --bin bge >&2
 exec "$BGE_BIN" "$@"

@@ -15,15 +15,18 @@ if [ -z "$ort" ]; then
 fi
 export BGE_ORT_DYLIB="$ort"
 
-echo "== cargo build (release)"
-cargo build --release --locked --bin bge
-echo "== cargo test (release)"
-cargo test --release --locked
+echo "== cargo build (release, features: ${BGE_FEATURES:-none})"
+cargo build --release --locked --features "$BGE_FEATURES" --bin bge
+echo "== cargo test (release, features: ${BGE_FEATURES:-none})"
+# The window tests open real windows under Xvfb; Mesa's lavapipe draws them.
+export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-$BGE_CACHE/xdg}
+mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
+cargo test --release --locked --features "$BGE_FEATURES"
 
 echo "== the Python wheel (maturin, same target dir and profile)"
 wheels="$BGE_CACHE/wheels"
 rm -f "$wheels"/bge-*.whl
-"$venv/bin/maturin" build --release --locked -i "$py" --out "$wheels"
+"$venv/bin/maturin" build --release --locked --features "python${BGE_FEATURES:+,$BGE_FEATURES}" -i "$py" --out "$wheels"
 "$py" -m pip install --disable-pip-version-check -q --force-reinstall --no-deps "$wheels"/bge-*.whl
 echo "== pytest"
 export BGE_BIN
