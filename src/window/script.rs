@@ -380,3 +380,35 @@ pub fn save_png(image: &Image, path: &Path) -> Result<(), String> {
     let png = pm.encode_png().map_err(|e| format!("{}: {e}", path.display()))?;
     crate::util::write_atomic(path, &png).map_err(|e| format!("{}: {e}", path.display()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scripts_parse_and_errors_name_the_line() {
+        let s = Script::parse("# demo\nwait 3\ncursor-world 400 400\npress left\nkey ControlLeft KeyS\nscreenshot a.png\nquit\n", Path::new("s.txt")).unwrap();
+        let cmds: Vec<Cmd> = s.cmds.iter().map(|c| c.1.clone()).collect();
+        assert_eq!(
+            cmds,
+            vec![
+                Cmd::Wait(3),
+                Cmd::CursorWorld(Vec2::new(400.0, 400.0)),
+                Cmd::Press(MouseButton::Left),
+                Cmd::Chord(vec![KeyCode::ControlLeft, KeyCode::KeyS]),
+                Cmd::Screenshot(PathBuf::from("a.png")),
+                Cmd::Quit
+            ]
+        );
+        for (text, want) in [
+            ("wait x", "s.txt:1: `wait` wants a frame count"),
+            ("\ncursor 1", "s.txt:2: `cursor` wants two numbers"),
+            ("key Hyper", "s.txt:1: unknown key `Hyper`"),
+            ("press thumb", "s.txt:1: unknown mouse button"),
+            ("dance", "s.txt:1: unknown command `dance`"),
+        ] {
+            let e = Script::parse(text, Path::new("s.txt")).unwrap_err().to_string();
+            assert!(e.starts_with(want), "{e}");
+        }
+    }
+}

@@ -119,3 +119,23 @@ fn editor_saves_what_level_check_accepts_and_refuses_a_bad_layout() {
     let leftovers: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|d| d.unwrap().file_name()).collect();
     assert_eq!(leftovers.len(), 1, "no temp files left: {leftovers:?}");
 }
+
+#[test]
+fn the_editor_places_the_bodies_of_a_seed_drawn_static_level_where_episodes_have_them() {
+    // exp1 has no layout in its file: its bodies are drawn from its seed, the same for every
+    // episode. The editor shows (and saves) exactly that layout.
+    let e = bge::editor::Editor::open(&repo("levels/exp1.ron")).unwrap();
+    assert!(!e.is_dirty());
+    let l = e.level().layout.clone().expect("a layout to edit");
+    let mut env = crate::env_for("levels/exp1.ron", &[]);
+    env.reset(Some(3)).unwrap();
+    let g = env.body_states().into_iter().find(|b| b.name == "gripper").unwrap();
+    assert_eq!([g.pose[0], g.pose[1]], [l.gripper.x, l.gripper.y], "the kinematic gripper sits where the layout puts it");
+    let mut placed = crate::env_for("levels/exp1.ron", &[]);
+    let mut level = e.level().clone();
+    level.name = "exp1".into();
+    let mut explicit = bge::env::Env::new(level).unwrap();
+    placed.reset(Some(3)).unwrap();
+    explicit.reset(Some(3)).unwrap();
+    assert_eq!(placed.body_states(), explicit.body_states(), "the explicit layout gives the same episode");
+}

@@ -76,6 +76,30 @@ fn round_trip_keeps_every_state_and_step() {
     assert!(at.iter().any(|(t, _)| t == "/bge/state"), "seeking through the chunk index finds the step");
 }
 
+#[test]
+fn indexed_reading_gives_the_same_episodes_as_a_full_pass() {
+    let dir = crate::scratch("record-indexed");
+    let path = dir.join("ix.mcap");
+    let eps = record_episodes("levels/exp3.ron", 5, 120);
+    write(&path, &eps);
+    let full = Recording::open(&path).unwrap();
+    let ix = bge::record::read::IndexedRecording::open(&path).unwrap();
+    assert!(!ix.truncated);
+    assert_eq!(ix.episodes.len(), 5);
+    assert_eq!(ix.attachments, full.attachments);
+    for k in [4, 0, 2, 1, 3] {
+        assert_eq!(ix.load(k).unwrap(), full.episodes[k], "episode {k} through the chunk index");
+    }
+    assert!(ix.load(5).unwrap_err().to_string().contains("no episode 5"));
+    // A file cut short has no summary: it is read whole, every complete chunk of it.
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let ix = bge::record::read::IndexedRecording::open(&cut).unwrap();
+    assert!(ix.truncated && !ix.episodes.is_empty());
+    assert_eq!(ix.load(0).unwrap(), full.episodes[0]);
+}
+
 fn bge(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_bge")).args(args).current_dir(repo("")).output().unwrap()
 }
