@@ -289,12 +289,12 @@ fn pointer(
         st.drag = None;
         return;
     }
-    if let (Some(mut d), Some(p)) = (st.drag, st.cursor) {
-        if p.distance(d.at) > 0.0 {
-            d.moved = true;
-            d.at = p;
-            st.drag = Some(d);
-        }
+    if let (Some(mut d), Some(p)) = (st.drag, st.cursor)
+        && p.distance(d.at) > 0.0
+    {
+        d.moved = true;
+        d.at = p;
+        st.drag = Some(d);
     }
     if buttons.just_pressed(MouseButton::Left) && !focus.pointer {
         let Some(p) = st.cursor else { return };
@@ -561,6 +561,7 @@ fn config_row(ui: &mut egui::Ui, st: &mut EditState, key: &'static str, value: S
             }
         }
     }
+    ui.label(egui::RichText::new(EnvConfig::range_of(key)).small().weak());
     ui.end_row();
     if let Some(v) = edit {
         match st.ed.apply(Edit::Set(key.to_string(), v)) {
@@ -576,6 +577,7 @@ fn config_row(ui: &mut egui::Ui, st: &mut EditState, key: &'static str, value: S
     if let Some(e) = st.errors.get(key) {
         ui.label("");
         ui.colored_label(egui::Color32::LIGHT_RED, e);
+        ui.label("");
         ui.end_row();
     }
 }
@@ -644,7 +646,7 @@ fn ui(
 
     let left = egui::Panel::left("config")
         .resizable(true)
-        .default_size(300.0)
+        .default_size(390.0)
         .show(&mut root, |ui| {
             egui::ScrollArea::vertical().show(ui, |ui| {
                 ui.heading("Level");
@@ -652,7 +654,7 @@ fn ui(
                 ui.separator();
                 ui.heading("Config (SPEC §7)");
                 ui.add_enabled_ui(st.test.is_none(), |ui| {
-                    egui::Grid::new("config").num_columns(2).striped(true).show(ui, |ui| {
+                    egui::Grid::new("config").num_columns(3).striped(true).show(ui, |ui| {
                         let pairs = st.ed.level().config.pairs();
                         for key in KEYS {
                             let v = pairs.iter().find(|(k, _)| *k == key).map(|p| p.1.clone()).unwrap_or_default();

@@ -181,11 +181,21 @@ wait 3
 key ControlLeft KeyS
 wait 5
 screenshot {}
+key F5
+wait 5
+key ArrowUp
+wait 3
+key ArrowUp
+wait 3
+screenshot {}
+key Escape
+wait 3
 quit
 wait 30
 exit
 ",
-        shot.display()
+        shot.display(),
+        dir.join("test-run.png").display()
     );
     let sc = script(&dir, "edit.txt", &s);
     bge_x(&dir, &["edit", level.to_str().unwrap(), "--script", sc.to_str().unwrap()]);
@@ -202,6 +212,13 @@ exit
     let b = img.table_box();
     let (goal, _) = img.centroid([0, 200, 0], b).expect("the goal's green is on screen");
     assert!(near(goal, world_to_px(b)([400.0, 250.0]), 4.0), "the goal is drawn where it was dropped: {goal:?}");
+    // A test run (F5, two steps forward, Esc) drove the gripper and left the level alone.
+    let run = Shot::load(&dir.join("test-run.png"));
+    let rb = run.table_box();
+    let (g, _) = run.centroid([255, 0, 0], rb).expect("the gripper during the test run");
+    let at_rest = world_to_px(rb)([before.gripper.x - 12.5 * before.gripper.angle.cos(), before.gripper.y - 12.5 * before.gripper.angle.sin()]);
+    assert!(!near(g, at_rest, 4.0), "the test run moved the gripper: {g:?}");
+    assert_eq!(layout(&level), after, "the test run left the layout unchanged");
 }
 
 #[test]
