@@ -209,8 +209,11 @@ impl VectorEnv {
     }
 }
 
-/// Runs `f` on every item, split into `threads` contiguous shares: the calling thread does
-/// the first itself, the pool's workers the rest (so one thread needs no hand-off at all).
+/// Runs `f` on every item on `threads` threads (the calling thread and the pool's
+/// workers). Items are handed out one at a time from a shared queue rather than in fixed
+/// shares: an env that resets (its no-ops cost a dozen steps) would otherwise keep the
+/// other threads waiting at the lockstep barrier. Each item is independent, so the order
+/// does not change any result; the error reported is the lowest-indexed item's.
 fn run_chunked<T: Send>(
     pool: Option<&rayon::ThreadPool>,
     threads: usize,
@@ -220,27 +223,28 @@ fn run_chunked<T: Send>(
     let Some(pool) = pool else {
         return items.iter_mut().try_for_each(&f);
     };
-    let per = items.len().div_ceil(threads.max(1)).max(1);
-    let first_error = std::sync::Mutex::new(None);
-    let mut chunks = items.chunks_mut(per);
-    let mine = chunks.next();
-    pool.in_place_scope(|s| {
-        for chunk in chunks {
-            let (f, first_error) = (&f, &first_error);
-            s.spawn(move |_| {
-                if let Err(e) = chunk.iter_mut().try_for_each(f) {
-                    first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+    let first_error: std::sync::Mutex<Option<(usize, EnvError)>> = std::sync::Mutex::new(None);
+    let queue = std::sync::Mutex::new(items.iter_mut().enumerate());
+    let work = || {
+        loop {
+            let next = queue.lock().unwrap_or_else(|p| p.into_inner()).next();
+            let Some((i, item)) = next else { break };
+            if let Err(e) = f(item) {
+                let mut slot = first_error.lock().unwrap_or_else(|p| p.into_inner());
+                if slot.as_ref().is_none_or(|(j, _)| i < *j) {
+                    *slot = Some((i, e));
                 }
-            });
+            }
         }
-        if let Some(chunk) = mine
-            && let Err(e) = chunk.iter_mut().try_for_each(&f)
-        {
-            first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+    };
+    pool.in_place_scope(|s| {
+        for _ in 1..threads.max(1) {
+            s.spawn(|_| work());
         }
+        work();
     });
     match first_error.into_inner().unwrap_or_else(|p| p.into_inner()) {
-        Some(e) => Err(e),
+        Some((_, e)) => Err(e),
         None => Ok(()),
     }
 }
