@@ -238,6 +238,7 @@ pub fn run(a: EditArgs) -> anyhow::Result<ExitCode> {
         None => Editor::new_from(&a.template)?,
     };
     let script = a.script.as_deref().map(Script::load).transpose()?;
+    super::check_display()?;
     let title = format!("bge edit — {}", a.level.as_ref().map_or("untitled".into(), |p| p.display().to_string()));
     let mut app = base_app(&title, script);
     app.insert_resource(EditState {

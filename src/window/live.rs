@@ -49,18 +49,22 @@ pub struct Live {
 impl Live {
     /// A live environment for a level, driven by `agent` (or the keyboard when `None`).
     pub fn new(level: Level, agent: Option<&PolicySpec>, seed: u64) -> anyhow::Result<Live> {
-        let name = level.name.clone();
+        let agent = agent.map(|s| Live::load_agent(s, &level)).transpose()?;
+        Live::with_agent(level, agent, seed)
+    }
+
+    /// Loads a policy and checks it against a level (warnings go to stderr).
+    pub fn load_agent(spec: &PolicySpec, level: &Level) -> anyhow::Result<(Box<dyn Policy>, String)> {
+        let (p, warnings) = spec.load(&level.config, &level.name)?;
+        for w in warnings {
+            eprintln!("warning: {w}");
+        }
+        Ok((p, spec.label()))
+    }
+
+    /// A live environment driven by an already loaded agent (or the keyboard).
+    pub fn with_agent(level: Level, agent: Option<(Box<dyn Policy>, String)>, seed: u64) -> anyhow::Result<Live> {
         let env = Env::new(level)?;
-        let agent = match agent {
-            Some(spec) => {
-                let (p, warnings) = spec.load(env.config(), &name)?;
-                for w in warnings {
-                    eprintln!("warning: {w}");
-                }
-                Some((p, spec.label()))
-            }
-            None => None,
-        };
         let keyboard = agent.is_none();
         let mut live = Live {
             env,

@@ -40,6 +40,15 @@ impl UiFocus {
     }
 }
 
+/// Refuses early, with a clear message, when there is no display to open a window on
+/// (winit would otherwise panic while the app is built).
+pub fn check_display() -> anyhow::Result<()> {
+    if cfg!(target_os = "linux") && ["DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"].iter().all(|v| std::env::var_os(v).is_none_or(|s| s.is_empty())) {
+        anyhow::bail!("no display to open a window on (DISPLAY and WAYLAND_DISPLAY are unset): run it in a desktop session, or headless under Xvfb: `xvfb-run -a bge …`");
+    }
+    Ok(())
+}
+
 /// A Bevy app with a window, egui, the table and the script runner.
 pub fn base_app(title: &str, script: Option<script::Script>) -> App {
     let mut app = App::new();

@@ -31,9 +31,12 @@ pub fn run(a: PlayArgs) -> anyhow::Result<ExitCode> {
     let level = Level::load(&a.level)?.with_overrides(&overrides).map_err(|e| anyhow::anyhow!("{}: {e}", a.level.display()))?;
     let spec = a.policy.as_deref().map(|p| PolicySpec::parse(p, if a.sample { Selection::Sample } else { Selection::Greedy }));
     let script = a.script.as_deref().map(Script::load).transpose()?;
-    // The app first: its task pools are the process's (the environment uses them).
+    // The policy is checked against the level before any window opens.
+    let agent = spec.as_ref().map(|s| Live::load_agent(s, &level)).transpose()?;
+    super::check_display()?;
+    // The app before the environment: its task pools are the process's (the env uses them).
     let mut app = base_app(&format!("bge play — {}", a.level.display()), script);
-    let mut live = Live::new(level, spec.as_ref(), a.seed)?;
+    let mut live = Live::with_agent(level, agent, a.seed)?;
     live.paused = a.paused;
     app.insert_resource(Playing(std::sync::Mutex::new(live)));
     app.world_mut().resource_mut::<TableScene>().agent_view = a.agent_view;

@@ -100,6 +100,7 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<ExitCode> {
     }
     let script = a.script.as_deref().map(Script::load).transpose()?;
     let replay = Replay::new(rec, a.episode, a.step)?;
+    super::check_display()?;
     eprintln!("{}: {} episodes, opened in {open_ms:.1} ms; episode {} read in {:.1} ms", a.file.display(), replay.rec.episodes.len(), a.episode, replay.load_ms);
     let mut app = base_app(&format!("bge replay — {}", a.file.display()), script);
     app.insert_resource(Replay { playing: a.play, ..replay });

@@ -253,3 +253,28 @@ fn play_shows_a_policy_acting_live() {
     let (_, red) = img.centroid([255, 0, 0], all).unwrap_or_else(|| panic!("no gripper on screen\n{out}"));
     assert!(red > 200, "the gripper is drawn ({red} px)");
 }
+
+#[test]
+fn window_tools_refuse_bad_input_before_opening_a_window() {
+    let run = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+            .args(args)
+            .current_dir(repo(""))
+            .env_remove("DISPLAY")
+            .env_remove("WAYLAND_DISPLAY")
+            .env_remove("WAYLAND_SOCKET")
+            .output()
+            .unwrap();
+        (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let (code, err) = run(&["play", "levels/exp3.ron", "--policy", "tests/fixtures/ppo_rgb.onnx"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("ppo_rgb.onnx") && err.contains("12 input channels"), "{err}");
+    let (code, err) = run(&["replay", "Cargo.toml"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("Cargo.toml: not an MCAP file"), "{err}");
+    let (code, err) = run(&["edit", "levels/exp1.ron"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("no display") && err.contains("xvfb-run"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
