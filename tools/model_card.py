@@ -2,7 +2,7 @@
 """Write a model card for a trained policy: models/NAME.md next to models/NAME.onnx.
 
 Usage: python tools/model_card.py RUN_DIR NAME [--model RUN_DIR/best.onnx] [--episodes 100]
-       [--seed 0] [--models-dir models] [--bge PATH]
+       [--seed 0] [--models-dir models] [--bge PATH] [--note TEXT ...]
 
 Copies the ONNX model to MODELS_DIR/NAME.onnx, runs `bge eval LEVEL --policy NAME.onnx
 --episodes N --seed S --json` (which adds the random baseline), and writes MODELS_DIR/NAME.md:
@@ -74,6 +74,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--models-dir", type=Path, default=ROOT / "models")
     p.add_argument("--bge")
+    p.add_argument("--note", action="append", default=[], help="a paragraph for the card's Training notes (repeatable)")
     a = p.parse_args(argv)
     cfg_path = a.run / "config.json"
     if not cfg_path.exists():
@@ -121,6 +122,7 @@ def main(argv=None) -> int:
         "",
         table(report["agents"]),
         "",
+        *(["## Training notes", "", *[x for n in a.note for x in (n, "")]] if a.note else []),
         "Made by:",
         "",
         "```sh",
