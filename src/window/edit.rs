@@ -577,7 +577,11 @@ fn config_row(ui: &mut egui::Ui, st: &mut EditState, key: &'static str, value: S
     }
     if let Some(e) = st.errors.get(key) {
         ui.label("");
-        ui.colored_label(egui::Color32::LIGHT_RED, e);
+        // Wrapped to the field's column, so that a long message does not widen the panel.
+        ui.scope(|ui| {
+            ui.set_max_width(240.0);
+            ui.add(egui::Label::new(egui::RichText::new(e).color(egui::Color32::LIGHT_RED)).wrap());
+        });
         ui.label("");
         ui.end_row();
     }

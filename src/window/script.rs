@@ -26,7 +26,7 @@ use bevy::input::keyboard::{Key, KeyboardInput};
 use bevy::input::mouse::MouseButtonInput;
 use bevy::prelude::*;
 use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
-use bevy::window::{CursorMoved, PrimaryWindow};
+use bevy::window::{CursorMoved, PrimaryWindow, WindowEvent};
 use std::path::{Path, PathBuf};
 
 /// One scripted command.
@@ -281,22 +281,38 @@ fn run_script(
     mut cursor: MessageWriter<CursorMoved>,
     mut mouse: MessageWriter<MouseButtonInput>,
     mut keys: MessageWriter<KeyboardInput>,
+    mut window_events: MessageWriter<WindowEvent>,
     mut quit: ResMut<QuitRequested>,
     mut exit: MessageWriter<AppExit>,
 ) {
     let Ok((win, mut w)) = window.single_mut() else { return };
+    // A person typing has the window focused; under Xvfb (no window manager) nothing gives
+    // it focus, and egui ignores the keyboard of an unfocused window.
+    if !w.focused {
+        w.focused = true;
+    }
     let mut shift = false;
-    let key_msg = |keys: &mut MessageWriter<KeyboardInput>, code: KeyCode, state: ButtonState, shift: bool| {
+    // As bevy_winit does: each typed message, and the same in the ordered WindowEvent
+    // stream (bevy_egui reads the pointer from that one).
+    let key_msg = |keys: &mut MessageWriter<KeyboardInput>, events: &mut MessageWriter<WindowEvent>, code: KeyCode, state: ButtonState, shift: bool| {
         let logical_key = logical(code, shift);
         let text = match (&logical_key, state) {
             (Key::Character(c), ButtonState::Pressed) => Some(c.clone()),
             (Key::Space, ButtonState::Pressed) => Some(" ".into()),
             _ => None,
         };
-        keys.write(KeyboardInput { key_code: code, logical_key, state, text, repeat: false, window: win });
+        let m = KeyboardInput { key_code: code, logical_key, state, text, repeat: false, window: win };
+        events.write(WindowEvent::KeyboardInput(m.clone()));
+        keys.write(m);
+    };
+    let move_to = |w: &mut Window, cursor: &mut MessageWriter<CursorMoved>, events: &mut MessageWriter<WindowEvent>, p: Vec2| {
+        w.set_cursor_position(Some(p));
+        let m = CursorMoved { window: win, position: p, delta: None };
+        events.write(WindowEvent::CursorMoved(m.clone()));
+        cursor.write(m);
     };
     for code in std::mem::take(&mut script.release) {
-        key_msg(&mut keys, code, ButtonState::Released, false);
+        key_msg(&mut keys, &mut window_events, code, ButtonState::Released, false);
     }
     if let Some(path) = &script.shooting {
         if !script.shot_done {
@@ -316,46 +332,44 @@ fn run_script(
                 script.wait = n.saturating_sub(1);
                 return;
             }
-            Cmd::Cursor(p) => {
-                w.set_cursor_position(Some(p));
-                cursor.write(CursorMoved { window: win, position: p, delta: None });
-            }
+            Cmd::Cursor(p) => move_to(&mut w, &mut cursor, &mut window_events, p),
             Cmd::CursorWorld(p) => {
                 let Ok((cam, gt)) = camera.single() else { return };
                 match cam.world_to_viewport(gt, p.extend(0.0)) {
-                    Ok(v) => {
-                        w.set_cursor_position(Some(v));
-                        cursor.write(CursorMoved { window: win, position: v, delta: None });
-                    }
+                    Ok(v) => move_to(&mut w, &mut cursor, &mut window_events, v),
                     Err(e) => warn!("{}:{line}: world point {p} is not on screen: {e:?}", script.path.display()),
                 }
             }
             Cmd::Press(b) | Cmd::Release(b) => {
                 let state = if matches!(cmd, Cmd::Press(_)) { ButtonState::Pressed } else { ButtonState::Released };
-                mouse.write(MouseButtonInput { button: b, state, window: win });
+                let m = MouseButtonInput { button: b, state, window: win };
+                window_events.write(WindowEvent::MouseButtonInput(m));
+                mouse.write(m);
                 // One button change per frame, as a real pointer makes them.
                 return;
             }
             Cmd::Chord(codes) => {
                 for c in &codes {
                     shift |= matches!(c, KeyCode::ShiftLeft | KeyCode::ShiftRight);
-                    key_msg(&mut keys, *c, ButtonState::Pressed, shift);
+                    key_msg(&mut keys, &mut window_events, *c, ButtonState::Pressed, shift);
                 }
                 script.release = codes.into_iter().rev().collect();
                 return;
             }
-            Cmd::Hold(c) => key_msg(&mut keys, c, ButtonState::Pressed, false),
-            Cmd::Up(c) => key_msg(&mut keys, c, ButtonState::Released, false),
+            Cmd::Hold(c) => key_msg(&mut keys, &mut window_events, c, ButtonState::Pressed, false),
+            Cmd::Up(c) => key_msg(&mut keys, &mut window_events, c, ButtonState::Released, false),
             Cmd::Type(t) => {
                 for ch in t.chars() {
-                    keys.write(KeyboardInput {
+                    let m = KeyboardInput {
                         key_code: KeyCode::Unidentified(bevy::input::keyboard::NativeKeyCode::Unidentified),
                         logical_key: Key::Character(ch.to_string().into()),
                         state: ButtonState::Pressed,
                         text: Some(ch.to_string().into()),
                         repeat: false,
                         window: win,
-                    });
+                    };
+                    window_events.write(WindowEvent::KeyboardInput(m.clone()));
+                    keys.write(m);
                 }
                 return;
             }

@@ -278,3 +278,29 @@ fn window_tools_refuse_bad_input_before_opening_a_window() {
     assert!(err.contains("no display") && err.contains("xvfb-run"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn editor_config_fields_apply_valid_values_and_refuse_bad_ones() {
+    let dir = scratch("window-edit-config");
+    let level = dir.join("config.ron");
+    std::fs::copy(repo("levels/exp1.ron"), &level).unwrap();
+    let shot = dir.join("config.png");
+    // The fields of the config panel (window px, default layout): max_timesteps, then
+    // agent_speed above it (an error row below a field moves the rows under it).
+    let field = |y: u32| format!("cursor 170 {y}\nwait 2\npress left\nwait 1\nrelease left\nwait 3\nkey ControlLeft KeyA\nwait 2\n");
+    let s = format!(
+        "wait 15\n{}type 123\nwait 2\nkey Enter\nwait 5\n{}type -5\nwait 2\nkey Enter\nwait 5\nscreenshot {}\nkey ControlLeft KeyS\nwait 5\nexit\n",
+        field(390),
+        field(281),
+        shot.display()
+    );
+    let sc = script(&dir, "config.txt", &s);
+    bge_x(&dir, &["edit", level.to_str().unwrap(), "--script", sc.to_str().unwrap()]);
+    let saved = bge::level::Level::load(&level).unwrap();
+    assert_eq!(saved.config.max_timesteps, 123, "typed into its field, applied on Enter, saved");
+    assert_eq!(saved.config.agent_speed, 300.0, "-5 was refused (the field shows why)");
+    // The refused value is shown in red next to its field.
+    let img = Shot::load(&shot);
+    let red = img.centroid([255, 128, 128], (0.0, 400.0, 260.0, 330.0));
+    assert!(red.is_some_and(|(_, n)| n > 20), "the refused value and its message are drawn in red");
+}
