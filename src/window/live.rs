@@ -43,6 +43,7 @@ pub struct Live {
     /// Finished episodes: (outcome, steps, return).
     pub history: Vec<(String, u32, f32)>,
     obs_tex: Option<egui::TextureHandle>,
+    stack_tex: Vec<Option<egui::TextureHandle>>,
     error: Option<String>,
 }
 
@@ -84,6 +85,7 @@ impl Live {
             returns: Vec::new(),
             history: Vec::new(),
             obs_tex: None,
+            stack_tex: Vec::new(),
             error: None,
         };
         live.reset()?;
@@ -294,6 +296,10 @@ impl Live {
         let newest = obs.len().checked_sub(per).map(|_| crate::observe::frame_image(obs, shape[0] / channels - 1, channels));
         let img = newest.and_then(|f| super::frame_image(&f, channels));
         super::show_frame(ui, &mut self.obs_tex, "live-obs", img, 252.0);
+        let h = shape[0] / channels;
+        let stack: Vec<egui::ColorImage> = (0..h).filter_map(|j| super::frame_image(&crate::observe::frame_image(obs, j, channels), channels)).collect();
+        ui.label(format!("the stack of {h} frames, oldest first"));
+        super::show_stack(ui, &mut self.stack_tex, "live-stack", stack);
         super::plot(ui, "reward", &self.rewards, self.rewards.len().saturating_sub(1), egui::Color32::from_rgb(120, 200, 255));
         super::plot(ui, "return", &self.returns, self.returns.len().saturating_sub(1), egui::Color32::from_rgb(255, 200, 90));
         ui.separator();

@@ -175,3 +175,19 @@ pub fn show_frame(ui: &mut egui::Ui, slot: &mut Option<egui::TextureHandle>, nam
         }
     }
 }
+
+/// Shows a frame stack (oldest first) as a row of small images, one texture per slot.
+pub fn show_stack(ui: &mut egui::Ui, slots: &mut Vec<Option<egui::TextureHandle>>, name: &str, frames: Vec<egui::ColorImage>) {
+    if frames.is_empty() {
+        return;
+    }
+    slots.resize_with(frames.len(), || None);
+    let side = ((ui.available_width() - 6.0 * frames.len() as f32) / frames.len() as f32).clamp(24.0, 84.0);
+    ui.horizontal(|ui| {
+        for (i, (img, slot)) in frames.into_iter().zip(slots.iter_mut()).enumerate() {
+            ui.vertical(|ui| {
+                show_frame(ui, slot, &format!("{name}-{i}"), Some(img), side);
+            });
+        }
+    });
+}

@@ -34,6 +34,7 @@ pub struct Replay {
     load_ms: f64,
     error: Option<String>,
     obs_tex: Option<egui::TextureHandle>,
+    stack_tex: Vec<Option<egui::TextureHandle>>,
     rewards: Vec<f32>,
     returns: Vec<f32>,
 }
@@ -43,7 +44,7 @@ impl Replay {
         let t = Instant::now();
         let data = rec.load(episode)?;
         let load_ms = t.elapsed().as_secs_f64() * 1e3;
-        let mut r = Replay { rec, episode, data, step: 0, playing: false, speed: 3, accum: 0.0, load_ms, error: None, obs_tex: None, rewards: Vec::new(), returns: Vec::new() };
+        let mut r = Replay { rec, episode, data, step: 0, playing: false, speed: 3, accum: 0.0, load_ms, error: None, obs_tex: None, stack_tex: Vec::new(), rewards: Vec::new(), returns: Vec::new() };
         r.series();
         r.step = step.min(r.last());
         Ok(r)
@@ -285,6 +286,13 @@ fn ui(
             let channels = r.data.header.config.frame_channels();
             let img = r.data.frames.get(r.step).and_then(|f| super::frame_image(f, channels));
             show_frame(ui, &mut r.obs_tex, "replay-obs", img, 252.0);
+            // The whole stack the policy saw at this step, oldest first: the newest frames
+            // of the last `agent_history_len` steps (step 0's copies at the start).
+            let h = r.data.header.config.agent_history_len as usize;
+            let stack: Vec<egui::ColorImage> =
+                (0..h).filter_map(|j| r.data.frames.get((r.step + j + 1).saturating_sub(h)).and_then(|f| super::frame_image(f, channels))).collect();
+            ui.label(format!("the stack of {h} frames, oldest first"));
+            super::show_stack(ui, &mut r.stack_tex, "replay-stack", stack);
             ui.separator();
             if let Some(k) = plot(ui, "reward", &r.rewards, r.step, egui::Color32::from_rgb(120, 200, 255)) {
                 r.playing = false;
