@@ -18,7 +18,9 @@ NAME.bge.json next to NAME.zip (keys history_len, grayscale, transpose, act_repe
 then the defaults (grayscale, transpose, act_repeat 4, history = C or C/3 for RGB).
 
 After export the file is checked with onnxruntime against the torch model on a random uint8
-batch of 3; the export fails (exit 1) if any output differs by more than 1e-5.
+batch of 3; the export fails (exit 1) if any output differs by more than 1e-5 relative to
+1 + |torch value| (absolute for small outputs such as logits, relative for large ones such
+as a critic's values, whose float32 rounding grows with their size).
 """
 from __future__ import annotations
 
@@ -197,7 +199,7 @@ def ort_session(model_bytes_or_path):
 
 
 def compare(module, session, algo: str, obs: np.ndarray) -> tuple[dict, dict]:
-    """Returns ({name: ort array}, {name: max abs diff vs torch})."""
+    """Returns ({name: ort array}, {name: max |ort - torch| / (1 + |torch|)})."""
     names = OUTPUTS[algo]
     t = torch_outputs(module, algo, obs)
     o = session.run(list(names), {"obs": obs})
@@ -207,7 +209,8 @@ def compare(module, session, algo: str, obs: np.ndarray) -> tuple[dict, dict]:
         if tv.shape != ov.shape:
             raise ExportError(f"output {name}: onnxruntime shape {ov.shape} != torch {tv.shape}")
         ort_out[name] = ov
-        diffs[name] = float(np.max(np.abs(tv.astype(np.float64) - ov.astype(np.float64))))
+        t64 = tv.astype(np.float64)
+        diffs[name] = float(np.max(np.abs(t64 - ov.astype(np.float64)) / (1.0 + np.abs(t64))))
     return ort_out, diffs
 
 
@@ -335,7 +338,7 @@ def export_model(model, algo: str, out_path, *, obs_meta: dict | None, level: st
     obs = random_batch(obs_shape, n=3, seed=check_seed)
     _, diffs = compare(module, session, algo, obs)
     if not quiet:
-        print("onnxruntime vs torch, max abs diff on a uint8 batch of 3: "
+        print("onnxruntime vs torch, max |diff| / (1 + |torch|) on a uint8 batch of 3: "
               + ", ".join(f"{k} {v:.3g}" for k, v in diffs.items()))
     bad = {k: v for k, v in diffs.items() if not (v <= tol)}
     if bad:

@@ -169,3 +169,28 @@ fn selection_is_seeded_and_greedy_is_argmax() {
     assert_eq!(sample(5), sample(5));
     assert!(sample(5).iter().any(|&a| a != sample(5)[0]), "sampling varies");
 }
+
+#[test]
+fn every_shipped_model_has_a_card_and_fits_its_level() {
+    let mut n = 0;
+    for e in std::fs::read_dir(repo("models")).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().is_none_or(|x| x != "onnx") {
+            continue;
+        }
+        n += 1;
+        let stem = path.file_stem().unwrap().to_string_lossy().into_owned();
+        let card = std::fs::read_to_string(path.with_extension("md")).unwrap_or_else(|_| panic!("{stem}: no model card"));
+        let level = stem.split('_').next().unwrap();
+        assert!(card.contains(&format!("levels/{level}.ron")), "{stem}: the card names its level");
+        assert!(card.contains("| metric |") && card.contains("random"), "{stem}: the card has the evaluation table against random");
+        let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+            .args(["model", "info", path.to_str().unwrap(), "--level", &format!("levels/{level}.ron")])
+            .current_dir(repo(""))
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success() && out.contains("fits"), "{stem}: {out}{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert!(n >= 3, "models/ ships the trained policies ({n} found)");
+}
