@@ -60,6 +60,9 @@ pub enum GripperControl {
 }
 
 impl GripperControl {
+    /// Every mode.
+    pub const ALL: [GripperControl; 2] = [GripperControl::Momentum, GripperControl::Direct];
+
     /// The key's value as written in a level or on the command line.
     pub fn name(self) -> &'static str {
         match self {
@@ -339,6 +342,12 @@ impl EnvConfig {
         int_in("max_timesteps", self.max_timesteps, 1, 1_000_000)?;
         finite_in("friction_coeff", self.friction_coeff, false, 0.0, 10.0)?;
         Ok(())
+    }
+
+    /// Agent decisions per second of simulated time (a decision holds for
+    /// `agent_act_repeat` physics frames of `DT`).
+    pub fn decisions_per_second(&self) -> f32 {
+        1.0 / (crate::sim::DT * self.agent_act_repeat.max(1) as f32)
     }
 
     /// Channels of one observation frame: 1 (gray) or 3 (RGB).

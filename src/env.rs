@@ -305,7 +305,8 @@ impl Env {
         }
     }
 
-    fn newest_frame(&self) -> Vec<u8> {
+    /// The newest frame of the observation stack, interleaved (`84 × 84 × channels`).
+    pub fn newest_frame(&self) -> Vec<u8> {
         let c = &self.level.config;
         observe::frame_image(self.observation(), c.agent_history_len as usize - 1, c.frame_channels())
     }

@@ -100,7 +100,7 @@ impl VectorEnv {
     pub fn reset(&mut self, seeds: &[Option<u64>], obs: &mut [u8]) -> Result<(), EnvError> {
         let n = self.obs_len;
         let mut items: Vec<_> = self.slots.iter_mut().zip(obs.chunks_exact_mut(n)).enumerate().collect();
-        run_chunked(self.pool.as_ref(), self.threads, &mut items, |(i, (slot, out))| {
+        run_each(self.pool.as_ref(), self.threads, &mut items, |(i, (slot, out))| {
             let info = slot.env.reset(seeds.get(*i).copied().flatten())?;
             out.copy_from_slice(slot.env.observation());
             slot.info = Some(info);
@@ -146,7 +146,7 @@ impl VectorEnv {
             .zip(terminated.iter_mut().zip(truncated.iter_mut()))
             .zip(actions.iter())
             .collect();
-        run_chunked(self.pool.as_ref(), self.threads, &mut items, |(((((slot, o), fo), r), (te, tr)), a)| {
+        run_each(self.pool.as_ref(), self.threads, &mut items, |(((((slot, o), fo), r), (te, tr)), a)| {
             let a = **a;
             slot.final_info = None;
             if mode == Autoreset::NextStep && slot.pending_reset {
@@ -214,7 +214,7 @@ impl VectorEnv {
 /// shares: an env that resets (its no-ops cost a dozen steps) would otherwise keep the
 /// other threads waiting at the lockstep barrier. Each item is independent, so the order
 /// does not change any result; the error reported is the lowest-indexed item's.
-fn run_chunked<T: Send>(
+fn run_each<T: Send>(
     pool: Option<&rayon::ThreadPool>,
     threads: usize,
     items: &mut [T],

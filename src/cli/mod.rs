@@ -85,9 +85,18 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Model { command } => model::run(command),
         Command::Verify(a) => record::run_verify(a),
         Command::Render(a) => record::run_render(a),
-        Command::Replay(a) => window::replay(a),
-        Command::Play(a) => window::play(a),
-        Command::Edit(a) => window::edit(a),
+        #[cfg(feature = "window")]
+        Command::Replay(a) => crate::window::replay::run(a),
+        #[cfg(feature = "window")]
+        Command::Play(a) => crate::window::play::run(a),
+        #[cfg(feature = "window")]
+        Command::Edit(a) => crate::window::edit::run(a),
+        #[cfg(not(feature = "window"))]
+        Command::Replay(_) => window::headless("replay"),
+        #[cfg(not(feature = "window"))]
+        Command::Play(_) => window::headless("play"),
+        #[cfg(not(feature = "window"))]
+        Command::Edit(_) => window::headless("edit"),
     }
 }
 

@@ -1,7 +1,8 @@
 //! The window commands' arguments. The commands need the `window` cargo feature; a
-//! headless build says so instead of running them.
+//! headless build says so instead of running them ([`headless`]).
 
 use std::path::PathBuf;
+#[cfg(not(feature = "window"))]
 use std::process::ExitCode;
 
 /// `bge replay`'s arguments.
@@ -67,41 +68,9 @@ pub struct EditArgs {
     pub script: Option<PathBuf>,
 }
 
+/// What a headless build says to a window command (exit code 2).
 #[cfg(not(feature = "window"))]
-fn headless(what: &str) -> anyhow::Result<ExitCode> {
+pub fn headless(what: &str) -> anyhow::Result<ExitCode> {
     eprintln!("error: `bge {what}` opens a window, and this bge was built without one: rebuild with `cargo build --release --features window`");
     Ok(ExitCode::from(2))
-}
-
-/// `bge replay`.
-pub fn replay(a: ReplayArgs) -> anyhow::Result<ExitCode> {
-    #[cfg(feature = "window")]
-    return crate::window::replay::run(a);
-    #[cfg(not(feature = "window"))]
-    {
-        let _ = a;
-        headless("replay")
-    }
-}
-
-/// `bge play`.
-pub fn play(a: PlayArgs) -> anyhow::Result<ExitCode> {
-    #[cfg(feature = "window")]
-    return crate::window::play::run(a);
-    #[cfg(not(feature = "window"))]
-    {
-        let _ = a;
-        headless("play")
-    }
-}
-
-/// `bge edit`.
-pub fn edit(a: EditArgs) -> anyhow::Result<ExitCode> {
-    #[cfg(feature = "window")]
-    return crate::window::edit::run(a);
-    #[cfg(not(feature = "window"))]
-    {
-        let _ = a;
-        headless("edit")
-    }
 }

@@ -22,6 +22,28 @@ pub enum Target {
     Clutter(usize),
 }
 
+impl Target {
+    /// The body's name, as warnings and `Level::layout_overlaps` give it (`clutter 2`).
+    pub fn name(self) -> String {
+        match self {
+            Target::Gripper => "gripper".into(),
+            Target::Goal => "goal".into(),
+            Target::Target => "target".into(),
+            Target::Clutter(i) => format!("clutter {i}"),
+        }
+    }
+
+    /// The body a name names (the inverse of [`Target::name`]).
+    pub fn from_name(name: &str) -> Option<Target> {
+        match name {
+            "gripper" => Some(Target::Gripper),
+            "goal" => Some(Target::Goal),
+            "target" => Some(Target::Target),
+            n => n.strip_prefix("clutter ").and_then(|i| i.parse().ok()).map(Target::Clutter),
+        }
+    }
+}
+
 /// One edit of a level.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Edit {
@@ -100,11 +122,11 @@ pub fn warnings(level: &Level) -> Vec<Warning> {
                 out.push(Warning::OutOfBounds(name));
             }
         };
-        check("gripper".into(), l.gripper.x, l.gripper.y);
-        check("goal".into(), l.goal.x, l.goal.y);
-        check("target".into(), l.target.x, l.target.y);
+        check(Target::Gripper.name(), l.gripper.x, l.gripper.y);
+        check(Target::Goal.name(), l.goal.x, l.goal.y);
+        check(Target::Target.name(), l.target.x, l.target.y);
         for (i, c) in l.clutter.iter().enumerate() {
-            check(format!("clutter {i}"), c.x, c.y);
+            check(Target::Clutter(i).name(), c.x, c.y);
         }
     }
     out

@@ -217,15 +217,12 @@ impl IndexedRecording {
             }
         };
         let mut acc = Accumulator::default();
-        for c in &summary.chunk_indexes {
-            let stream = summary.stream_chunk(&bytes, c).map_err(|e| fmt(format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset)))?;
-            for m in stream {
-                let m = m.map_err(|e| fmt(format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset)))?;
-                if m.channel.topic == "/bge/episode" {
-                    acc.add(path, &m.channel.topic, &m.data)?;
-                }
+        each_message(path, &bytes, &summary, |_| true, |m| {
+            if m.channel.topic == "/bge/episode" {
+                acc.add(path, &m.channel.topic, &m.data)?;
             }
-        }
+            Ok(())
+        })?;
         if acc.headers.is_empty() {
             return Err(fmt("no /bge/episode messages: not a BGE recording".into()));
         }
@@ -257,15 +254,13 @@ impl IndexedRecording {
                 let t0 = header.start_time_ns;
                 let t1 = self.episodes.get(k + 1).map_or(u64::MAX, |h| h.start_time_ns);
                 let mut acc = Accumulator { current_obs_episode: header.episode, ..Default::default() };
-                for c in summary.chunk_indexes.iter().filter(|c| c.message_start_time < t1 && c.message_end_time >= t0) {
-                    let stream = summary.stream_chunk(bytes, c).map_err(|e| fmt(format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset)))?;
-                    for m in stream {
-                        let m = m.map_err(|e| fmt(format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset)))?;
-                        if (t0..t1).contains(&m.log_time) && m.channel.topic != "/bge/episode" {
-                            acc.add(&self.path, &m.channel.topic, &m.data)?;
-                        }
+                let overlaps = |c: &mcap::records::ChunkIndex| c.message_start_time < t1 && c.message_end_time >= t0;
+                each_message(&self.path, bytes, summary, overlaps, |m| {
+                    if (t0..t1).contains(&m.log_time) && m.channel.topic != "/bge/episode" {
+                        acc.add(&self.path, &m.channel.topic, &m.data)?;
                     }
-                }
+                    Ok(())
+                })?;
                 let i = header.episode;
                 Ok(EpisodeRecord::assemble(
                     header.clone(),
@@ -276,6 +271,24 @@ impl IndexedRecording {
             }
         }
     }
+}
+
+/// Decompresses the chunks that `which` selects, in file order, and hands each of their
+/// messages to `f`; a chunk that does not read is an error naming its offset.
+fn each_message<'a>(
+    path: &Path,
+    bytes: &'a [u8],
+    summary: &'a mcap::Summary,
+    which: impl Fn(&mcap::records::ChunkIndex) -> bool,
+    mut f: impl FnMut(&mcap::Message<'a>) -> Result<(), RecordError>,
+) -> Result<(), RecordError> {
+    let bad = |c: &mcap::records::ChunkIndex, e: mcap::McapError| RecordError::Format { path: path.to_owned(), message: format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset) };
+    for c in summary.chunk_indexes.iter().filter(|c| which(c)) {
+        for m in summary.stream_chunk(bytes, c).map_err(|e| bad(c, e))? {
+            f(&m.map_err(|e| bad(c, e))?)?;
+        }
+    }
+    Ok(())
 }
 
 /// The time range of each chunk, from the summary (for seeking without a full pass):

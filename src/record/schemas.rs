@@ -110,10 +110,8 @@ pub fn scene_update_tail(ep: &EpisodeMsg, state: &StateMsg) -> String {
     for (b, info) in state.bodies.iter().zip(&ep.bodies) {
         let [x, y, a] = b.pose;
         if b.name == "gripper" {
-            let (s, c) = a.sin_cos();
-            for &(px, py, hx, hy) in &crate::sim::GRIPPER_PARTS {
-                let (wx, wy) = (x + c * px - s * py, y + s * px + c * py);
-                cube(&mut out, wx, wy, a, 0.2, 2.0 * hx as f64 * M, 2.0 * hy as f64 * M, 0.4, pal.gripper);
+            for ([wx, wy, wa], [hx, hy]) in crate::sim::gripper_parts_at(b.pose) {
+                cube(&mut out, wx, wy, wa, 0.2, 2.0 * hx as f64 * M, 2.0 * hy as f64 * M, 0.4, pal.gripper);
             }
         } else {
             let c = if b.name == "goal" { pal.goal } else { pal.clutter };

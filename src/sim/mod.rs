@@ -47,6 +47,14 @@ pub const GRIPPER_PARTS: [(f32, f32, f32, f32); 3] = [
     (0.0, 35.0, 20.0, 5.0),   // finger: x ∈ [−20, 20], y ∈ [30, 40]
 ];
 
+/// The gripper's parts placed in the world for a gripper at `pose` (mouth centre, heading):
+/// each part's centre and angle, and its half extents.
+pub fn gripper_parts_at(pose: [f32; 3]) -> [([f32; 3], [f32; 2]); 3] {
+    let [x, y, a] = pose;
+    let (sin, cos) = a.sin_cos();
+    GRIPPER_PARTS.map(|(px, py, hx, hy)| ([x + cos * px - sin * py, y + sin * px + cos * py, a], [hx, hy]))
+}
+
 /// Runs first in an agent step: the action, then the ECS→rapier sync.
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
 pub struct StepStart;

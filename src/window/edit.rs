@@ -11,7 +11,7 @@
 use super::live::Live;
 use super::script::{QuitRequested, Script};
 use super::table::{TableScene, WorldCamera, scene_of_layout};
-use super::{UiFocus, base_app, run_app, show_frame};
+use super::{UiFocus, UiPass, base_app, run_app, show_frame};
 use crate::cli::window::EditArgs;
 use crate::config::{EnvConfig, GripperControl, KEYS, RewardFunc, Value};
 use crate::editor::{Edit, Editor, Target, Warning, snap, snap_angle};
@@ -21,7 +21,7 @@ use crate::policy::{PolicySpec, Selection};
 use crate::sim::{GOAL_HALF, TARGET_RADIUS};
 use bevy::prelude::*;
 use bevy::window::PrimaryWindow;
-use bevy_egui::{EguiContexts, EguiPrimaryContextPass, egui};
+use bevy_egui::{EguiPrimaryContextPass, egui};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -168,24 +168,6 @@ fn body(level: &Level, t: Target) -> Option<(Vec2, f32, f32, f32)> {
             (Vec2::new(c.x, c.y), c.angle, c.w, c.h)
         }
     })
-}
-
-fn target_name(t: Target) -> String {
-    match t {
-        Target::Gripper => "gripper".into(),
-        Target::Goal => "goal".into(),
-        Target::Target => "target".into(),
-        Target::Clutter(i) => format!("clutter {i}"),
-    }
-}
-
-fn target_of(name: &str) -> Option<Target> {
-    match name {
-        "gripper" => Some(Target::Gripper),
-        "goal" => Some(Target::Goal),
-        "target" => Some(Target::Target),
-        n => n.strip_prefix("clutter ").and_then(|i| i.parse().ok()).map(Target::Clutter),
-    }
 }
 
 /// The rotate handle's position (bodies with an angle).
@@ -442,9 +424,7 @@ fn show(mut st: ResMut<EditState>, mut table: ResMut<TableScene>) {
             Ok(env)
         }) {
             Ok(mut env) => {
-                let c = env.config().frame_channels();
-                let shape = env.obs_shape();
-                st.obs.frame = Some((crate::observe::frame_image(env.observation(), shape[0] / c - 1, c), c));
+                st.obs.frame = Some((env.newest_frame(), env.config().frame_channels()));
                 st.obs.scene = env.scene();
             }
             Err(e) => st.obs.error = Some(e.to_string()),
@@ -489,13 +469,13 @@ fn overlay(st: Res<EditState>, mut gizmos: Gizmos) {
         match w {
             Warning::Overlap(a, b) => {
                 for n in [a, b] {
-                    if let Some(t) = target_of(&n) {
+                    if let Some(t) = Target::from_name(&n) {
                         outline(&mut gizmos, t, Color::srgb(1.0, 0.55, 0.0), 6.0);
                     }
                 }
             }
             Warning::OutOfBounds(n) => {
-                if let Some(t) = target_of(&n) {
+                if let Some(t) = Target::from_name(&n) {
                     outline(&mut gizmos, t, Color::srgb(1.0, 0.0, 0.3), 9.0);
                 }
             }
@@ -515,7 +495,6 @@ fn overlay(st: Res<EditState>, mut gizmos: Gizmos) {
 }
 
 fn config_row(ui: &mut egui::Ui, st: &mut EditState, key: &'static str, value: String) {
-    let c: &EnvConfig = &st.ed.level().config;
     ui.label(key).on_hover_text(format!("range: {}", EnvConfig::range_of(key)));
     let mut edit: Option<Value> = None;
     match key {
@@ -525,26 +504,17 @@ fn config_row(ui: &mut egui::Ui, st: &mut EditState, key: &'static str, value: S
                 edit = Some(Value::Bool(b));
             }
         }
-        "reward_func" => {
-            let mut v = c.reward_func;
-            egui::ComboBox::from_id_salt(key).selected_text(v.name()).show_ui(ui, |ui| {
-                for r in RewardFunc::ALL {
-                    ui.selectable_value(&mut v, r, r.name());
+        "reward_func" | "gripper_control" => {
+            let names: Vec<&str> =
+                if key == "reward_func" { RewardFunc::ALL.iter().map(|r| r.name()).collect() } else { GripperControl::ALL.iter().map(|g| g.name()).collect() };
+            let mut v = value.clone();
+            egui::ComboBox::from_id_salt(key).selected_text(&v).show_ui(ui, |ui| {
+                for n in names {
+                    ui.selectable_value(&mut v, n.to_string(), n);
                 }
             });
-            if v != c.reward_func {
-                edit = Some(Value::Str(v.name().into()));
-            }
-        }
-        "gripper_control" => {
-            let mut v = c.gripper_control;
-            egui::ComboBox::from_id_salt(key).selected_text(v.name()).show_ui(ui, |ui| {
-                for g in [GripperControl::Momentum, GripperControl::Direct] {
-                    ui.selectable_value(&mut v, g, g.name());
-                }
-            });
-            if v != c.gripper_control {
-                edit = Some(Value::Str(v.name().into()));
+            if v != value {
+                edit = Some(Value::Str(v));
             }
         }
         _ => {
@@ -588,16 +558,12 @@ fn config_row(ui: &mut egui::Ui, st: &mut EditState, key: &'static str, value: S
 }
 
 fn ui(
-    mut contexts: EguiContexts,
     mut st: ResMut<EditState>,
     mut table: ResMut<TableScene>,
-    mut focus: ResMut<UiFocus>,
     mut exit: MessageWriter<AppExit>,
-    mut camera: Query<&mut Camera, With<WorldCamera>>,
-    window: Query<&Window, With<PrimaryWindow>>,
+    mut pass: UiPass,
 ) -> Result {
-    let ctx = contexts.ctx_mut()?.clone();
-    let mut root = egui::Ui::new(ctx.clone(), "edit".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+    let (ctx, mut root) = pass.begin("edit")?;
     let st = &mut *st;
 
     let top = egui::Panel::top("file")
@@ -702,7 +668,7 @@ fn ui(
                 }
                 ui.heading("Agent's view");
                 ui.label(format!("after reset and no-ops, episode seed {}", st.obs.seed));
-                let img = st.obs.frame.as_ref().and_then(|(f, c)| super::frame_image(f, *c));
+                let img = st.obs.frame.as_ref().and_then(|(f, c)| super::color_image(f, *c));
                 show_frame(ui, &mut st.obs.tex, "edit-obs", img, 252.0);
                 if let Some(e) = &st.obs.error {
                     ui.colored_label(egui::Color32::LIGHT_RED, e);
@@ -711,7 +677,7 @@ fn ui(
                 ui.heading("Selection");
                 match st.selected.and_then(|t| body(st.ed.level(), t).map(|b| (t, b))) {
                     Some((t, (c, a, w, h))) => {
-                        ui.label(format!("{}: x {:.1}, y {:.1}, angle {:.1}°", target_name(t), c.x, c.y, a.to_degrees()));
+                        ui.label(format!("{}: x {:.1}, y {:.1}, angle {:.1}°", t.name(), c.x, c.y, a.to_degrees()));
                         if let Target::Clutter(_) = t {
                             ui.label(format!("size {w:.1} × {h:.1} px"));
                         }
@@ -819,9 +785,6 @@ fn ui(
         });
     }
 
-    *focus = UiFocus::of(&ctx);
-    if let (Ok(mut cam), Ok(win)) = (camera.single_mut(), window.single()) {
-        super::table::fit_viewport(&mut cam, win, left, right, top, bottom);
-    }
+    pass.end(&ctx, left, right, top, bottom);
     Ok(())
 }

@@ -152,7 +152,7 @@ impl Live {
     /// Advances by the frame's time: keyboard actions, the agent at its decision rate,
     /// and the next episode a second after one ends.
     pub fn update(&mut self, dt: f32, keys: &ButtonInput<KeyCode>, typing: bool) {
-        let rate = 50.0 / self.env.config().agent_act_repeat.max(1) as f32;
+        let rate = self.env.config().decisions_per_second();
         if !typing {
             if keys.just_pressed(KeyCode::KeyR) {
                 if self.last.is_some() && !self.done() {
@@ -290,14 +290,11 @@ impl Live {
         ui.separator();
         ui.label("Agent's observation (newest frame)");
         let channels = self.env.config().frame_channels();
-        let shape = self.env.obs_shape();
-        let per = channels * shape[1] * shape[2];
+        let h = self.env.obs_shape()[0] / channels;
         let obs = self.env.observation();
-        let newest = obs.len().checked_sub(per).map(|_| crate::observe::frame_image(obs, shape[0] / channels - 1, channels));
-        let img = newest.and_then(|f| super::frame_image(&f, channels));
-        super::show_frame(ui, &mut self.obs_tex, "live-obs", img, 252.0);
-        let h = shape[0] / channels;
-        let stack: Vec<egui::ColorImage> = (0..h).filter_map(|j| super::frame_image(&crate::observe::frame_image(obs, j, channels), channels)).collect();
+        let stack: Vec<egui::ColorImage> = (0..h).filter_map(|j| super::color_image(&crate::observe::frame_image(obs, j, channels), channels)).collect();
+        // The newest frame is the stack's last.
+        super::show_frame(ui, &mut self.obs_tex, "live-obs", stack.last().cloned(), 252.0);
         ui.label(format!("the stack of {h} frames, oldest first"));
         super::show_stack(ui, &mut self.stack_tex, "live-stack", stack);
         super::plot(ui, "reward", &self.rewards, self.rewards.len().saturating_sub(1), egui::Color32::from_rgb(120, 200, 255));

@@ -18,9 +18,10 @@ pub mod table;
 use bevy::camera::visibility::RenderLayers;
 use bevy::camera::{CameraOutputMode, ClearColorConfig};
 use bevy::prelude::*;
+use bevy::ecs::system::SystemParam;
 use bevy::render::render_resource::BlendState;
-use bevy::window::WindowCloseRequested;
-use bevy_egui::{EguiGlobalSettings, EguiPlugin, PrimaryEguiContext, egui};
+use bevy::window::{PrimaryWindow, WindowCloseRequested};
+use bevy_egui::{EguiContexts, EguiGlobalSettings, EguiPlugin, PrimaryEguiContext, egui};
 use std::process::ExitCode;
 
 /// Whether egui has the pointer or the keyboard (set by each tool's UI pass; the
@@ -37,6 +38,34 @@ impl UiFocus {
     /// Reads egui's state at the end of a UI pass.
     pub fn of(ctx: &egui::Context) -> UiFocus {
         UiFocus { pointer: ctx.is_pointer_over_egui() || ctx.egui_is_using_pointer(), keyboard: ctx.egui_wants_keyboard_input() }
+    }
+}
+
+/// What each tool's UI pass needs: the egui context, the focus it reports back to the
+/// table's input handling, and the world camera, fitted into what the panels leave free.
+#[derive(SystemParam)]
+pub struct UiPass<'w, 's> {
+    contexts: EguiContexts<'w, 's>,
+    focus: ResMut<'w, UiFocus>,
+    camera: Query<'w, 's, &'static mut Camera, With<table::WorldCamera>>,
+    window: Query<'w, 's, &'static Window, With<PrimaryWindow>>,
+}
+
+impl UiPass<'_, '_> {
+    /// Starts the pass: the context, and a root `Ui` over the whole window for the panels.
+    pub fn begin(&mut self, id: &'static str) -> Result<(egui::Context, egui::Ui)> {
+        let ctx = self.contexts.ctx_mut()?.clone();
+        let root = egui::Ui::new(ctx.clone(), id.into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+        Ok((ctx, root))
+    }
+
+    /// Ends it: records whether egui has the pointer or the keyboard, and fits the table
+    /// into the window less the panels' sizes (logical px).
+    pub fn end(&mut self, ctx: &egui::Context, left: f32, right: f32, top: f32, bottom: f32) {
+        *self.focus = UiFocus::of(ctx);
+        if let (Ok(mut cam), Ok(win)) = (self.camera.single_mut(), self.window.single()) {
+            table::fit_viewport(&mut cam, win, left, right, top, bottom);
+        }
     }
 }
 
@@ -148,7 +177,7 @@ pub fn plot(ui: &mut egui::Ui, label: &str, values: &[f32], cursor: usize, colou
 }
 
 /// An observation frame (interleaved, 1 or 3 channels) as an egui image.
-pub fn frame_image(frame: &[u8], channels: usize) -> Option<egui::ColorImage> {
+pub fn color_image(frame: &[u8], channels: usize) -> Option<egui::ColorImage> {
     let side = crate::observe::OBS_SIZE;
     match channels {
         1 if frame.len() == side * side => Some(egui::ColorImage::from_gray([side, side], frame)),

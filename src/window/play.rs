@@ -3,14 +3,13 @@
 
 use super::live::Live;
 use super::script::{QuitRequested, Script};
-use super::table::{TableScene, WorldCamera};
-use super::{UiFocus, base_app, run_app};
+use super::table::TableScene;
+use super::{UiFocus, UiPass, base_app, run_app};
 use crate::config::parse_override;
 use crate::level::Level;
 use crate::policy::{PolicySpec, Selection};
 use bevy::prelude::*;
-use bevy::window::PrimaryWindow;
-use bevy_egui::{EguiContexts, EguiPrimaryContextPass, egui};
+use bevy_egui::{EguiPrimaryContextPass, egui};
 use crate::cli::window::PlayArgs;
 use std::process::ExitCode;
 
@@ -59,15 +58,11 @@ fn advance(time: Res<Time>, keys: Res<ButtonInput<KeyCode>>, focus: Res<UiFocus>
 }
 
 fn ui(
-    mut contexts: EguiContexts,
     mut p: ResMut<Playing>,
     mut table: ResMut<TableScene>,
-    mut focus: ResMut<UiFocus>,
-    mut camera: Query<&mut Camera, With<WorldCamera>>,
-    window: Query<&Window, With<PrimaryWindow>>,
+    mut pass: UiPass,
 ) -> Result {
-    let ctx = contexts.ctx_mut()?.clone();
-    let mut root = egui::Ui::new(ctx.clone(), "play".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+    let (ctx, mut root) = pass.begin("play")?;
     let mut agent_view = table.agent_view;
     let right = egui::Panel::right("live")
         .resizable(true)
@@ -81,9 +76,6 @@ fn ui(
     if agent_view != table.agent_view {
         table.agent_view = agent_view;
     }
-    *focus = UiFocus::of(&ctx);
-    if let (Ok(mut cam), Ok(win)) = (camera.single_mut(), window.single()) {
-        super::table::fit_viewport(&mut cam, win, 0.0, right, 0.0, 0.0);
-    }
+    pass.end(&ctx, 0.0, right, 0.0, 0.0);
     Ok(())
 }

@@ -7,12 +7,11 @@
 //! Q or Esc quit.
 
 use super::script::{QuitRequested, Script};
-use super::table::{TableScene, WorldCamera};
-use super::{UiFocus, base_app, plot, run_app, show_frame};
+use super::table::TableScene;
+use super::{UiFocus, UiPass, base_app, plot, run_app, show_frame};
 use crate::record::read::{EpisodeRecord, IndexedRecording};
 use bevy::prelude::*;
-use bevy::window::PrimaryWindow;
-use bevy_egui::{EguiContexts, EguiPrimaryContextPass, egui};
+use bevy_egui::{EguiPrimaryContextPass, egui};
 use crate::cli::window::ReplayArgs;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -84,7 +83,7 @@ impl Replay {
 
     /// Agent steps per second of simulated time.
     fn rate(&self) -> f32 {
-        50.0 / self.data.header.config.agent_act_repeat.max(1) as f32
+        self.data.header.config.decisions_per_second()
     }
 }
 
@@ -200,15 +199,11 @@ fn outcome_short(h: &crate::record::EpisodeMsg) -> String {
 }
 
 fn ui(
-    mut contexts: EguiContexts,
     mut r: ResMut<Replay>,
     mut table: ResMut<TableScene>,
-    mut focus: ResMut<UiFocus>,
-    mut camera: Query<&mut Camera, With<WorldCamera>>,
-    window: Query<&Window, With<PrimaryWindow>>,
+    mut pass: UiPass,
 ) -> Result {
-    let ctx = contexts.ctx_mut()?.clone();
-    let mut root = egui::Ui::new(ctx.clone(), "replay".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(ctx.viewport_rect()));
+    let (ctx, mut root) = pass.begin("replay")?;
     let r = &mut *r;
 
     // Episodes.
@@ -284,13 +279,13 @@ fn ui(
             ui.separator();
             ui.label("Agent's observation (newest frame)");
             let channels = r.data.header.config.frame_channels();
-            let img = r.data.frames.get(r.step).and_then(|f| super::frame_image(f, channels));
+            let img = r.data.frames.get(r.step).and_then(|f| super::color_image(f, channels));
             show_frame(ui, &mut r.obs_tex, "replay-obs", img, 252.0);
             // The whole stack the policy saw at this step, oldest first: the newest frames
             // of the last `agent_history_len` steps (step 0's copies at the start).
             let h = r.data.header.config.agent_history_len as usize;
             let stack: Vec<egui::ColorImage> =
-                (0..h).filter_map(|j| r.data.frames.get((r.step + j + 1).saturating_sub(h)).and_then(|f| super::frame_image(f, channels))).collect();
+                (0..h).filter_map(|j| r.data.frames.get((r.step + j + 1).saturating_sub(h)).and_then(|f| super::color_image(f, channels))).collect();
             ui.label(format!("the stack of {h} frames, oldest first"));
             super::show_stack(ui, &mut r.stack_tex, "replay-stack", stack);
             ui.separator();
@@ -359,9 +354,6 @@ fn ui(
         .rect
         .height();
 
-    *focus = UiFocus::of(&ctx);
-    if let (Ok(mut cam), Ok(win)) = (camera.single_mut(), window.single()) {
-        super::table::fit_viewport(&mut cam, win, left, right, 0.0, bottom);
-    }
+    pass.end(&ctx, left, right, 0.0, bottom);
     Ok(())
 }

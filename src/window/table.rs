@@ -9,7 +9,7 @@
 use crate::WORLD_SIZE;
 use crate::level::Layout;
 use crate::observe::{Scene, SceneBox};
-use crate::sim::{GOAL_HALF, GRIPPER_PARTS, Palette, TARGET_RADIUS};
+use crate::sim::{GOAL_HALF, GRIPPER_PARTS, Palette, TARGET_RADIUS, gripper_parts_at};
 use bevy::camera::ScalingMode;
 use bevy::camera::Viewport;
 use bevy::prelude::*;
@@ -117,11 +117,8 @@ fn part_transform(scene: &Scene, part: Part) -> Option<Transform> {
         Part::Goal => box_transform(&scene.goal, z),
         Part::Clutter(i) => box_transform(scene.clutter.get(i)?, z),
         Part::Gripper(i) => {
-            let (cx, cy, hx, hy) = GRIPPER_PARTS[i];
-            let [gx, gy, a] = scene.gripper;
-            let (sin, cos) = a.sin_cos();
-            let pose = [gx + cos * cx - sin * cy, gy + sin * cx + cos * cy, a];
-            box_transform(&SceneBox { pose, half: [hx, hy] }, z)
+            let (pose, half) = *gripper_parts_at(scene.gripper).get(i)?;
+            box_transform(&SceneBox { pose, half }, z)
         }
         Part::Border(i) => {
             let (x, y, hx, hy) = match i {
