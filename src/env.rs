@@ -460,6 +460,36 @@ impl Env {
         self.scene().map(|s| observe::full_frame(&s))
     }
 
+    /// Every body now, read from the physics engine (`None` before the first reset).
+    pub fn snapshot(&self) -> Option<crate::state::Snapshot> {
+        crate::state::snapshot(&self.world)
+    }
+
+    /// Values in the state vector ([`crate::state::state_vector`]).
+    pub fn state_len(&self) -> usize {
+        crate::state::state_len(&self.level.config)
+    }
+
+    /// Writes the state vector into `out` (length [`Env::state_len`]); all zeros before the
+    /// first reset.
+    pub fn write_state(&self, out: &mut [f32]) {
+        match self.snapshot() {
+            Some(s) => crate::state::state_vector(&self.level.config, &s, out),
+            None => out.fill(0.0),
+        }
+    }
+
+    /// Turns the pixel observation on or off. Off, no frame is rendered (the stack keeps
+    /// its zeros): state-only use runs at physics speed. Episodes are the same either way.
+    pub fn set_pixels(&mut self, on: bool) {
+        self.world.resource_mut::<ObsStack>().pixels = on;
+    }
+
+    /// The privileged expert's action for the current state ([`crate::policy::expert`]).
+    pub fn expert_action(&self) -> crate::sim::Action {
+        crate::policy::expert::expert_action(self)
+    }
+
     /// Every body's pose and velocity, read from the physics engine, in a fixed order:
     /// gripper, goal, clutter by index.
     pub fn body_states(&mut self) -> Vec<BodyState> {

@@ -309,8 +309,8 @@ fn decide_actions(mut slots: ResMut<EvalSlots>, policy: Res<PolicyDriver>, mut d
     }
     let mut rngs: Vec<ChaCha8Rng> = d.active.iter().map(|&k| slots.0[k].rng.clone()).collect();
     let result = {
-        let obs: Vec<&[u8]> = d.active.iter().map(|&k| slots.0[k].env.observation()).collect();
-        policy.0.lock().unwrap_or_else(|p| p.into_inner()).act(&obs, &mut rngs, &mut d.actions)
+        let envs: Vec<&Env> = d.active.iter().map(|&k| &slots.0[k].env).collect();
+        policy.0.lock().unwrap_or_else(|p| p.into_inner()).act(&envs, &mut rngs, &mut d.actions)
     };
     if let Err(e) = result {
         fault.0 = Some(e.into());

@@ -22,6 +22,7 @@ pub mod policy;
 pub mod record;
 pub mod reward;
 pub mod sim;
+pub mod state;
 pub mod util;
 pub mod vector;
 #[cfg(feature = "window")]

@@ -203,6 +203,34 @@ impl VectorEnv {
         self.slots.iter().map(|s| s.was_reset)
     }
 
+    /// Turns every environment's pixel observation on or off ([`Env::set_pixels`]).
+    pub fn set_pixels(&mut self, on: bool) {
+        for s in &mut self.slots {
+            s.env.set_pixels(on);
+        }
+    }
+
+    /// Values in one environment's state vector.
+    pub fn state_len(&self) -> usize {
+        self.slots.first().map(|s| s.env.state_len()).unwrap_or(0)
+    }
+
+    /// Writes every environment's state vector into `out`, `[n, state_len]` C-order.
+    pub fn write_states(&self, out: &mut [f32]) {
+        let d = self.state_len();
+        for (s, row) in self.slots.iter().zip(out.chunks_exact_mut(d.max(1))) {
+            s.env.write_state(row);
+        }
+    }
+
+    /// The privileged expert's action for every environment's current state (what a
+    /// student is labelled with in DAgger); one per environment.
+    pub fn expert_actions(&self, out: &mut [i64]) {
+        for (s, a) in self.slots.iter().zip(out.iter_mut()) {
+            *a = s.env.expert_action().index() as i64;
+        }
+    }
+
     /// The full 800 × 800 RGB frame of environment `i`.
     pub fn render(&mut self, i: usize) -> Option<Vec<u8>> {
         self.slots.get_mut(i).and_then(|s| s.env.render())

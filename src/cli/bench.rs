@@ -35,9 +35,61 @@ pub struct BenchArgs {
     /// index (what the replay tool's timeline does).
     #[arg(long, value_name = "FILE.mcap")]
     pub seek: Option<PathBuf>,
+    /// Also time the state-only env (no raster, random actions) and the privileged
+    /// expert's decisions (on the states of expert-driven episodes).
+    #[arg(long)]
+    pub expert: bool,
     /// Config overrides, `key=value`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+}
+
+/// Steps a state-only env (pixels off) with random actions for `secs`; returns steps.
+fn state_steps(level: &crate::level::Level, secs: f64, seed: u64) -> anyhow::Result<u64> {
+    let mut env = Env::new(level.clone())?;
+    env.set_pixels(false);
+    let mut rng = action_rng(seed);
+    let mut state = vec![0f32; env.state_len()];
+    let mut episode = 0u64;
+    env.reset(Some(seed))?;
+    let deadline = Instant::now() + Duration::from_secs_f64(secs);
+    let mut steps = 0u64;
+    while Instant::now() < deadline {
+        for _ in 0..64 {
+            if env.needs_reset() {
+                episode += 1;
+                env.reset(Some(seed.wrapping_add(episode)))?;
+            }
+            env.step(rng.random_range(0..4))?;
+            env.write_state(&mut state);
+            steps += 1;
+        }
+    }
+    Ok(steps)
+}
+
+/// Drives state-only episodes with the expert for `secs`; returns (decisions, time spent
+/// deciding, episodes, successes).
+fn expert_decisions(level: &crate::level::Level, secs: f64) -> anyhow::Result<(u64, Duration, u64, u64)> {
+    let mut env = Env::new(level.clone())?;
+    env.set_pixels(false);
+    env.set_curriculum_mode(crate::env::CurriculumMode::Final);
+    let (mut n, mut spent, mut episodes, mut wins) = (0u64, Duration::ZERO, 0u64, 0u64);
+    env.reset(Some(crate::util::episode_seed(0, 0)))?;
+    let deadline = Instant::now() + Duration::from_secs_f64(secs);
+    while Instant::now() < deadline {
+        let t = Instant::now();
+        let a = env.expert_action();
+        spent += t.elapsed();
+        n += 1;
+        let r = env.step(a.index() as i64)?;
+        if r.terminated || r.truncated {
+            episodes += 1;
+            wins += r.info.is_success as u64;
+            env.reset(Some(crate::util::episode_seed(0, episodes)))?;
+        }
+    }
+    Ok((n, spent, episodes, wins))
 }
 
 /// Steps a set of envs with random actions for `secs`; returns steps taken.
@@ -77,6 +129,16 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     let total = total?;
     println!("  {jobs} threads: {:>9.0} steps/s", total as f64 / a.seconds);
 
+    if a.expert {
+        let one = state_steps(&level, a.seconds, 1)?;
+        println!("  state only (no raster), 1 thread: {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
+        let (n, spent, episodes, wins) = expert_decisions(&level, a.seconds)?;
+        println!(
+            "  expert: {:>9.0} decisions/s ({:.2} µs each) over {episodes} state-only episodes ({wins} successes)",
+            n as f64 / spent.as_secs_f64().max(1e-9),
+            spent.as_secs_f64() * 1e6 / n.max(1) as f64
+        );
+    }
     if let Some(n) = a.vector {
         for threads in [1, jobs] {
             let mut v = crate::vector::VectorEnv::new(&level, n, threads, crate::vector::Autoreset::SameStep, crate::env::CurriculumMode::Progress)?;

@@ -13,8 +13,9 @@ use std::process::ExitCode;
 pub struct EvalArgs {
     /// The level file.
     pub level: PathBuf,
-    /// A policy: `random` or a model `.onnx`; repeat for one column per agent. When no
-    /// `random` is given, the random baseline is added as the last column.
+    /// A policy: `random`, `expert` (the privileged controller) or a model `.onnx`; repeat
+    /// for one column per agent. The expert and the random baseline are added as the last
+    /// columns unless given (or `--no-baseline`).
     #[arg(long, default_value = "random")]
     pub policy: Vec<String>,
     /// Episodes per agent.
@@ -43,7 +44,7 @@ pub struct EvalArgs {
     /// Accept a model whose bge.level names another level.
     #[arg(long)]
     pub any_level: bool,
-    /// Leave out the random baseline column.
+    /// Leave out the expert and random reference columns.
     #[arg(long)]
     pub no_baseline: bool,
     /// Write the results (metrics and every episode) as JSON.
@@ -120,8 +121,14 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         (false, None) => Selection::Greedy,
     };
     let mut specs: Vec<PolicySpec> = a.policy.iter().map(|p| PolicySpec::parse(p, selection)).collect();
-    if !a.no_baseline && !specs.contains(&PolicySpec::Random) {
-        specs.push(PolicySpec::Random);
+    // The references every table carries: the privileged expert (the upper bound) and
+    // the random baseline (SPEC §9).
+    if !a.no_baseline {
+        for r in [PolicySpec::Expert, PolicySpec::Random] {
+            if !specs.contains(&r) {
+                specs.push(r);
+            }
+        }
     }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: 1, curriculum_final: !a.curriculum_start, record_offset: 0 };
@@ -147,7 +154,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     for (k, spec) in specs.iter().enumerate() {
         bar.set_message(spec.label());
         opts.record_offset = (k * a.episodes) as u64;
-        opts.batch = a.batch.unwrap_or(if *spec == PolicySpec::Random { 1 } else { 8 });
+        opts.batch = a.batch.unwrap_or(if matches!(spec, PolicySpec::Onnx { .. }) { 8 } else { 1 });
         let name = std::mem::replace(&mut level.name, check_name.clone());
         let res = crate::eval::evaluate_with(&level, spec, &opts, &|_r| bar.inc(1), sinks);
         level.name = name;

@@ -28,6 +28,8 @@ pub struct ObsStack {
     pub channels: usize,
     /// The stack, C-order.
     pub data: Vec<u8>,
+    /// Whether frames are rendered at all (false: state-only use, the stack stays as it is).
+    pub pixels: bool,
     /// Scratch frame.
     frame: Vec<u8>,
 }
@@ -36,7 +38,7 @@ impl ObsStack {
     /// An all-zero stack.
     pub fn new(history: usize, channels: usize) -> Self {
         let n = OBS_SIZE * OBS_SIZE * channels;
-        ObsStack { history, channels, data: vec![0; n * history], frame: vec![0; n] }
+        ObsStack { history, channels, data: vec![0; n * history], pixels: true, frame: vec![0; n] }
     }
     /// The shape `[history × channels, 84, 84]`.
     pub fn shape(&self) -> [usize; 3] {
@@ -173,6 +175,9 @@ pub fn capture_observation<const RESET: bool>(
     clutter: Query<(&Transform, &HalfExtents, &Clutter)>,
     mut scratch: Local<Vec<(usize, SceneBox)>>,
 ) {
+    if !stack.pixels {
+        return;
+    }
     let scene = build_scene(&gripper, &goal, *target, &clutter, &params, &mut scratch);
     let stack = &mut *stack;
     renderer.observe(&scene, config.env.transpose, config.env.grayscale, &mut stack.frame);

@@ -5,20 +5,30 @@
 //! through one call per agent step. Every random draw comes from the per-episode RNG the
 //! caller passes, so evaluation stays deterministic.
 
+pub mod expert;
 pub mod onnx;
 
 use crate::config::EnvConfig;
+use crate::env::Env;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
 
+pub use expert::ExpertPolicy;
 pub use onnx::{OnnxPolicy, PolicyError, Selection};
 
-/// Chooses actions for a batch of observations.
+/// Chooses actions for a batch of environments.
 pub trait Policy: Send {
-    /// Writes one action (0..=3) per observation into `actions`; `rngs[i]` is the random
-    /// stream of the episode that `obs[i]` belongs to.
-    fn act(&mut self, obs: &[&[u8]], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError>;
+    /// Writes one action (0..=3) per environment into `actions`; `rngs[i]` is the random
+    /// stream of the episode `envs[i]` runs. A pixel policy reads `env.observation()`; a
+    /// privileged one (the expert) reads the world.
+    fn act(&mut self, envs: &[&Env], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError>;
+
+    /// Whether the policy reads the pixel observation (the expert and the random policy
+    /// do not, so an evaluation of them could skip the raster).
+    fn needs_pixels(&self) -> bool {
+        true
+    }
 }
 
 /// Uniformly random actions.
@@ -26,18 +36,24 @@ pub trait Policy: Send {
 pub struct RandomPolicy;
 
 impl Policy for RandomPolicy {
-    fn act(&mut self, obs: &[&[u8]], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
+    fn act(&mut self, envs: &[&Env], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
         actions.clear();
-        actions.extend(rngs.iter_mut().take(obs.len()).map(|r| r.random_range(0..4u8)));
+        actions.extend(rngs.iter_mut().take(envs.len()).map(|r| r.random_range(0..4u8)));
         Ok(())
+    }
+
+    fn needs_pixels(&self) -> bool {
+        false
     }
 }
 
-/// A policy as named on the command line: `random` or a path to an `.onnx` file.
+/// A policy as named on the command line: `random`, `expert` or a path to an `.onnx` file.
 #[derive(Debug, Clone, PartialEq)]
 pub enum PolicySpec {
     /// [`RandomPolicy`].
     Random,
+    /// [`ExpertPolicy`], the privileged controller.
+    Expert,
     /// An exported model and how to pick actions from its outputs.
     Onnx {
         /// The model file.
@@ -48,15 +64,20 @@ pub enum PolicySpec {
 }
 
 impl PolicySpec {
-    /// Parses `random` or a model path.
+    /// Parses `random`, `expert` or a model path.
     pub fn parse(text: &str, selection: Selection) -> PolicySpec {
-        if text == "random" { PolicySpec::Random } else { PolicySpec::Onnx { path: PathBuf::from(text), selection } }
+        match text {
+            "random" => PolicySpec::Random,
+            "expert" => PolicySpec::Expert,
+            _ => PolicySpec::Onnx { path: PathBuf::from(text), selection },
+        }
     }
 
     /// The name shown in reports: `random`, or the model's file stem.
     pub fn label(&self) -> String {
         match self {
             PolicySpec::Random => "random".into(),
+            PolicySpec::Expert => "expert".into(),
             PolicySpec::Onnx { path, .. } => path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| path.display().to_string()),
         }
     }
@@ -66,6 +87,7 @@ impl PolicySpec {
     pub fn identity(&self) -> Result<(String, Option<String>), PolicyError> {
         match self {
             PolicySpec::Random => Ok(("random".into(), None)),
+            PolicySpec::Expert => Ok(("expert".into(), None)),
             PolicySpec::Onnx { path, .. } => {
                 let bytes = std::fs::read(path).map_err(|e| PolicyError::Io { path: path.clone(), message: e.to_string() })?;
                 Ok((path.display().to_string(), Some(crate::util::sha256_hex(&bytes))))
@@ -78,6 +100,7 @@ impl PolicySpec {
     pub fn load(&self, config: &EnvConfig, level_name: &str) -> Result<(Box<dyn Policy>, Vec<String>), PolicyError> {
         match self {
             PolicySpec::Random => Ok((Box::new(RandomPolicy), Vec::new())),
+            PolicySpec::Expert => Ok((Box::new(ExpertPolicy), Vec::new())),
             PolicySpec::Onnx { path, selection } => {
                 let p = OnnxPolicy::load(path, *selection)?;
                 let warnings = p.check(config, level_name)?;

@@ -554,7 +554,17 @@ pub fn sample_softmax(logits: &[f32], rng: &mut ChaCha8Rng) -> usize {
 }
 
 impl super::Policy for OnnxPolicy {
-    fn act(&mut self, obs: &[&[u8]], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
+    fn act(&mut self, envs: &[&crate::env::Env], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
+        let obs: Vec<&[u8]> = envs.iter().map(|e| e.observation()).collect();
+        self.act_on(&obs, rngs, actions)
+    }
+}
+
+impl OnnxPolicy {
+    /// Chooses one action per raw observation (`obs[i]` a stacked observation,
+    /// `rngs[i]` its episode's stream): what [`super::Policy::act`] does with each env's
+    /// observation.
+    pub fn act_on(&mut self, obs: &[&[u8]], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
         let out = self.infer(obs)?;
         actions.clear();
         for (i, rng) in rngs.iter_mut().take(obs.len()).enumerate() {

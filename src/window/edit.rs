@@ -54,6 +54,7 @@ struct Drag {
 enum Driver {
     Keyboard,
     Random,
+    Expert,
     Onnx(String),
 }
 
@@ -386,6 +387,7 @@ fn start_test(st: &mut EditState) {
     let spec = match &st.driver {
         Driver::Keyboard => None,
         Driver::Random => Some(PolicySpec::Random),
+        Driver::Expert => Some(PolicySpec::Expert),
         Driver::Onnx(p) => Some(PolicySpec::Onnx { path: PathBuf::from(p), selection: Selection::Greedy }),
     };
     match Live::new(st.ed.level().clone(), spec.as_ref(), st.preview_seed) {
@@ -704,6 +706,7 @@ fn ui(
                 ui.horizontal(|ui| {
                     ui.selectable_value(&mut st.driver, Driver::Keyboard, "keyboard");
                     ui.selectable_value(&mut st.driver, Driver::Random, "random");
+                    ui.selectable_value(&mut st.driver, Driver::Expert, "expert");
                     let onnx = matches!(st.driver, Driver::Onnx(_));
                     if ui.selectable_label(onnx, "ONNX").clicked() && !onnx {
                         st.driver = Driver::Onnx("models/".into());

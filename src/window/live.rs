@@ -132,7 +132,7 @@ impl Live {
     fn agent_action(&mut self) -> Option<u8> {
         let (p, _) = self.agent.as_mut()?;
         let mut out = Vec::with_capacity(1);
-        match p.act(&[self.env.observation()], std::slice::from_mut(&mut self.rng), &mut out) {
+        match p.act(&[&self.env], std::slice::from_mut(&mut self.rng), &mut out) {
             Ok(()) => out.first().copied(),
             Err(e) => {
                 self.error = Some(e.to_string());

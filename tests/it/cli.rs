@@ -3,7 +3,7 @@
 use crate::repo;
 use std::process::{Command, Output};
 
-fn bge(args: &[&str]) -> Output {
+pub fn bge(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_bge")).args(args).current_dir(repo("")).output().expect("run bge")
 }
 
@@ -38,7 +38,7 @@ fn eval_with_models_has_a_column_per_agent() {
     let o = bge(&["eval", "levels/exp3.ron", "--episodes", "4", "--policy", "tests/fixtures/ppo_gray.onnx", "--policy", "tests/fixtures/dqn_gray.onnx", "--any-level"]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
-    assert!(out.contains("| metric | ppo_gray | dqn_gray | random |"), "{out}");
+    assert!(out.contains("| metric | ppo_gray | dqn_gray | expert | random |"), "{out}");
 }
 
 #[test]

@@ -2,6 +2,7 @@
 
 mod cli;
 mod determinism;
+mod expert;
 mod golden;
 mod levels;
 mod onnx;

@@ -138,7 +138,6 @@ fn bad_models_are_clear_errors() {
 
 #[test]
 fn selection_is_seeded_and_greedy_is_argmax() {
-    use bge::policy::Policy;
     let r: Reference = serde_json::from_str(&std::fs::read_to_string(fixture("ppo_gray.ref.json")).unwrap()).unwrap();
     let input = std::fs::read(fixture("ppo_gray.input.bin")).unwrap();
     let per = input.len() / 3;
@@ -153,7 +152,7 @@ fn selection_is_seeded_and_greedy_is_argmax() {
     let mut p = OnnxPolicy::load(&fixture("ppo_gray.onnx"), Selection::Greedy).unwrap();
     let mut rngs: Vec<_> = (0..3).map(bge::eval::action_rng).collect();
     let mut acts = Vec::new();
-    p.act(&obs, &mut rngs, &mut acts).unwrap();
+    p.act_on(&obs, &mut rngs, &mut acts).unwrap();
     assert_eq!(acts, want);
     let sample = |seed: u64| {
         let mut p = OnnxPolicy::load(&fixture("ppo_gray.onnx"), Selection::Sample).unwrap();
@@ -161,7 +160,7 @@ fn selection_is_seeded_and_greedy_is_argmax() {
         let mut out = Vec::new();
         for _ in 0..20 {
             let mut a = Vec::new();
-            p.act(&obs, &mut rngs, &mut a).unwrap();
+            p.act_on(&obs, &mut rngs, &mut a).unwrap();
             out.extend(a);
         }
         out

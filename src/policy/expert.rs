@@ -1,0 +1,384 @@
+//! The privileged expert: a hand-written controller that reads the world (every pose and
+//! velocity, through [`crate::state::Snapshot`]) instead of the pixels. It is the upper
+//! reference in every evaluation table and the teacher that pixel students imitate
+//! (`tools/distill.py`: behaviour cloning, then DAgger).
+//!
+//! It is reactive (one decision from one snapshot, no memory), so it can label any state a
+//! student visits. Each decision picks a desired travel direction, then the action that
+//! realises it under the level's control mode:
+//! - **carry**: the goal sits in the mouth: travel from the goal towards the target;
+//! - **line up**: the gripper is behind the goal (seen from the target): travel along the
+//!   line through the goal, aiming at a point ahead on it, so the goal enters the mouth
+//!   centred;
+//! - **go round**: otherwise circle the goal at a safe distance towards its far side;
+//! - a travel direction that would cross clutter is bent around it, and near the world's
+//!   edge the gripper turns back before its centre (or the goal it carries) leaves.
+//!
+//! Under `momentum` the gripper never stops once moved and keeps spinning once turned: a
+//! forward or backward sets the velocity along the heading of that moment, a turn only
+//! flips the spin's sign. The controller therefore steers the velocity in lattice steps
+//! (a forward when the heading points the right way) and uses turns to bring the heading
+//! there; under `direct` the same choice turns in place and drives.
+
+use super::{Policy, PolicyError};
+use crate::config::{EnvConfig, GripperControl};
+use crate::env::Env;
+use crate::sim::{Action, DT};
+use crate::state::{snapshot, Snapshot};
+use bevy::math::Vec2;
+use rand_chacha::ChaCha8Rng;
+use std::f32::consts::PI;
+
+/// The line pursuit aims this far ahead of the gripper's projection on the line, px.
+const LOOKAHEAD: f32 = 60.0;
+/// The push cone reaches this far ahead of the goal's centre (the carried goal sits
+/// slightly ahead of the mouth's centre), px.
+const PUSH_AHEAD: f32 = 8.0;
+/// The push cone's half-width at the goal: the mouth's slack plus the wobble, px.
+const PUSH_SLACK: f32 = 22.0;
+/// Radius of the circle the gripper follows round the goal, px.
+const ROUND_RADIUS: f32 = 105.0;
+/// A carried goal whose course passes within this fraction of the target's radius keeps it.
+const ON_COURSE: f32 = 0.6;
+/// On the shot line when the lateral offset is within this, px.
+const LINE_TOLERANCE: f32 = 5.0;
+/// Less room than this behind the goal (to the edge) and it is first pushed inwards, px.
+const MIN_ROOM: f32 = 110.0;
+/// Where going round ends: this far behind the goal on the push line, px.
+const STAGING: f32 = 150.0;
+/// Half-angle of the cone behind the goal in which the gripper lines up.
+const CONE: f32 = 20.0 * PI / 180.0;
+/// Keep the gripper's centre this far inside the world, px.
+const EDGE_MARGIN: f32 = 15.0;
+/// Clearance kept between the gripper's reach and obstacles, px.
+const CLUTTER_CLEARANCE: f32 = 8.0;
+
+/// The expert as a [`Policy`].
+#[derive(Debug, Default, Clone, Copy)]
+pub struct ExpertPolicy;
+
+impl Policy for ExpertPolicy {
+    fn act(&mut self, envs: &[&Env], _rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
+        actions.clear();
+        for env in envs {
+            actions.push(expert_action(env).index());
+        }
+        Ok(())
+    }
+
+    fn needs_pixels(&self) -> bool {
+        false
+    }
+}
+
+/// The expert's action for an environment's current state (forward before the first reset).
+pub fn expert_action(env: &Env) -> Action {
+    match snapshot(env.world()) {
+        Some(s) => decide(env.config(), &s),
+        None => Action::Forward,
+    }
+}
+
+fn wrap(a: f32) -> f32 {
+    let mut a = a % (2.0 * PI);
+    if a > PI {
+        a -= 2.0 * PI;
+    } else if a < -PI {
+        a += 2.0 * PI;
+    }
+    a
+}
+
+fn dir(a: f32) -> Vec2 {
+    Vec2::new(a.cos(), a.sin())
+}
+
+fn angle_of(v: Vec2) -> f32 {
+    v.y.atan2(v.x)
+}
+
+/// What the desired direction is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// Pushing the goal in the mouth: forward only.
+    Carry,
+    /// On the line behind the goal, closing in: forward only.
+    LineUp,
+    /// Going round to the goal's far side: forward or backward.
+    Round,
+}
+
+/// The expert's decision for a snapshot under a config.
+pub fn decide(c: &EnvConfig, s: &Snapshot) -> Action {
+    let g = &s.gripper;
+    let p = g.pos;
+    let th = g.angle;
+    let goal = s.goal.pos;
+    let delta = c.agent_ang_speed * c.agent_act_repeat as f32 * DT;
+    let slide = slide_reach(c, s);
+    // The goal in the gripper's frame.
+    let (sin, cos) = th.sin_cos();
+    let q = {
+        let d = goal - p;
+        Vec2::new(cos * d.x + sin * d.y, -sin * d.x + cos * d.y)
+    };
+    let in_mouth = q.x > -8.0 && q.x < 30.0 && q.y.abs() < 18.0;
+    let mut k = shot_direction(s, th, delta, slide);
+    // Carrying on a course that passes the target: keep it (every change of the velocity
+    // jostles the goal in the mouth).
+    if in_mouth && g.vel.length() > 1.0 {
+        let v = g.vel.normalize();
+        let rel = s.target - goal;
+        if rel.dot(v) > 0.0 && rel.perp_dot(v).abs() < s.target_radius * ON_COURSE {
+            k = angle_of(v);
+        }
+    }
+    let u = dir(k);
+    let n = Vec2::new(-u.y, u.x);
+    let staging = room_behind(goal, u).min(STAGING);
+    let along = (p - goal).dot(u);
+    let lateral = (p - goal).dot(n);
+    let dist = (p - goal).length();
+    let facing = wrap(th - k).abs() <= delta * 1.5;
+    // A goal already sliding past the target is left alone.
+    let (mode, aim) = if !in_mouth && goal_will_pass_target(c, s) {
+        (Mode::Round, angle_of(p - goal))
+    } else if in_mouth || (along < PUSH_AHEAD && lateral.abs() < ((-along).max(0.0) * CONE.tan()).max(PUSH_SLACK) && (facing || dist > REACH + 40.0)) {
+        // Behind the goal on the shot line (a lattice direction, so the gripper can travel
+        // exactly along it): close the lateral gap, then drive straight through the goal.
+        let aim = if lateral.abs() <= LINE_TOLERANCE {
+            k
+        } else {
+            angle_of(goal + u * (along + (2.0 * lateral.abs()).max(LOOKAHEAD)) - p)
+        };
+        (if in_mouth { Mode::Carry } else { Mode::LineUp }, aim)
+    } else {
+        // Round the goal towards its back side, on a circle.
+        let rel = p - goal;
+        let alpha = wrap(angle_of(rel) - angle_of(-u));
+        let step = (55.0f32).to_radians();
+        let next = if alpha.abs() <= step { 0.0 } else { alpha - alpha.signum() * step };
+        let behind = goal - u * staging;
+        let waypoint = if next == 0.0 { behind } else { goal + dir(angle_of(-u) + next) * ROUND_RADIUS };
+        let lo = EDGE_MARGIN + 25.0;
+        let waypoint = waypoint.clamp(Vec2::splat(lo), Vec2::splat(crate::WORLD_SIZE - lo));
+        (Mode::Round, angle_of(waypoint - p))
+    };
+    let aim = avoid_obstacles(s, p, aim, mode);
+    let mut action = steer(c, g.vel, g.spin, th, aim, mode != Mode::Round);
+    if let Some(a) = safety(c, s, action, mode) {
+        action = a;
+    }
+    action
+}
+
+/// How far the gripper reaches from its mouth's centre (its palm corners), px: anything
+/// whose bounding circle stays this far off is never touched, however the gripper spins.
+const REACH: f32 = 50.0;
+
+/// How far a goal slides after the gripper knocks it: it leaves the mouth faster than the
+/// gripper (about 4/3 of its speed: the contact's position correction adds to it) and
+/// ground friction stops it over v² / (2 µ g), px.
+fn slide_reach(c: &EnvConfig, s: &Snapshot) -> f32 {
+    let _ = s;
+    let v = c.agent_speed * 4.0 / 3.0;
+    let mu = c.friction_coeff.max(0.02);
+    v * v / (2.0 * mu * crate::sim::G)
+}
+
+/// Whether the goal, sliding as it is, passes within the target's radius before it stops.
+fn goal_will_pass_target(c: &EnvConfig, s: &Snapshot) -> bool {
+    let v = s.goal.vel;
+    let speed = v.length();
+    if speed < 20.0 {
+        return false;
+    }
+    let d = v / speed;
+    let reach = speed * speed / (2.0 * c.friction_coeff.max(0.02) * crate::sim::G);
+    let rel = s.target - s.goal.pos;
+    let t = rel.dot(d).clamp(0.0, reach);
+    (rel - d * t).length() < s.target_radius * 0.7
+}
+
+/// The shot direction: the lattice heading (the gripper can only travel along its 16
+/// lattice directions) whose line through the goal passes closest to the target, among
+/// those within reach of one knock and with room behind the goal to line up; when the
+/// target is beyond one knock, the lattice direction nearest the bearing.
+fn shot_direction(s: &Snapshot, th: f32, delta: f32, slide: f32) -> f32 {
+    let goal = s.goal.pos;
+    let rel = s.target - goal;
+    let bearing = angle_of(rel);
+    let dist = rel.length();
+    let steps = (2.0 * PI / delta).round().max(4.0) as i32;
+    let mut best = (f32::INFINITY, bearing);
+    for i in 0..steps {
+        let a = wrap(th + i as f32 * delta);
+        let d = dir(a);
+        let off = wrap(a - bearing).abs();
+        // The gripper must fit behind the goal, with room to go round it.
+        if off > 100f32.to_radians() || room_behind(goal, d) < MIN_ROOM {
+            continue;
+        }
+        let cost = if dist < slide * 0.9 && off < 50f32.to_radians() && rel.dot(d) > 0.0 {
+            rel.perp_dot(d).abs()
+        } else {
+            // Beyond one knock, or no direct line: the nearest direction, sideways last.
+            dist * off.sin().max(0.0) + if off > 50f32.to_radians() { 400.0 } else { 0.0 }
+        };
+        if cost < best.0 {
+            best = (cost, a);
+        }
+    }
+    if best.0.is_infinite() {
+        // No room anywhere (a corner): push towards the middle of the table.
+        let centre = Vec2::splat(crate::WORLD_SIZE / 2.0);
+        let i = (wrap(angle_of(centre - goal) - th) / delta).round();
+        return wrap(th + i * delta);
+    }
+    best.1
+}
+
+/// How far the gripper can stand behind `goal` on the line towards `-u` before its centre
+/// comes within the edge margin, px.
+fn room_behind(goal: Vec2, u: Vec2) -> f32 {
+    let lo = EDGE_MARGIN + 10.0;
+    let hi = crate::WORLD_SIZE - lo;
+    let d = -u;
+    let mut t = f32::INFINITY;
+    for (pos, v) in [(goal.x, d.x), (goal.y, d.y)] {
+        if v > 1e-6 {
+            t = t.min((hi - pos) / v);
+        } else if v < -1e-6 {
+            t = t.min((lo - pos) / v);
+        }
+    }
+    t.max(0.0)
+}
+
+/// Bends a desired direction round the nearest obstacle it would run into: clutter always,
+/// the goal too unless the gripper is lining up on it or carrying it.
+fn avoid_obstacles(s: &Snapshot, p: Vec2, aim: f32, mode: Mode) -> f32 {
+    let d = dir(aim);
+    let mut best: Option<(f32, Vec2, f32)> = None;
+    let goal = (mode == Mode::Round).then_some((s.goal.pos, s.goal.half.length()));
+    let clutter = s.clutter.iter().map(|b| (b.pos, b.half.length()));
+    for (pos, radius) in clutter.chain(goal) {
+        let r = radius + REACH + CLUTTER_CLEARANCE;
+        let rel = pos - p;
+        let ahead = rel.dot(d);
+        if ahead < -r * 0.5 || ahead > r + 60.0 {
+            continue;
+        }
+        let side = rel.perp_dot(d);
+        if side.abs() < r && best.is_none_or(|(a, _, _)| ahead < a) {
+            best = Some((ahead, rel, r));
+        }
+    }
+    let Some((_, rel, r)) = best else { return aim };
+    let base = angle_of(rel);
+    let dist = rel.length();
+    // Pass on the side the direction already leans to, tangent to the clearance circle; from
+    // inside the circle, head straight out.
+    let side = if wrap(aim - base) >= 0.0 { 1.0 } else { -1.0 };
+    if dist <= r {
+        return base + side * (PI * 0.5 + 0.3);
+    }
+    base + side * ((r / dist).clamp(-1.0, 1.0).asin() + 0.05)
+}
+
+/// The action that best realises travel in direction `aim`.
+fn steer(c: &EnvConfig, vel: Vec2, spin: f32, th: f32, aim: f32, forward_only: bool) -> Action {
+    let delta = c.agent_ang_speed * c.agent_act_repeat as f32 * DT;
+    let tol = delta * 0.5 + 1e-3;
+    let e_f = wrap(aim - th);
+    let e_b = wrap(aim - th - PI);
+    let moving = vel.length() > 1.0;
+    let e_v = if moving { wrap(aim - angle_of(vel)).abs() } else { PI };
+    let spin_sign = if spin > 1e-3 { 1.0 } else if spin < -1e-3 { -1.0 } else { 0.0 };
+    // Which way of driving is closer to the aim, and its heading error.
+    let (drive, err) = if forward_only || e_f.abs() <= e_b.abs() { (Action::Forward, e_f) } else { (Action::Backward, e_b) };
+    let turn_towards = if err > 0.0 { Action::TurnLeft } else { Action::TurnRight };
+    if c.gripper_control == GripperControl::Momentum && moving && e_v <= tol {
+        // Already travelling the right way: keep the velocity and swing the heading in the
+        // narrowest band the spin allows (between the two lattice headings nearest the
+        // travel direction): a drive would re-set the same velocity but let the spin carry
+        // the heading further off, and the wider swing knocks a carried goal out.
+        let forward = wrap(th - angle_of(vel)).abs() <= PI / 2.0;
+        let reference = if forward { angle_of(vel) } else { angle_of(vel) + PI };
+        let off = wrap(th - reference);
+        return if off > tol * 0.5 {
+            Action::TurnRight
+        } else if off < -tol * 0.5 {
+            Action::TurnLeft
+        } else if spin_sign <= 0.0 {
+            Action::TurnLeft
+        } else {
+            Action::TurnRight
+        };
+    }
+    if err.abs() <= tol {
+        return drive;
+    }
+    if c.gripper_control == GripperControl::Direct {
+        return turn_towards;
+    }
+    // Momentum: a drive now sets the velocity along the heading; worth it when that is
+    // better than the current velocity and the spin carries the heading on towards the aim.
+    let better = err.abs() + 1e-3 < e_v;
+    let spin_towards = spin_sign != 0.0 && spin_sign == err.signum();
+    if better && spin_towards {
+        drive
+    } else {
+        turn_towards
+    }
+}
+
+/// Overrides an action that would, within the next two steps, take the gripper's centre
+/// (or a carried goal) out of the world or bring its reach onto an obstacle (clutter; the
+/// goal too while going round it), with the action that keeps the most clearance.
+fn safety(c: &EnvConfig, s: &Snapshot, action: Action, mode: Mode) -> Option<Action> {
+    let step_t = c.agent_act_repeat as f32 * DT;
+    let th = s.gripper.angle;
+    let p = s.gripper.pos;
+    let lo = EDGE_MARGIN;
+    let hi = crate::WORLD_SIZE - EDGE_MARGIN;
+    let margin = |q: Vec2| (q.x - lo).min(hi - q.x).min(q.y - lo).min(hi - q.y);
+    let vel_after = |a: Action| -> Vec2 {
+        match (c.gripper_control, a) {
+            (_, Action::Forward) => dir(th) * c.agent_speed,
+            (_, Action::Backward) => -dir(th) * c.agent_speed,
+            (GripperControl::Momentum, _) => s.gripper.vel,
+            (GripperControl::Direct, _) => Vec2::ZERO,
+        }
+    };
+    let goal = (mode == Mode::Round).then_some((s.goal.pos, s.goal.half.length()));
+    let obstacles: Vec<(Vec2, f32)> = s.clutter.iter().map(|b| (b.pos, b.half.length())).chain(goal).collect();
+    let clearance = |a: Action| -> f32 {
+        let v = vel_after(a) * step_t;
+        let mut m = f32::INFINITY;
+        for k in 1..=2 {
+            let q = p + v * k as f32;
+            m = m.min(margin(q));
+            if mode == Mode::Carry && a == Action::Forward {
+                m = m.min(margin(s.goal.pos + v * k as f32) + EDGE_MARGIN - 22.0);
+            }
+            for (o, r) in &obstacles {
+                m = m.min((q - *o).length() - (r + REACH));
+            }
+        }
+        m
+    };
+    let now = clearance(action);
+    // Already inside a clearance (or the margin): an action that does not make it worse
+    // stands, so the gripper can turn its way out.
+    let here = obstacles.iter().map(|(o, r)| (p - *o).length() - (r + REACH)).fold(margin(p), f32::min);
+    if now >= here.min(0.0) - 0.5 {
+        return None;
+    }
+    let best = [Action::Forward, Action::Backward, Action::TurnLeft, Action::TurnRight]
+        .into_iter()
+        .filter(|a| mode == Mode::Round || *a != Action::Backward || clearance(action) < -20.0)
+        .max_by(|a, b| clearance(*a).total_cmp(&clearance(*b)))
+        .unwrap_or(action);
+    (best != action && clearance(best) > now + 1.0).then_some(best)
+}

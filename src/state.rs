@@ -1,0 +1,160 @@
+//! The world as numbers: a read-only [`Snapshot`] of every body (what a privileged policy
+//! such as [`crate::policy::expert`] reads) and the documented float32 state vector
+//! ([`state_vector`], layout in `levels/README.md` next to the pixel observation's).
+//!
+//! Both are read from the physics engine after a step or reset, so they agree with
+//! [`crate::env::Env::body_states`] by construction.
+
+use crate::config::EnvConfig;
+use crate::sim::{Clutter, GoalObject, Gripper, HalfExtents, Target, GOAL_HALF};
+use bevy::prelude::*;
+use bevy_rapier2d::prelude::*;
+
+/// One body as the physics engine has it now.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Body {
+    /// Centre (for the gripper: the mouth's centre), px.
+    pub pos: Vec2,
+    /// Heading, radians CCW from +x.
+    pub angle: f32,
+    /// Linear velocity, px/s.
+    pub vel: Vec2,
+    /// Angular velocity, rad/s.
+    pub spin: f32,
+    /// Half extents (goal and clutter), px.
+    pub half: Vec2,
+}
+
+/// Every body of the running episode.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Snapshot {
+    /// The gripper.
+    pub gripper: Body,
+    /// The goal object.
+    pub goal: Body,
+    /// The target's centre, px.
+    pub target: Vec2,
+    /// The target's radius, px.
+    pub target_radius: f32,
+    /// Clutter, by index.
+    pub clutter: Vec<Body>,
+}
+
+/// Reads the snapshot from an environment's world; `None` before the first reset.
+pub fn snapshot(world: &World) -> Option<Snapshot> {
+    let mut sets = world.try_query::<&RapierRigidBodySet>()?;
+    let set = sets.iter(world).next()?;
+    let mut q = world.try_query::<(&RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&Clutter>, Option<&HalfExtents>)>()?;
+    let mut s = Snapshot::default();
+    let mut clutter: Vec<(usize, Body)> = Vec::new();
+    let mut found = (false, false);
+    for (h, g, o, c, half) in q.iter(world) {
+        let Some(b) = set.bodies.get(h.0) else { continue };
+        let p = b.translation();
+        let v = b.linvel();
+        let body = Body {
+            pos: Vec2::new(p.x, p.y),
+            angle: b.rotation().angle(),
+            vel: Vec2::new(v.x, v.y),
+            spin: b.angvel(),
+            half: half.map(|h| h.0).unwrap_or(Vec2::splat(GOAL_HALF)),
+        };
+        if g {
+            s.gripper = body;
+            found.0 = true;
+        } else if o {
+            s.goal = body;
+            found.1 = true;
+        } else if let Some(c) = c {
+            clutter.push((c.index, body));
+        }
+    }
+    if !(found.0 && found.1) {
+        return None;
+    }
+    let mut tq = world.try_query::<(&Transform, &Target)>()?;
+    let (t, tg) = tq.iter(world).next()?;
+    s.target = t.translation.truncate();
+    s.target_radius = tg.radius;
+    clutter.sort_by_key(|(i, _)| *i);
+    s.clutter = clutter.into_iter().map(|(_, b)| b).collect();
+    Some(s)
+}
+
+/// Length scale of the state vector's positions and sizes: half the view, px.
+pub const POS_SCALE: f32 = 400.0;
+
+/// Values per clutter slot: mask, x, y, cos, sin, half width, half height, in view.
+pub const CLUTTER_FIELDS: usize = 8;
+/// Values before the clutter slots (see [`state_vector`]).
+pub const HEAD_FIELDS: usize = 17;
+
+/// Length of the state vector for a config: [`HEAD_FIELDS`] + [`CLUTTER_FIELDS`] per
+/// possible clutter item (`clutter_items` slots).
+pub fn state_len(c: &EnvConfig) -> usize {
+    HEAD_FIELDS + CLUTTER_FIELDS * c.clutter_items as usize
+}
+
+/// Whether a point at `rel` (gripper frame, px) is inside the agent's view: the 800 px
+/// square around the gripper (agent-centric view), or the world (fixed view).
+fn in_view(c: &EnvConfig, rel: Vec2, world: Vec2) -> f32 {
+    let half = crate::WORLD_SIZE / 2.0;
+    let inside = if c.transpose {
+        rel.x.abs() <= half && rel.y.abs() <= half
+    } else {
+        (0.0..=crate::WORLD_SIZE).contains(&world.x) && (0.0..=crate::WORLD_SIZE).contains(&world.y)
+    };
+    if inside { 1.0 } else { 0.0 }
+}
+
+/// Writes the state vector of `s` into `out` (length [`state_len`]). Every position is in
+/// the gripper's frame (+x its heading, +y its left) divided by [`POS_SCALE`]; velocities by
+/// `agent_speed`; angles relative to the gripper's heading as cos and sin:
+///
+/// | index | value |
+/// |---|---|
+/// | 0, 1 | gripper velocity (x, y), gripper frame, / `agent_speed` |
+/// | 2 | gripper spin / `agent_ang_speed` |
+/// | 3, 4 | gripper position in the world, / 800 (0..1) |
+/// | 5, 6 | gripper heading, world frame: cos, sin |
+/// | 7, 8 | goal position, gripper frame, / 400 |
+/// | 9, 10 | goal angle relative to the heading: cos, sin |
+/// | 11, 12 | goal velocity, gripper frame, / `agent_speed` |
+/// | 13 | goal in view (1 or 0) |
+/// | 14, 15 | target position, gripper frame, / 400 |
+/// | 16 | target in view |
+/// | 17 + 8k … | clutter slot k: present (1/0), x, y (/ 400), cos, sin, half width, half height (/ 400), in view; all 0 when absent |
+pub fn state_vector(c: &EnvConfig, s: &Snapshot, out: &mut [f32]) {
+    out.fill(0.0);
+    let g = &s.gripper;
+    let (sin, cos) = g.angle.sin_cos();
+    let to_local = |v: Vec2| Vec2::new(cos * v.x + sin * v.y, -sin * v.x + cos * v.y);
+    let speed = if c.agent_speed > 0.0 { c.agent_speed } else { 1.0 };
+    let ang = if c.agent_ang_speed > 0.0 { c.agent_ang_speed } else { 1.0 };
+    let gv = to_local(g.vel) / speed;
+    let head = [gv.x, gv.y, g.spin / ang, g.pos.x / crate::WORLD_SIZE, g.pos.y / crate::WORLD_SIZE, cos, sin];
+    out[..7].copy_from_slice(&head);
+    let rel_goal = to_local(s.goal.pos - g.pos);
+    let da = s.goal.angle - g.angle;
+    let goal_v = to_local(s.goal.vel) / speed;
+    let goal = [rel_goal.x / POS_SCALE, rel_goal.y / POS_SCALE, da.cos(), da.sin(), goal_v.x, goal_v.y, in_view(c, rel_goal, s.goal.pos)];
+    out[7..14].copy_from_slice(&goal);
+    let rel_t = to_local(s.target - g.pos);
+    out[14..17].copy_from_slice(&[rel_t.x / POS_SCALE, rel_t.y / POS_SCALE, in_view(c, rel_t, s.target)]);
+    let slots = c.clutter_items as usize;
+    for (k, b) in s.clutter.iter().take(slots).enumerate() {
+        let rel = to_local(b.pos - g.pos);
+        let da = b.angle - g.angle;
+        let o = HEAD_FIELDS + CLUTTER_FIELDS * k;
+        out[o..o + CLUTTER_FIELDS].copy_from_slice(&[
+            1.0,
+            rel.x / POS_SCALE,
+            rel.y / POS_SCALE,
+            da.cos(),
+            da.sin(),
+            b.half.x / POS_SCALE,
+            b.half.y / POS_SCALE,
+            in_view(c, rel, b.pos),
+        ]);
+    }
+}

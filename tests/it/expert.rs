@@ -1,0 +1,131 @@
+//! The privileged expert (`--policy expert`) and the state vector it shares the world with.
+
+use crate::env_for;
+use bge::sim::Outcome;
+
+/// Runs the expert until the episode ends; returns the outcome and the steps.
+fn run_expert(env: &mut bge::env::Env, seed: u64) -> (Outcome, u32) {
+    env.reset(Some(seed)).unwrap();
+    loop {
+        let a = env.expert_action();
+        let r = env.step(a.index() as i64).unwrap();
+        if r.terminated || r.truncated {
+            return (env.episode().outcome.unwrap(), r.info.steps);
+        }
+    }
+}
+
+#[test]
+fn expert_solves_hand_made_levels() {
+    // Under momentum (the reference scenarios' mode) the detour (go round the goal to its
+    // far side, then push it back past the start) and the corner; under direct, the
+    // straight push. The expert's direct-mode behaviour is weaker (see the README's gaps).
+    for (level, control) in [
+        ("tests/levels/expert_detour.ron", "momentum"),
+        ("tests/levels/push_straight.ron", "momentum"),
+        ("tests/levels/push_straight.ron", "direct"),
+    ] {
+        let set = format!("gripper_control={control}");
+        let mut env = env_for(level, &[&set, "max_timesteps=300"]);
+        let (outcome, steps) = run_expert(&mut env, 0);
+        assert_eq!(outcome, Outcome::Success, "{level} under {control}: {outcome:?} after {steps} steps");
+    }
+}
+
+#[test]
+fn expert_beats_random_on_seeded_random_layouts() {
+    // exp3's task (random layouts, 3 clutter) under momentum: a regression floor over fixed
+    // seeds (9 of these 20 today; random play succeeds about once in 100), not a benchmark:
+    // the note gives the 200-episode rates of `bge eval --policy expert`.
+    let mut env = env_for("levels/exp3.ron", &[]);
+    let mut wins = 0;
+    for i in 0..20u64 {
+        if run_expert(&mut env, bge::util::episode_seed(0, i)).0 == Outcome::Success {
+            wins += 1;
+        }
+    }
+    assert!(wins >= 6, "{wins}/20 successes");
+}
+
+#[test]
+fn state_vector_agrees_with_body_states_and_its_layout() {
+    let mut env = env_for("levels/exp3.ron", &[]);
+    env.reset(Some(5)).unwrap();
+    for a in [0, 0, 2, 0, 3, 1, 0] {
+        env.step(a).unwrap();
+    }
+    let n = env.state_len();
+    assert_eq!(n, bge::state::HEAD_FIELDS + bge::state::CLUTTER_FIELDS * 3);
+    let mut s = vec![f32::NAN; n];
+    env.write_state(&mut s);
+    let bodies = env.body_states();
+    let g = &bodies[0];
+    let (sin, cos) = g.pose[2].sin_cos();
+    let local = |x: f32, y: f32| (cos * x + sin * y, -sin * x + cos * y);
+    let close = |a: f32, b: f32, what: &str| assert!((a - b).abs() < 1e-4, "{what}: {a} vs {b}");
+    let speed = env.config().agent_speed;
+    let (vx, vy) = local(g.velocity[0], g.velocity[1]);
+    close(s[0], vx / speed, "gripper vx");
+    close(s[1], vy / speed, "gripper vy");
+    close(s[2], g.velocity[2] / env.config().agent_ang_speed, "spin");
+    close(s[3], g.pose[0] / 800.0, "gripper x");
+    close(s[4], g.pose[1] / 800.0, "gripper y");
+    close(s[5], cos, "heading cos");
+    close(s[6], sin, "heading sin");
+    let goal = &bodies[1];
+    let (gx, gy) = local(goal.pose[0] - g.pose[0], goal.pose[1] - g.pose[1]);
+    close(s[7], gx / 400.0, "goal x");
+    close(s[8], gy / 400.0, "goal y");
+    close(s[9], (goal.pose[2] - g.pose[2]).cos(), "goal cos");
+    close(s[10], (goal.pose[2] - g.pose[2]).sin(), "goal sin");
+    assert_eq!(s[13], if gx.abs() <= 400.0 && gy.abs() <= 400.0 { 1.0 } else { 0.0 });
+    let snap = env.snapshot().unwrap();
+    let (tx, ty) = local(snap.target.x - g.pose[0], snap.target.y - g.pose[1]);
+    close(s[14], tx / 400.0, "target x");
+    close(s[15], ty / 400.0, "target y");
+    for (k, c) in bodies[2..].iter().enumerate() {
+        let o = bge::state::HEAD_FIELDS + bge::state::CLUTTER_FIELDS * k;
+        assert_eq!(s[o], 1.0, "clutter {k} present");
+        let (cx, cy) = local(c.pose[0] - g.pose[0], c.pose[1] - g.pose[1]);
+        close(s[o + 1], cx / 400.0, "clutter x");
+        close(s[o + 2], cy / 400.0, "clutter y");
+        close(s[o + 5], snap.clutter[k].half.x / 400.0, "clutter half width");
+    }
+    // Fewer clutter items than slots: the rest are zero, mask included.
+    let mut env = env_for("levels/exp6.ron", &[]);
+    env.reset(Some(1)).unwrap();
+    let mut s = vec![f32::NAN; env.state_len()];
+    env.write_state(&mut s);
+    let present = env.snapshot().unwrap().clutter.len();
+    assert!(present < 3, "the curriculum starts with fewer clutter items");
+    assert!(s[bge::state::HEAD_FIELDS + bge::state::CLUTTER_FIELDS * present..].iter().all(|v| *v == 0.0));
+}
+
+#[test]
+fn state_only_envs_skip_the_raster_and_run_the_same_episode() {
+    let mut a = env_for("levels/exp3.ron", &[]);
+    let mut b = env_for("levels/exp3.ron", &[]);
+    b.set_pixels(false);
+    a.reset(Some(3)).unwrap();
+    b.reset(Some(3)).unwrap();
+    assert!(b.observation().iter().all(|v| *v == 0), "no frame was rendered");
+    for _ in 0..40 {
+        let act = a.expert_action();
+        assert_eq!(act, b.expert_action());
+        let (ra, rb) = (a.step(act.index() as i64).unwrap(), b.step(act.index() as i64).unwrap());
+        assert_eq!(ra, rb);
+        if ra.terminated || ra.truncated {
+            break;
+        }
+    }
+    assert_eq!(a.body_states(), b.body_states());
+}
+
+#[test]
+fn eval_tables_carry_the_expert_next_to_random() {
+    let out = crate::cli::bge(&["eval", "levels/exp1.ron", "--episodes", "4", "--jobs", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let header = text.lines().find(|l| l.starts_with("| metric |")).unwrap_or_default();
+    assert_eq!(header, "| metric | random | expert |");
+}
