@@ -7,7 +7,7 @@ use crate::config::Value;
 use crate::env::{CurriculumMode, Env, EnvError, Info};
 use crate::level::{Level, LevelError};
 use crate::vector::{Autoreset, StepOut, VectorEnv};
-use numpy::{PyArray1, PyArray3, PyArray4, PyArrayMethods};
+use numpy::{PyArray1, PyArray2, PyArray3, PyArray4, PyArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
@@ -196,6 +196,29 @@ impl NativeEnv {
         PyArray1::from_vec(py, frame).reshape([800, 800, 3])
     }
 
+    /// The state vector (float32, documented in `levels/README.md`).
+    fn state<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        let mut v = vec![0.0f32; self.env.state_len()];
+        self.env.write_state(&mut v);
+        PyArray1::from_vec(py, v)
+    }
+
+    /// Length of the state vector.
+    #[getter]
+    fn state_len(&self) -> usize {
+        self.env.state_len()
+    }
+
+    /// Turns the pixel observation on or off (off: no raster, the observation stays zero).
+    fn set_pixels(&mut self, on: bool) {
+        self.env.set_pixels(on);
+    }
+
+    /// The privileged expert's action for the current state.
+    fn expert_action(&self) -> i64 {
+        self.env.expert_action().index() as i64
+    }
+
     /// Every body's pose and velocity: a list of `(name, (x, y, angle), (vx, vy, w))`.
     fn body_states(&mut self) -> Vec<(String, (f32, f32, f32), (f32, f32, f32))> {
         self.env
@@ -215,6 +238,8 @@ struct NativeVectorEnv {
     rewards: Py<PyArray1<f32>>,
     terminated: Py<PyArray1<bool>>,
     truncated: Py<PyArray1<bool>>,
+    states: Py<PyArray2<f32>>,
+    expert: Py<PyArray1<i64>>,
     actions: Vec<i64>,
 }
 
@@ -244,6 +269,7 @@ impl NativeVectorEnv {
         let c = lvl.config.obs_channels();
         let vec = VectorEnv::new(&lvl, num_envs, threads, mode, curriculum_mode(curriculum)?).map_err(to_py_err)?;
         let shape = [num_envs, c, 84, 84];
+        let state_len = vec.state_len();
         Ok(NativeVectorEnv {
             vec,
             obs: PyArray4::zeros(py, shape, false).unbind(),
@@ -251,6 +277,8 @@ impl NativeVectorEnv {
             rewards: PyArray1::zeros(py, num_envs, false).unbind(),
             terminated: PyArray1::zeros(py, num_envs, false).unbind(),
             truncated: PyArray1::zeros(py, num_envs, false).unbind(),
+            states: PyArray2::zeros(py, [num_envs, state_len], false).unbind(),
+            expert: PyArray1::zeros(py, num_envs, false).unbind(),
             actions: vec![0; num_envs],
         })
     }
@@ -332,6 +360,41 @@ impl NativeVectorEnv {
         py.detach(|| vec.step(actions, out)).map_err(to_py_err)
     }
 
+    /// Length of one environment's state vector.
+    #[getter]
+    fn state_len(&self) -> usize {
+        self.vec.state_len()
+    }
+
+    /// Turns the pixel observations on or off (off: no raster; the obs buffer stays zero).
+    fn set_pixels(&mut self, on: bool) {
+        self.vec.set_pixels(on);
+    }
+
+    /// Writes every environment's state vector into the preallocated `[num_envs, D]`
+    /// float32 buffer and returns it (the same array every call).
+    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let a = self.states.bind(py);
+        {
+            let mut rw = a.readwrite();
+            let out = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+            self.vec.write_states(out);
+        }
+        Ok(a.clone())
+    }
+
+    /// The privileged expert's action for every environment's current state, written into
+    /// a preallocated int64 buffer and returned (the same array every call).
+    fn expert_actions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let a = self.expert.bind(py);
+        {
+            let mut rw = a.readwrite();
+            let out = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+            self.vec.expert_actions(out);
+        }
+        Ok(a.clone())
+    }
+
     /// The info dict of each environment's last step or reset.
     fn infos<'py>(&self, py: Python<'py>) -> PyResult<Vec<Option<Bound<'py, PyDict>>>> {
         self.vec.infos().map(|i| i.map(|i| info_dict(py, i)).transpose()).collect()
@@ -394,6 +457,70 @@ impl NativeVectorEnv {
     }
 }
 
+/// A recording (`bge eval --record`), read one episode at a time through its chunk index:
+/// demonstrations for imitation without holding every frame of the file in memory.
+#[pyclass(module = "bge._bge", name = "Recording")]
+struct PyRecording {
+    rec: crate::record::read::IndexedRecording,
+}
+
+#[pymethods]
+impl PyRecording {
+    #[new]
+    fn new(path: &str) -> PyResult<Self> {
+        let p = std::path::Path::new(path);
+        if !p.is_file() {
+            return Err(PyFileNotFoundError::new_err(format!("{path}: no such recording")));
+        }
+        let rec = crate::record::read::IndexedRecording::open(p).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(PyRecording { rec })
+    }
+
+    fn __len__(&self) -> usize {
+        self.rec.episodes.len()
+    }
+
+    /// Whether the file ended early (a killed recorder): what is here is every complete chunk.
+    #[getter]
+    fn truncated(&self) -> bool {
+        self.rec.truncated
+    }
+
+    /// Episode `k`: `(frames, actions, outcome, policy)`. `frames` is uint8
+    /// `[steps + 1, C, 84, 84]`, the newest observation frame after the reset and after
+    /// each step; `actions[t]` (int64, `[steps]`) is the action taken from frame `t`;
+    /// `outcome` is "success", "failure", "truncated" or None (cut off).
+    fn episode<'py>(&self, py: Python<'py>, k: usize) -> PyResult<(Bound<'py, PyArray4<u8>>, Bound<'py, PyArray1<i64>>, Option<String>, String)> {
+        if k >= self.rec.episodes.len() {
+            return Err(PyValueError::new_err(format!("{}: no episode {k} (it has {})", self.rec.path.display(), self.rec.episodes.len())));
+        }
+        let ep = self.rec.load(k).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let c = ep.header.config.frame_channels();
+        let n = crate::observe::OBS_SIZE * crate::observe::OBS_SIZE;
+        let t = ep.frames.len();
+        let mut planar = vec![0u8; t * c * n];
+        for (i, f) in ep.frames.iter().enumerate() {
+            if f.len() != n * c {
+                return Err(PyValueError::new_err(format!("{}: episode {k}: frame {i} has {} bytes, expected {}", self.rec.path.display(), f.len(), n * c)));
+            }
+            let base = i * c * n;
+            for (j, px) in f.chunks_exact(c).enumerate() {
+                for (ch, v) in px.iter().enumerate() {
+                    planar[base + ch * n + j] = *v;
+                }
+            }
+        }
+        let actions: Vec<i64> = ep.steps.iter().filter_map(|s| s.action.map(|a| a as i64)).collect();
+        let outcome = ep.header.outcome.map(|o| match o {
+            crate::sim::Outcome::Success => "success".to_owned(),
+            crate::sim::Outcome::Failure => "failure".to_owned(),
+            crate::sim::Outcome::Truncated => "truncated".to_owned(),
+        });
+        let frames = PyArray1::from_vec(py, planar).reshape([t, c, crate::observe::OBS_SIZE, crate::observe::OBS_SIZE])?;
+        Ok((frames, PyArray1::from_vec(py, actions), outcome, ep.header.policy.clone()))
+    }
+}
+
 /// The seed of episode `i` of a run seeded with `run_seed`, as `bge eval` uses it.
 #[pyfunction]
 fn episode_seed(run_seed: u64, i: u64) -> u64 {
@@ -405,6 +532,7 @@ fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
     m.add_class::<NativeEnv>()?;
     m.add_class::<NativeVectorEnv>()?;
+    m.add_class::<PyRecording>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -5,7 +5,7 @@ Usage: python tools/model_card.py RUN_DIR NAME [--model RUN_DIR/best.onnx] [--ep
        [--seed 0] [--models-dir models] [--bge PATH] [--note TEXT ...]
 
 Copies the ONNX model to MODELS_DIR/NAME.onnx, runs `bge eval LEVEL --policy NAME.onnx
---episodes N --seed S --json` (which adds the random baseline), and writes MODELS_DIR/NAME.md:
+--episodes N --seed S --json` (which adds the expert and the random baseline), and writes MODELS_DIR/NAME.md:
 level, algorithm, timesteps, wall time on this machine, hyperparameters, the evaluation table
 against the random baseline, and the commands that made the model and the table.
 Reads RUN_DIR/config.json (written by tools/train.py) and the model's .bge.json sidecar
@@ -106,7 +106,7 @@ def main(argv=None) -> int:
         "",
         f"- **Level:** `{level_file}` ({cfg['level']})",
         f"- **Algorithm:** {cfg['algo'].upper()} (Stable-Baselines3 `{cfg.get('policy', 'CnnPolicy')}`), network: {cfg.get('network', 'see config')}",
-        f"- **Timesteps:** {facts.get('timesteps', 'unknown')} (when this model was saved: the run's best evaluation)",
+        f"- **Timesteps:** {facts.get('timesteps', 'unknown')} ({cfg.get('timesteps_meaning', 'when this model was saved: the run' + chr(39) + 's best evaluation')})",
         f"- **Wall time on this machine (2 cores, CPU torch), up to this model:** {(f'{wall / 3600:.2f} h' if wall >= 3600 else f'{wall / 60:.1f} min') if wall else 'unknown'}",
         f"- **Seed:** {cfg.get('seed')}, training envs: {cfg.get('n_envs')}",
         f"- **sha256:** `{report['agents'][0].get('sha256')}`",
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
         *[f"| {k} | {v} |" for k, v in hp.items()],
         "",
         *([f"Notes: {'; '.join(cfg['notes'])}", ""] if cfg.get("notes") else []),
-        f"## Evaluation ({a.episodes} episodes, seed {a.seed}, against the random baseline)",
+        f"## Evaluation ({a.episodes} episodes, seed {a.seed}, against the expert and the random baseline)",
         "",
         table(report["agents"]),
         "",
@@ -126,8 +126,9 @@ def main(argv=None) -> int:
         "Made by:",
         "",
         "```sh",
-        f"python tools/train.py --algo {cfg['algo']} --level {level_file} --timesteps {cfg.get('timesteps')} --seed {cfg.get('seed')} --n-envs {cfg.get('n_envs')}"
-        + "".join(f" --hp {k}={v}" for k, v in cfg.get("hp_overrides", {}).items()),
+        cfg.get("command") or (
+            f"python tools/train.py --algo {cfg['algo']} --level {level_file} --timesteps {cfg.get('timesteps')} --seed {cfg.get('seed')} --n-envs {cfg.get('n_envs')}"
+            + "".join(f" --hp {k}={v}" for k, v in cfg.get("hp_overrides", {}).items())),
         " ".join(eval_cmd),
         "```",
         "",

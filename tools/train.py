@@ -592,6 +592,8 @@ a saved replay buffer (--save-buffer) refills it for learning_starts steps befor
     ap.add_argument("--keep-checkpoints", type=int, default=0, help="keep only the newest K checkpoints (0: all)")
     ap.add_argument("--save-buffer", action="store_true", help="DQN: also save the replay buffer with each checkpoint")
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in OUT")
+    ap.add_argument("--init-from", type=Path, metavar="MODEL.zip",
+                    help="start from this SB3 model's network weights (e.g. a tools/distill.py student)")
     ap.add_argument("--no-export", action="store_true", help="do not export best.onnx")
     ap.add_argument("--torch-threads", type=int, help="torch.set_num_threads (default: torch's)")
     ap.add_argument("--verbose", type=int, default=1, help="SB3 verbosity: 0 quiet, 1 tables (default)")
@@ -781,6 +783,18 @@ def train(a) -> int:
                     policy_kwargs={**default_policy_kwargs(algo, cfg["arch"]),
                                    **cfg["hyperparameters"].get("policy_kwargs", {})},
                     **{k: v for k, v in cfg["hyperparameters"].items() if k != "policy_kwargs"})
+        if getattr(a, "init_from", None):
+            init = Path(a.init_from)
+            if not init.is_file():
+                raise TrainError(f"--init-from {init}: no such file")
+            src = cls.load(str(init), device=a.device)
+            try:
+                model.policy.load_state_dict(src.policy.state_dict())
+            except RuntimeError as e:
+                raise TrainError(f"--init-from {init}: its network does not fit this run's ({e})") from e
+            if algo == "dqn":
+                model.q_net_target.load_state_dict(model.q_net.state_dict())
+            log(f"initialised the network from {init}")
         if algo == "dqn":
             per = int(np.prod(venv.observation_space.shape))
             mult = 1 if model.optimize_memory_usage else 2

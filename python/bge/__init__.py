@@ -10,8 +10,12 @@ Action Space
     ``Discrete(4)``: 0 forward, 1 backward, 2 turn left, 3 turn right. Anything else raises
     ``ValueError``.
 Observation Space
-    ``Box(0, 255, (agent_history_len × (1 or 3), 84, 84), uint8)``: the last frames,
-    oldest first, agent-centric by default (SPEC §4).
+    ``obs_type="pixels"`` (default): ``Box(0, 255, (agent_history_len × (1 or 3), 84, 84),
+    uint8)``, the last frames, oldest first, agent-centric by default (SPEC §4).
+    ``obs_type="state"``: ``Box(-inf, inf, (D,), float32)``, the state vector (gripper
+    velocity and spin, goal, target and clutter relative to the gripper, masks and in-view
+    flags; layout in ``levels/README.md``); no frame is rendered, so it runs at physics
+    speed. ``obs_type="both"``: ``Dict(pixels=..., state=...)``.
 Rewards
     ``reward_func``: sparse, sparse_step, shaped_naive, shaped_budget, shaped_complex (SPEC §5).
 Starting State
@@ -20,7 +24,7 @@ Episode End
     Termination: success (goal on target; ``info["is_success"]``) or failure (a body's
     centre left the world; ``info["left_world"]``). Truncation: ``max_timesteps`` steps.
 Arguments
-    ``level`` (path to a RON level), ``render_mode`` (None or "rgb_array": the 800 × 800
+    ``level`` (path to a RON level), ``obs_type`` (above), ``render_mode`` (None or "rgb_array": the 800 × 800
     frame), ``curriculum`` ("progress" grows with successes, "final" is the last stage),
     and every SPEC §7 key as a keyword argument (``max_timesteps=100``, ``grayscale=False``…).
     A bad key or value raises ``ValueError``; a missing level ``FileNotFoundError``.
@@ -37,9 +41,24 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from ._bge import NativeEnv, NativeVectorEnv, __version__, episode_seed
+from ._bge import NativeEnv, NativeVectorEnv, Recording, __version__, episode_seed
 
-__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "__version__", "episode_seed"]
+__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "__version__", "episode_seed", "OBS_TYPES"]
+
+OBS_TYPES = ("pixels", "state", "both")
+
+
+def _spaces(obs_type: str, obs_shape, state_len: int):
+    if obs_type not in OBS_TYPES:
+        raise ValueError(f"obs_type must be one of {OBS_TYPES}, found {obs_type!r}")
+    pixels = spaces.Box(0, 255, obs_shape, np.uint8)
+    state = spaces.Box(-np.inf, np.inf, (state_len,), np.float32)
+    if obs_type == "pixels":
+        return pixels
+    if obs_type == "state":
+        return state
+    return spaces.Dict({"pixels": pixels, "state": state})
+
 
 class GripperEnv(gym.Env):
     """One BGE environment (see the module docstring)."""
@@ -47,22 +66,38 @@ class GripperEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5}
 
     def __init__(self, level: str | os.PathLike = "levels/default.ron", render_mode: str | None = None,
-                 curriculum: str = "progress", **overrides):
+                 curriculum: str = "progress", obs_type: str = "pixels", **overrides):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', found {render_mode!r}")
+        self.observation_space = None
         self._env = NativeEnv(os.fspath(level), overrides, curriculum)
+        self.obs_type = obs_type
+        self.observation_space = _spaces(obs_type, self._env.obs_shape, self._env.state_len)
+        self._env.set_pixels(obs_type != "state")
         self.render_mode = render_mode
         self.config = self._env.config()
         self.metadata = dict(self.metadata, render_fps=50.0 / self.config["agent_act_repeat"])
-        self.observation_space = spaces.Box(0, 255, self._env.obs_shape, np.uint8)
         self.action_space = spaces.Discrete(4)
+
+    def _obs(self, pixels):
+        if self.obs_type == "pixels":
+            return pixels
+        if self.obs_type == "state":
+            return self._env.state()
+        return {"pixels": pixels, "state": self._env.state()}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        return self._env.reset(seed)
+        obs, info = self._env.reset(seed)
+        return self._obs(obs), info
 
     def step(self, action):
-        return self._env.step(action)
+        obs, reward, terminated, truncated, info = self._env.step(action)
+        return self._obs(obs), reward, terminated, truncated, info
+
+    def expert_action(self) -> int:
+        """The privileged expert's action (0..3) for the current state."""
+        return self._env.expert_action()
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -87,13 +122,16 @@ class VectorEnv(gym.vector.VectorEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int, level: str | os.PathLike = "levels/default.ron", *, threads: int | None = None,
-                 curriculum: str = "progress", copy: bool = True, render_mode: str | None = None, **overrides):
+                 curriculum: str = "progress", copy: bool = True, render_mode: str | None = None,
+                 obs_type: str = "pixels", **overrides):
         self._native = NativeVectorEnv(num_envs, os.fspath(level), overrides, curriculum, threads, "next_step")
         self.num_envs = num_envs
         self.copy = copy
         self.render_mode = render_mode
+        self.obs_type = obs_type
         self.config = self._native.config()
-        self.single_observation_space = spaces.Box(0, 255, self._native.obs_shape, np.uint8)
+        self.single_observation_space = _spaces(obs_type, self._native.obs_shape, self._native.state_len)
+        self._native.set_pixels(obs_type != "state")
         self.single_action_space = spaces.Discrete(4)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
@@ -113,14 +151,27 @@ class VectorEnv(gym.vector.VectorEnv):
     def _out(self, a):
         return a.copy() if self.copy else a
 
+    def _observation(self):
+        if self.obs_type == "pixels":
+            return self._out(self._obs)
+        state = self._out(self._native.states())
+        if self.obs_type == "state":
+            return state
+        return {"pixels": self._out(self._obs), "state": state}
+
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         self._native.reset(seed)
-        return self._out(self._obs), self._infos()
+        return self._observation(), self._infos()
 
     def step(self, actions):
         self._native.step(np.asarray(actions).reshape(-1))
-        return (self._out(self._obs), self._rewards.astype(np.float64), self._out(self._terminated),
+        return (self._observation(), self._rewards.astype(np.float64), self._out(self._terminated),
                 self._out(self._truncated), self._infos())
+
+    def expert_actions(self) -> np.ndarray:
+        """The privileged expert's action for every environment's current state (int64
+        ``[num_envs]``): the labels of DAgger, whoever drives."""
+        return self._native.expert_actions().copy()
 
     def render(self):
         if self.render_mode == "rgb_array":

@@ -28,7 +28,7 @@ def test_short_ppo_run_trains_exports_and_evaluates(tmp_path):
     assert "bge.level = exp2" in info.stdout
     r = run_bge("eval", "levels/exp2.ron", "--policy", model, "--episodes", "3", "--jobs", "1")
     assert r.returncode == 0, r.stderr
-    assert "| metric | best | random |" in r.stdout
+    assert "| metric | best | expert | random |" in r.stdout
     # The model card: the model copied beside it, the evaluation table, the commands.
     models = tmp_path / "models"
     r = subprocess.run([sys.executable, "tools/model_card.py", str(out), "exp2-ppo-test", "--episodes", "5",
@@ -37,5 +37,5 @@ def test_short_ppo_run_trains_exports_and_evaluates(tmp_path):
     card = (models / "exp2-ppo-test.md").read_text()
     assert (models / "exp2-ppo-test.onnx").exists()
     for needle in ("**Level:** `levels/exp2.ron`", "**Algorithm:** PPO", "**Timesteps:**", "| n_steps | 256 |",
-                   "| metric | exp2-ppo-test | random |", "| success rate |", "bge eval levels/exp2.ron"):
+                   "| metric | exp2-ppo-test | expert | random |", "| success rate |", "bge eval levels/exp2.ron"):
         assert needle in card, (needle, card)

@@ -1,0 +1,110 @@
+"""State observations, expert labels, recorded demonstrations and a short distillation run."""
+
+import json
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import bge
+from conftest import ROOT, run_bge
+
+
+def test_obs_types_and_their_spaces():
+    from gymnasium.utils.env_checker import check_env
+
+    for obs_type in bge.OBS_TYPES:
+        env = gym.make("BGE-v0", level="levels/exp3.ron", obs_type=obs_type)
+        check_env(env.unwrapped)
+        obs, _ = env.reset(seed=0)
+        assert env.observation_space.contains(obs), obs_type
+    env = bge.GripperEnv("levels/exp3.ron", obs_type="state")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (17 + 8 * 3,) and obs.dtype == np.float32
+    with pytest.raises(ValueError, match="obs_type"):
+        bge.GripperEnv("levels/exp3.ron", obs_type="voxels")
+
+
+def test_state_obs_gives_the_same_episode_as_pixels():
+    a = bge.GripperEnv("levels/exp3.ron", obs_type="both")
+    b = bge.GripperEnv("levels/exp3.ron", obs_type="state")
+    oa, _ = a.reset(seed=4)
+    ob, _ = b.reset(seed=4)
+    np.testing.assert_array_equal(oa["state"], ob)
+    for _ in range(30):
+        act = a.expert_action()
+        assert act == b.expert_action()
+        oa, ra, ta, tra, _ = a.step(act)
+        ob, rb, tb, trb, _ = b.step(act)
+        np.testing.assert_array_equal(oa["state"], ob)
+        assert (ra, ta, tra) == (rb, tb, trb)
+        if ta or tra:
+            break
+
+
+def test_vector_env_states_and_expert_labels():
+    vec = bge.VectorEnv(4, "levels/exp3.ron", obs_type="both")
+    obs, _ = vec.reset(seed=0)
+    assert obs["pixels"].shape == (4, 4, 84, 84) and obs["state"].shape == (4, 41)
+    singles = [bge.GripperEnv("levels/exp3.ron") for _ in range(4)]
+    for i, e in enumerate(singles):
+        e.reset(seed=i)
+    for _ in range(10):
+        labels = vec.expert_actions()
+        assert labels.shape == (4,) and labels.dtype == np.int64
+        assert list(labels) == [e.expert_action() for e in singles]
+        obs, _, term, trunc, _ = vec.step(labels)
+        for e, a in zip(singles, labels):
+            e.step(int(a))
+        if (term | trunc).any():
+            break
+    native = vec._native
+    assert native.states() is native.states(), "one preallocated buffer"
+
+
+def test_recorded_expert_episodes_load_as_demonstrations(tmp_path):
+    rec = tmp_path / "expert.mcap"
+    r = run_bge("eval", "levels/exp3.ron", "--policy", "expert", "--episodes", "3", "--no-baseline",
+                "--jobs", "1", "--record", rec)
+    assert r.returncode == 0, r.stderr
+    demos = bge.Recording(str(rec))
+    assert len(demos) == 3
+    frames, actions, outcome, policy = demos.episode(0)
+    assert policy == "expert" and outcome in ("success", "failure", "truncated")
+    assert frames.shape == (len(actions) + 1, 1, 84, 84) and frames.dtype == np.uint8
+    # The recorded actions replay to the recorded frames.
+    env = bge.GripperEnv("levels/exp3.ron")
+    obs, _ = env.reset(seed=bge.episode_seed(0, 0))
+    np.testing.assert_array_equal(obs[-1], frames[0, 0])
+    for t, a in enumerate(actions):
+        assert a == env.expert_action()
+        obs, *_ = env.step(int(a))
+        np.testing.assert_array_equal(obs[-1], frames[t + 1, 0])
+    with pytest.raises(ValueError, match="no episode"):
+        demos.episode(3)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "dqn"])
+def test_short_distillation_trains_exports_and_evaluates(tmp_path, algo):
+    rec = tmp_path / "demos.mcap"
+    r = run_bge("eval", "levels/exp2.ron", "--policy", "expert", "--episodes", "2", "--no-baseline",
+                "--jobs", "1", "--record", rec)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "run"
+    cmd = [sys.executable, "tools/distill.py", "--level", "levels/exp2.ron", "--out", str(out), "--algo", algo,
+           "--rounds", "1", "--bc-steps", "256", "--dagger-steps", "128", "--epochs", "1", "--n-envs", "4",
+           "--batch-size", "32", "--eval-episodes", "2", "--final-episodes", "3", "--torch-threads", "1",
+           "--demos", str(rec)]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    rounds = (out / "rounds.csv").read_text().strip().splitlines()
+    assert rounds[0].startswith("round,samples,") and len(rounds) == 3
+    run = json.loads((out / "run.json").read_text())
+    assert run["algo"] == algo and run["samples"] > 384
+    ev = json.loads((out / "eval.json").read_text())
+    assert [a["name"] for a in ev["agents"]] == ["model", "expert", "random"]
+    info = run_bge("model", "info", out / "model.onnx", "--level", "levels/exp2.ron")
+    assert info.returncode == 0, info.stderr
+    assert ("q_values" if algo == "dqn" else "logits") in info.stdout

@@ -1,0 +1,431 @@
+#!/usr/bin/env python3
+"""Distil BGE's privileged expert into a pixel policy: behaviour cloning, then DAgger.
+
+    python tools/distill.py --level levels/exp3.ron --out runs/exp3-distill
+        [--algo ppo|dqn] [--rounds 4] [--bc-steps 60000] [--dagger-steps 40000]
+        [--epochs 3] [--n-envs 16] [--batch-size 256] [--lr 3e-4] [--no-bf16]
+        [--shift 4] [--noise 0.1] [--beta 0.5] [--curriculum final|progress]
+        [--demos FILE.mcap ...] [--eval-episodes 50] [--torch-threads 2] [--set k=v ...]
+
+Round 0 collects `--bc-steps` labelled steps with the expert driving (each action replaced
+by a random one with probability `--noise`, DART-style, while the label stays the
+expert's), optionally plus recorded expert episodes (`--demos`, from `bge eval --policy
+expert --record`). Each later round lets the student drive (the expert's own action with
+probability beta**round) for `--dagger-steps` steps, labels every visited state with the
+expert's action (`VectorEnv.expert_actions()`), adds them to the data and trains on all
+of it (DAgger). The student is SB3's network for the algorithm (PPO: the SPEC §10 actor-
+critic CnnPolicy that tools/train.py builds; DQN: the CnnPolicy Q-network), trained with
+cross-entropy on the expert's action; random shifts of up to `--shift` px augment the
+frames (DrQ); bf16 autocast on CPU unless --no-bf16.
+
+The data keeps every frame once and each sample as the indices of its stacked frames, so
+memory is 1/agent_history_len of storing stacks.
+
+Outputs in OUT: model.zip (+ model.bge.json) loadable by SB3 (so `tools/train.py
+--init-from OUT/model.zip` fine-tunes it) and exported by tools/export_onnx.py;
+model.onnx (the engine's contract); rounds.csv (per round: samples, time, student success);
+run.json (settings, timings, throughput); eval.json (`bge eval` of model.onnx, when the
+bge binary is found: $BGE_BIN or the cargo target dir).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import train as _train  # noqa: E402  (the same network, level resolution and JSON helpers)
+from export_onnx import ExportError, export_model  # noqa: E402
+
+
+class DistillError(Exception):
+    """A problem the user must fix; reported without a traceback."""
+
+
+def log(msg: str) -> None:
+    print(f"[distill {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+# --------------------------------------------------------------------------- data
+
+class FrameData:
+    """Frames stored once; samples are (indices of their stacked frames, expert label)."""
+
+    def __init__(self, max_frames: int, max_samples: int, history: int, frame_shape):
+        self.frames = np.zeros((max_frames, *frame_shape), np.uint8)
+        self.idx = np.zeros((max_samples, history), np.int64)
+        self.labels = np.zeros(max_samples, np.int64)
+        self.n_frames = 0
+        self.n = 0
+        self.history = history
+
+    def add_frames(self, frames: np.ndarray) -> np.ndarray:
+        k = len(frames)
+        if self.n_frames + k > len(self.frames):
+            raise DistillError(f"the frame store is full ({len(self.frames)} frames): raise --max-frames")
+        self.frames[self.n_frames:self.n_frames + k] = frames
+        ids = np.arange(self.n_frames, self.n_frames + k)
+        self.n_frames += k
+        return ids
+
+    def add_samples(self, idx: np.ndarray, labels: np.ndarray) -> None:
+        k = len(labels)
+        if self.n + k > len(self.labels):
+            raise DistillError(f"the sample store is full ({len(self.labels)} samples): raise --max-samples")
+        self.idx[self.n:self.n + k] = idx
+        self.labels[self.n:self.n + k] = labels
+        self.n += k
+
+    def batch(self, rows: np.ndarray) -> np.ndarray:
+        """The stacked observations of samples `rows`: uint8 [B, history * C, 84, 84]."""
+        f = self.frames[self.idx[rows]]  # [B, H, C, 84, 84]
+        return f.reshape(len(rows), -1, *f.shape[-2:])
+
+    def nbytes(self) -> int:
+        return self.frames[:self.n_frames].nbytes + self.idx[:self.n].nbytes
+
+
+def load_demos(path: Path, data: FrameData, channels: int) -> int:
+    """Adds the episodes of a `bge eval --record` file as samples (the stack before each
+    step, labelled with the step's action). The file is read one episode at a time through
+    its chunk index (`bge.Recording`); frames are stored once."""
+    import bge
+
+    if not path.is_file():
+        raise DistillError(f"{path}: no such recording")
+    rec = bge.Recording(str(path))
+    added = 0
+    for k in range(len(rec)):
+        frames, actions, _outcome, _policy = rec.episode(k)
+        if frames.shape[1] != channels:
+            raise DistillError(f"{path}: episode {k} has {frames.shape[1]}-channel frames, the level {channels}")
+        ids = data.add_frames(frames)
+        t = len(actions)
+        pos = np.arange(t)[:, None] - np.arange(data.history - 1, -1, -1)[None, :]
+        stacks = ids[np.clip(pos, 0, None)]
+        data.add_samples(stacks, actions)
+        added += t
+    return added
+
+
+# --------------------------------------------------------------------------- student
+
+def make_student(algo: str, level: Path, overrides: dict, lr: float, seed: int):
+    """An SB3 model whose network is the student (PPO actor-critic or DQN Q-network)."""
+    import stable_baselines3 as sb3
+    import bge.sb3
+
+    env = bge.sb3.BgeVecEnv(1, str(level), **overrides)
+    kwargs = _train.default_policy_kwargs(algo, "spec")
+    if algo == "ppo":
+        model = sb3.PPO("CnnPolicy", env, policy_kwargs=kwargs, learning_rate=lr, seed=seed, device="cpu", verbose=0)
+    else:
+        model = sb3.DQN("CnnPolicy", env, policy_kwargs=kwargs, learning_rate=lr, buffer_size=1, learning_starts=0,
+                        seed=seed, device="cpu", verbose=0)
+    return model, env
+
+
+def student_logits(algo: str, policy, obs):
+    """Action scores of the student for a float batch in [0, 255] (the network divides)."""
+    if algo == "dqn":
+        return policy.q_net(obs)
+    features = policy.extract_features(obs, policy.pi_features_extractor)
+    latent_pi = policy.mlp_extractor.forward_actor(features)
+    return policy.action_net(latent_pi)
+
+
+def random_shift(x, pad: int):
+    """DrQ augmentation: each image shifted by up to `pad` px (edges replicated)."""
+    import torch
+    import torch.nn.functional as F
+
+    if pad <= 0:
+        return x
+    n, _, h, w = x.shape
+    padded = F.pad(x, (pad, pad, pad, pad), mode="replicate")
+    eps = 1.0 / (h + 2 * pad)
+    arange = torch.linspace(-1.0 + eps, 1.0 - eps, h + 2 * pad)[:h]
+    arange = arange.unsqueeze(0).repeat(h, 1).unsqueeze(2)
+    base = torch.cat([arange, arange.transpose(1, 0)], dim=2).unsqueeze(0).repeat(n, 1, 1, 1)
+    shift = torch.randint(0, 2 * pad + 1, size=(n, 1, 1, 2)).float() * (2.0 / (h + 2 * pad))
+    return F.grid_sample(padded, base + shift, padding_mode="zeros", align_corners=False, mode="nearest")
+
+
+def train_round(algo, model, data: FrameData, epochs: float, batch_size: int, bf16: bool, shift: int, rng) -> dict:
+    import torch
+    import torch.nn.functional as F
+
+    policy = model.policy
+    policy.set_training_mode(True)
+    opt = policy.optimizer
+    n = data.n
+    steps = max(1, int(epochs * n / batch_size))
+    t0 = time.time()
+    losses, correct, seen = [], 0, 0
+    for _ in range(steps):
+        rows = rng.integers(0, n, batch_size)
+        obs = torch.from_numpy(data.batch(rows)).float()
+        obs = random_shift(obs, shift)
+        labels = torch.from_numpy(data.labels[rows])
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            logits = student_logits(algo, policy, obs)
+        logits = logits.float()
+        loss = F.cross_entropy(logits, labels)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+        opt.step()
+        losses.append(float(loss))
+        correct += int((logits.argmax(1) == labels).sum())
+        seen += batch_size
+    policy.set_training_mode(False)
+    dt = time.time() - t0
+    return {"grad_steps": steps, "train_s": dt, "samples_per_s": steps * batch_size / max(dt, 1e-9),
+            "loss": float(np.mean(losses[-max(1, steps // 10):])), "train_acc": correct / max(seen, 1)}
+
+
+def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
+    import torch
+
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        logits = student_logits(algo, model.policy, torch.from_numpy(obs).float())
+    return logits.float().argmax(1).numpy()
+
+
+# --------------------------------------------------------------------------- collection
+
+def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: float, beta: float, bf16: bool,
+            rng, seed: int, channels: int) -> dict:
+    """Steps the vector env `steps` env-steps; every live state becomes a sample labelled
+    with the expert's action. `drive`: "expert" or "student" (expert w.p. beta)."""
+    n = vec.num_envs
+    obs, _rew, term, trunc, _ = vec.buffers()
+    vec.reset(seed)
+    hist = data.history
+    new = data.add_frames(obs[:, -channels:])
+    stacks = np.repeat(new[:, None], hist, axis=1)
+    pending = np.zeros(n, bool)
+    episodes = successes = 0
+    t0 = time.time()
+    t_expert = t_student = 0.0
+    for _ in range(max(1, steps // n)):
+        t = time.time()
+        labels = vec.expert_actions().copy()
+        t_expert += time.time() - t
+        live = ~pending
+        data.add_samples(stacks[live], labels[live])
+        if drive == "expert":
+            actions = labels.copy()
+        else:
+            t = time.time()
+            actions = act_student(algo, model, obs, bf16)
+            t_student += time.time() - t
+            use_expert = rng.random(n) < beta
+            actions[use_expert] = labels[use_expert]
+        flip = rng.random(n) < noise
+        actions[flip] = rng.integers(0, 4, int(flip.sum()))
+        vec.step(actions)
+        new = data.add_frames(obs[:, -channels:])
+        # An env that ended last step was reset by this one: its stack restarts.
+        stacks = np.where(pending[:, None], np.repeat(new[:, None], hist, axis=1),
+                          np.concatenate([stacks[:, 1:], new[:, None]], axis=1))
+        ended = term | trunc
+        episodes += int(ended.sum())
+        successes += int(sum(s for s, e in zip(vec.successes(), ended) if e))
+        pending = ended.copy()
+    # Self-check: the rebuilt stacks are the observations.
+    for e in np.flatnonzero(~pending)[:2]:
+        if not np.array_equal(data.frames[stacks[e]].reshape(obs[e].shape), obs[e]):
+            raise DistillError("internal: the frame-index stacks disagree with the observations")
+    dt = time.time() - t0
+    return {"episodes": episodes, "success_rate": successes / max(episodes, 1), "collect_s": dt,
+            "expert_s": t_expert, "student_s": t_student}
+
+
+def evaluate_student(bge, algo, model, level: Path, overrides: dict, episodes: int, seed: int, bf16: bool,
+                     batch: int = 16) -> float:
+    """Greedy success rate over episodes seeded as `bge eval --seed SEED` seeds them."""
+    envs = [bge.NativeEnv(str(level), overrides, "final") for _ in range(min(batch, episodes))]
+    obs = [None] * len(envs)
+    ep_of = [-1] * len(envs)
+    next_ep, done, wins = 0, 0, 0
+    for k, env in enumerate(envs):
+        obs[k], _ = env.reset(bge.episode_seed(seed, next_ep))
+        ep_of[k] = next_ep
+        next_ep += 1
+    while done < episodes:
+        active = [k for k in range(len(envs)) if ep_of[k] >= 0]
+        acts = act_student(algo, model, np.stack([obs[k] for k in active]), bf16)
+        for k, a in zip(active, acts):
+            o, _r, te, tr, info = envs[k].step(int(a))
+            obs[k] = o
+            if te or tr:
+                done += 1
+                wins += bool(info["is_success"])
+                if next_ep < episodes:
+                    obs[k], _ = envs[k].reset(bge.episode_seed(seed, next_ep))
+                    ep_of[k] = next_ep
+                    next_ep += 1
+                else:
+                    ep_of[k] = -1
+    return wins / episodes
+
+
+# --------------------------------------------------------------------------- main
+
+def bge_binary() -> Path | None:
+    p = os.environ.get("BGE_BIN")
+    if p:
+        return Path(p)
+    target = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/bge/target"))
+    cand = target / "release" / "bge"
+    return cand if cand.exists() else None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--level", required=True, help="level file or name in levels/")
+    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--algo", choices=("ppo", "dqn"), default="ppo", help="the student's contract (default ppo)")
+    ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning (default 4)")
+    ap.add_argument("--bc-steps", type=int, default=60000, help="expert-driven labelled steps (default 60,000)")
+    ap.add_argument("--dagger-steps", type=int, default=40000, help="student-driven labelled steps per round")
+    ap.add_argument("--epochs", type=float, default=3.0, help="passes over the data per round (default 3)")
+    ap.add_argument("--n-envs", type=int, default=16, help="environments stepped together (default 16)")
+    ap.add_argument("--batch-size", type=int, default=256)
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--no-bf16", action="store_true", help="train and infer in float32")
+    ap.add_argument("--shift", type=int, default=4, help="random-shift augmentation, px (0: none)")
+    ap.add_argument("--noise", type=float, default=0.1, help="probability of a random executed action")
+    ap.add_argument("--beta", type=float, default=0.5, help="expert's share of driving in round r is beta**r")
+    ap.add_argument("--curriculum", choices=("final", "progress"), default="final",
+                    help="a curriculum level's stage for collection (default final: the evaluated task)")
+    ap.add_argument("--demos", type=Path, action="append", default=[], help="recorded expert episodes (.mcap)")
+    ap.add_argument("--eval-episodes", type=int, default=50, help="student evaluation per round (0: none)")
+    ap.add_argument("--eval-seed", type=int, default=1000, help="seed of the per-round evaluations")
+    ap.add_argument("--final-episodes", type=int, default=100, help="episodes of the closing `bge eval`")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--torch-threads", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=None, help="env threads (default: all cores)")
+    ap.add_argument("--max-frames", type=int, default=None, help="frame store size (default: what the plan needs)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="SPEC §7 overrides")
+    return ap
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
+    try:
+        return run(a)
+    except (DistillError, ExportError, _train.TrainError) as e:
+        print(f"distill: {e}", file=sys.stderr)
+        return 1
+
+
+def run(a) -> int:
+    import torch
+
+    import bge
+
+    if a.torch_threads:
+        torch.set_num_threads(a.torch_threads)
+    for name in ("rounds", "bc_steps", "dagger_steps", "n_envs", "batch_size"):
+        if getattr(a, name) < (0 if name == "rounds" else 1):
+            raise DistillError(f"--{name.replace('_', '-')} must be at least {0 if name == 'rounds' else 1}")
+    level = _train.resolve_level(a.level)
+    overrides = _train.parse_kv(a.set, "--set")
+    out: Path = a.out
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(a.seed)
+    torch.manual_seed(a.seed)
+    bf16 = not a.no_bf16
+    t_start = time.time()
+
+    vec = bge.NativeVectorEnv(a.n_envs, str(level), overrides, a.curriculum, a.threads, "next_step")
+    cfg = vec.config()
+    hist = int(cfg["agent_history_len"])
+    channels = 1 if cfg["grayscale"] else 3
+    level_name = Path(level).stem
+    steps_total = a.bc_steps + a.rounds * a.dagger_steps
+    max_samples = steps_total + a.n_envs * (a.rounds + 1) + 200_000 * len(a.demos)
+    max_frames = a.max_frames or (max_samples + a.n_envs * (a.rounds + 2))
+    data = FrameData(max_frames, max_samples, hist, (channels, 84, 84))
+    log(f"{level_name}: {a.algo} student, {steps_total} labelled steps planned, "
+        f"frame store {data.frames.nbytes / 2**30:.2f} GiB")
+
+    model, _env = make_student(a.algo, level, overrides, a.lr, a.seed)
+    rows = []
+    for path in a.demos:
+        k = load_demos(path, data, channels)
+        log(f"{path}: {k} demonstration samples")
+    for r in range(a.rounds + 1):
+        t_round = time.time()
+        if r == 0:
+            c = collect(vec, data, a.bc_steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, a.seed, channels)
+        else:
+            beta = a.beta ** r
+            c = collect(vec, data, a.dagger_steps, "student", model, a.algo, a.noise * 0.5, beta, bf16, rng,
+                        a.seed + 7919 * r, channels)
+        tr = train_round(a.algo, model, data, a.epochs, a.batch_size, bf16, a.shift, rng)
+        succ = None
+        if a.eval_episodes > 0:
+            succ = evaluate_student(bge, a.algo, model, level, overrides, a.eval_episodes, a.eval_seed, bf16)
+        row = {"round": r, "samples": data.n, "driver": "expert" if r == 0 else f"student (beta {a.beta ** r:.3f})",
+               "collect_success": round(c["success_rate"], 3), "collect_s": round(c["collect_s"], 1),
+               "expert_label_s": round(c["expert_s"], 2), "train_s": round(tr["train_s"], 1),
+               "bc_samples_per_s": round(tr["samples_per_s"]), "loss": round(tr["loss"], 4),
+               "train_acc": round(tr["train_acc"], 3), "student_success": succ,
+               "round_s": round(time.time() - t_round, 1)}
+        rows.append(row)
+        log(json.dumps(row))
+        with open(out / "rounds.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row))
+            w.writeheader()
+            w.writerows(rows)
+        model.save(out / "model.zip")
+
+    obs_meta = {"history_len": hist, "grayscale": bool(cfg["grayscale"]), "transpose": bool(cfg["transpose"]),
+                "act_repeat": int(cfg["agent_act_repeat"])}
+    (out / "model.bge.json").write_text(json.dumps(dict(obs_meta, level=level_name), indent=2) + "\n")
+    export_model(model, a.algo, out / "model.onnx", obs_meta=obs_meta, level=level_name)
+    wall = time.time() - t_start
+    run_info = {"level": str(level), "level_name": level_name, "algo": a.algo, "args": {k: str(v) for k, v in vars(a).items()},
+                "samples": data.n, "data_bytes": data.nbytes(), "wall_s": round(wall, 1), "rounds": rows,
+                "torch_threads": torch.get_num_threads(), "bf16": bf16}
+    binary = bge_binary()
+    if binary is not None and a.final_episodes > 0:
+        cmd = [str(binary), "eval", str(level), "--policy", str(out / "model.onnx"), "--episodes",
+               str(a.final_episodes), "--seed", "0", "--json", str(out / "eval.json")]
+        cmd += [x for kv in a.set for x in ("--set", kv)]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            raise DistillError(f"bge eval failed: {res.stderr.strip()}")
+        print(res.stdout)
+        run_info["eval_command"] = " ".join(cmd)
+    run_info.update(timesteps=data.n, wall_seconds=round(wall, 1))
+    _train.write_json(out / "run.json", run_info)
+    # What tools/model_card.py reads.
+    hp = {k: getattr(a, k) for k in ("rounds", "bc_steps", "dagger_steps", "epochs", "n_envs", "batch_size", "lr",
+                                     "shift", "noise", "beta", "curriculum")}
+    hp["bf16"] = bf16
+    _train.write_json(out / "config.json", {
+        "level": level_name, "level_file": os.path.relpath(level, REPO) if Path(level).is_absolute() else str(level),
+        "algo": a.algo, "policy": "CnnPolicy",
+        "network": _train.describe_arch(a.algo, "spec"), "seed": a.seed, "n_envs": a.n_envs,
+        "hyperparameters": hp, "timesteps_meaning": "expert-labelled samples: behaviour cloning, then DAgger",
+        "command": "python tools/distill.py " + " ".join(sys.argv[1:]) if sys.argv[1:] else "python tools/distill.py",
+        "notes": [f"round {r['round']}: {r['samples']} samples, student success {r['student_success']}" for r in rows]})
+    log(f"done in {wall:.0f} s: {out / 'model.onnx'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
