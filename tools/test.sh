@@ -6,6 +6,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 . tools/env.sh
 
+# System packages (Xvfb and lavapipe for the window tests, python3-venv): installed when
+# missing, or the one command that would install them is printed.
+bash tools/system-deps.sh
+
 venv=$(bash tools/venv.sh py tools/requirements.txt)
 py="$venv/bin/python"
 ort=$(ls "$venv"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* 2>/dev/null | head -n 1 || true)

@@ -27,7 +27,8 @@ fn eval_prints_the_table_and_writes_json_and_csv() {
     assert_eq!(j["level"], "exp5");
     let c = std::fs::read_to_string(&csv).unwrap();
     assert!(c.starts_with("agent,episodes,mean_reward"), "{c}");
-    assert_eq!(c.lines().count(), 2);
+    let agents: Vec<&str> = c.lines().skip(1).map(|l| l.split(',').next().unwrap_or("")).collect();
+    assert_eq!(agents, ["random", "expert"], "a row per agent, the expert's reference included");
     // The same run with other --jobs prints the same table.
     let o2 = bge(&["eval", "levels/exp5.ron", "--episodes", "6", "--seed", "2", "--jobs", "1", "--batch", "1"]);
     assert_eq!(text(&o2).0, out);
