@@ -479,16 +479,56 @@ impl Env {
         }
     }
 
+    /// Ground friction in force this episode (domain randomisation draws it per episode).
+    pub fn friction_coeff(&self) -> f32 {
+        self.world.get_resource::<EpisodeParams>().map(|p| p.friction_coeff).unwrap_or(self.level.config.friction_coeff)
+    }
+
+    /// Starts a scratch episode whose bodies are exactly the snapshot's (poses, sizes,
+    /// velocities) under `friction_coeff`, with no no-ops: the same physics from that state
+    /// on, for a planner that looks ahead ([`crate::policy::expert`]). Contact caches start
+    /// empty, so the continuation is close to, not bit for bit, the original's.
+    pub fn restore(&mut self, s: &crate::state::Snapshot, friction_coeff: f32) {
+        use crate::level::{ClutterItem, Point, Pose};
+        let pose = |b: &crate::state::Body| Pose { x: b.pos.x, y: b.pos.y, angle: b.angle };
+        let layout = Layout {
+            gripper: pose(&s.gripper),
+            goal: pose(&s.goal),
+            target: Point { x: s.target.x, y: s.target.y },
+            clutter: s
+                .clutter
+                .iter()
+                .map(|b| ClutterItem { x: b.pos.x, y: b.pos.y, angle: b.angle, w: 2.0 * b.half.x, h: 2.0 * b.half.y, mass: None })
+                .collect(),
+        };
+        let params = EpisodeParams { friction_coeff, palette: Palette::default() };
+        let world = &mut self.world;
+        spawn::spawn_episode(world, &layout, self.level.config.clutter_mass, params);
+        let mut q = world.query::<(&mut Velocity, Has<Gripper>, Has<GoalObject>, Option<&Clutter>)>();
+        for (mut v, g, o, c) in q.iter_mut(world) {
+            let b = if g {
+                Some(&s.gripper)
+            } else if o {
+                Some(&s.goal)
+            } else {
+                c.and_then(|c| s.clutter.get(c.index))
+            };
+            if let Some(b) = b {
+                *v = Velocity { linear: b.vel, angular: b.spin };
+            }
+        }
+        world.insert_resource(PendingAction(None));
+        world.run_schedule(StepStart);
+        world.run_schedule(ResetEnd);
+        self.needs_reset = false;
+    }
+
     /// Turns the pixel observation on or off. Off, no frame is rendered (the stack keeps
     /// its zeros): state-only use runs at physics speed. Episodes are the same either way.
     pub fn set_pixels(&mut self, on: bool) {
         self.world.resource_mut::<ObsStack>().pixels = on;
     }
 
-    /// The privileged expert's action for the current state ([`crate::policy::expert`]).
-    pub fn expert_action(&self) -> crate::sim::Action {
-        crate::policy::expert::expert_action(self)
-    }
 
     /// Every body's pose and velocity, read from the physics engine, in a fixed order:
     /// gripper, goal, clutter by index.

@@ -136,6 +136,7 @@ fn empty_info() -> Info {
 #[pyclass(module = "bge._bge", name = "NativeEnv")]
 struct NativeEnv {
     env: Env,
+    expert: crate::policy::Expert,
 }
 
 #[pymethods]
@@ -146,7 +147,7 @@ impl NativeEnv {
         let lvl = level_with(level, overrides)?;
         let mut env = Env::new(lvl).map_err(to_py_err)?;
         env.set_curriculum_mode(curriculum_mode(curriculum)?);
-        Ok(NativeEnv { env })
+        Ok(NativeEnv { env, expert: crate::policy::Expert::new() })
     }
 
     /// `(channels, 84, 84)`.
@@ -215,8 +216,8 @@ impl NativeEnv {
     }
 
     /// The privileged expert's action for the current state.
-    fn expert_action(&self) -> i64 {
-        self.env.expert_action().index() as i64
+    fn expert_action(&mut self) -> i64 {
+        self.expert.action(&self.env).index() as i64
     }
 
     /// Every body's pose and velocity: a list of `(name, (x, y, angle), (vx, vy, w))`.
@@ -385,14 +386,15 @@ impl NativeVectorEnv {
 
     /// The privileged expert's action for every environment's current state, written into
     /// a preallocated int64 buffer and returned (the same array every call).
-    fn expert_actions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
-        let a = self.expert.bind(py);
+    fn expert_actions<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let a = self.expert.bind(py).clone();
         {
             let mut rw = a.readwrite();
             let out = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-            self.vec.expert_actions(out);
+            let vec = &mut self.vec;
+            py.detach(|| vec.expert_actions(out)).map_err(to_py_err)?;
         }
-        Ok(a.clone())
+        Ok(a)
     }
 
     /// The info dict of each environment's last step or reset.

@@ -75,11 +75,12 @@ fn expert_decisions(level: &crate::level::Level, secs: f64) -> anyhow::Result<(u
     env.set_pixels(false);
     env.set_curriculum_mode(crate::env::CurriculumMode::Final);
     let (mut n, mut spent, mut episodes, mut wins) = (0u64, Duration::ZERO, 0u64, 0u64);
+    let mut expert = crate::policy::Expert::new();
     env.reset(Some(crate::util::episode_seed(0, 0)))?;
     let deadline = Instant::now() + Duration::from_secs_f64(secs);
     while Instant::now() < deadline {
         let t = Instant::now();
-        let a = env.expert_action();
+        let a = expert.action(&env);
         spent += t.elapsed();
         n += 1;
         let r = env.step(a.index() as i64)?;

@@ -53,29 +53,123 @@ const EDGE_MARGIN: f32 = 15.0;
 /// Clearance kept between the gripper's reach and obstacles, px.
 const CLUTTER_CLEARANCE: f32 = 8.0;
 
+/// Agent steps each rollout looks ahead (a knocked goal slides for about this long).
+pub const HORIZON: usize = 32;
+
+/// The expert: the reactive controller ([`decide`]) improved by rollouts. Each decision
+/// tries the four actions from the current state in a scratch copy of the physics (the
+/// bodies restored from the snapshot), lets the reactive controller continue for
+/// [`HORIZON`] steps, and takes the action whose rollout ends best (success soonest, then
+/// the goal nearest the target; failure worst). The scratch environment is made on first
+/// use and reused.
+#[derive(Default)]
+pub struct Expert {
+    scratch: Option<Env>,
+    /// Steps each rollout looks ahead; 0 acts on [`decide`] alone.
+    pub horizon: usize,
+}
+
+impl Expert {
+    /// An expert that looks [`HORIZON`] steps ahead.
+    pub fn new() -> Expert {
+        Expert { scratch: None, horizon: HORIZON }
+    }
+
+    /// The expert's action for an environment's current state (forward before the first
+    /// reset).
+    pub fn action(&mut self, env: &Env) -> Action {
+        let Some(s) = snapshot(env.world()) else { return Action::Forward };
+        let c = env.config();
+        let base = decide(c, &s);
+        if self.horizon == 0 {
+            return base;
+        }
+        if self.scratch.as_ref().is_none_or(|e| e.config().clutter_items != c.clutter_items) {
+            let mut level = env.level().clone();
+            level.config.max_timesteps = 1_000_000;
+            level.config.randomise = true;
+            level.layout = None;
+            level.curriculum = None;
+            match Env::new(level) {
+                Ok(mut e) => {
+                    e.set_pixels(false);
+                    self.scratch = Some(e);
+                }
+                Err(_) => return base,
+            }
+        }
+        let Some(scratch) = self.scratch.as_mut() else { return base };
+        let friction = env.friction_coeff();
+        let base_score = rollout(scratch, &s, friction, base, self.horizon);
+        if base_score >= SUCCESS_SCORE - 10_000.0 {
+            return base; // the reactive plan already succeeds
+        }
+        // Another first action replaces the reactive one only when its rollout is clearly
+        // better: near-equal scores would make the choice dither from step to step.
+        let mut best = (base_score + OVERRIDE_MARGIN, base);
+        for first in Action::ALL.into_iter().filter(|a| *a != base) {
+            let score = rollout(scratch, &s, friction, first, self.horizon);
+            if score > best.0 {
+                best = (score, first);
+            }
+        }
+        best.1
+    }
+}
+
+const SUCCESS_SCORE: f32 = 100_000.0;
+/// How much better (in px of the goal's resting distance to the target) another first
+/// action's rollout must end for it to replace the reactive choice.
+const OVERRIDE_MARGIN: f32 = 40.0;
+
+/// Plays `first` then the reactive controller from the snapshot for `horizon` steps in
+/// the scratch env; higher is better.
+fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, horizon: usize) -> f32 {
+    scratch.restore(s, friction);
+    let c = scratch.config().clone();
+    let mut action = first;
+    for t in 0..horizon {
+        let Ok(r) = scratch.step(action.index() as i64) else { return f32::NEG_INFINITY };
+        if r.terminated {
+            return if r.info.is_success { SUCCESS_SCORE - 100.0 * t as f32 } else { -SUCCESS_SCORE + 100.0 * t as f32 };
+        }
+        match snapshot(scratch.world()) {
+            Some(now) => action = decide(&c, &now),
+            None => return f32::NEG_INFINITY,
+        }
+    }
+    let e = scratch.episode();
+    // The goal's distance to the target, where it would come to rest, and the gripper's
+    // distance to the goal (a little).
+    let rest = snapshot(scratch.world()).map(|n| {
+        let v = n.goal.vel;
+        let speed = v.length();
+        let slide = if speed > 1.0 { v / speed * (speed * speed / (2.0 * friction.max(0.02) * crate::sim::G)) } else { Vec2::ZERO };
+        let end = n.goal.pos + slide;
+        let outside = !(0.0..=crate::WORLD_SIZE).contains(&end.x) || !(0.0..=crate::WORLD_SIZE).contains(&end.y);
+        (end - n.target).length() + if outside { 2000.0 } else { 0.0 }
+    });
+    -(rest.unwrap_or(e.d_gt)) - 0.3 * e.d_gg
+}
+
 /// The expert as a [`Policy`].
-#[derive(Debug, Default, Clone, Copy)]
-pub struct ExpertPolicy;
+#[derive(Default)]
+pub struct ExpertPolicy {
+    expert: Option<Expert>,
+}
 
 impl Policy for ExpertPolicy {
     fn act(&mut self, envs: &[&Env], _rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
         actions.clear();
+        let expert = self.expert.get_or_insert_with(Expert::new);
         for env in envs {
-            actions.push(expert_action(env).index());
+            actions.push(expert.action(env).index());
         }
         Ok(())
     }
 
     fn needs_pixels(&self) -> bool {
         false
-    }
-}
-
-/// The expert's action for an environment's current state (forward before the first reset).
-pub fn expert_action(env: &Env) -> Action {
-    match snapshot(env.world()) {
-        Some(s) => decide(env.config(), &s),
-        None => Action::Forward,
     }
 }
 

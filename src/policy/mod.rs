@@ -14,7 +14,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
 
-pub use expert::ExpertPolicy;
+pub use expert::{Expert, ExpertPolicy};
 pub use onnx::{OnnxPolicy, PolicyError, Selection};
 
 /// Chooses actions for a batch of environments.
@@ -100,7 +100,7 @@ impl PolicySpec {
     pub fn load(&self, config: &EnvConfig, level_name: &str) -> Result<(Box<dyn Policy>, Vec<String>), PolicyError> {
         match self {
             PolicySpec::Random => Ok((Box::new(RandomPolicy), Vec::new())),
-            PolicySpec::Expert => Ok((Box::new(ExpertPolicy), Vec::new())),
+            PolicySpec::Expert => Ok((Box::new(ExpertPolicy::default()), Vec::new())),
             PolicySpec::Onnx { path, selection } => {
                 let p = OnnxPolicy::load(path, *selection)?;
                 let warnings = p.check(config, level_name)?;

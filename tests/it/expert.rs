@@ -6,8 +6,9 @@ use bge::sim::Outcome;
 /// Runs the expert until the episode ends; returns the outcome and the steps.
 fn run_expert(env: &mut bge::env::Env, seed: u64) -> (Outcome, u32) {
     env.reset(Some(seed)).unwrap();
+    let mut expert = bge::policy::Expert::new();
     loop {
-        let a = env.expert_action();
+        let a = expert.action(env);
         let r = env.step(a.index() as i64).unwrap();
         if r.terminated || r.truncated {
             return (env.episode().outcome.unwrap(), r.info.steps);
@@ -109,9 +110,10 @@ fn state_only_envs_skip_the_raster_and_run_the_same_episode() {
     a.reset(Some(3)).unwrap();
     b.reset(Some(3)).unwrap();
     assert!(b.observation().iter().all(|v| *v == 0), "no frame was rendered");
+    let (mut ea, mut eb) = (bge::policy::Expert::new(), bge::policy::Expert::new());
     for _ in 0..40 {
-        let act = a.expert_action();
-        assert_eq!(act, b.expert_action());
+        let act = ea.action(&a);
+        assert_eq!(act, eb.action(&b));
         let (ra, rb) = (a.step(act.index() as i64).unwrap(), b.step(act.index() as i64).unwrap());
         assert_eq!(ra, rb);
         if ra.terminated || ra.truncated {
@@ -128,4 +130,34 @@ fn eval_tables_carry_the_expert_next_to_random() {
     let text = String::from_utf8_lossy(&out.stdout);
     let header = text.lines().find(|l| l.starts_with("| metric |")).unwrap_or_default();
     assert_eq!(header, "| metric | random | expert |");
+}
+
+#[test]
+fn restored_snapshots_continue_like_the_original() {
+    // The planner's scratch physics: bodies restored from a snapshot follow the original
+    // episode closely under the same actions (contact caches start empty, so not bit for bit).
+    let mut env = env_for("levels/exp3.ron", &[]);
+    env.reset(Some(11)).unwrap();
+    let mut expert = bge::policy::Expert::new();
+    expert.horizon = 0;
+    for _ in 0..30 {
+        let a = expert.action(&env);
+        env.step(a.index() as i64).unwrap();
+    }
+    let snap = env.snapshot().unwrap();
+    let mut scratch = env_for("levels/exp3.ron", &["max_timesteps=100000"]);
+    scratch.restore(&snap, env.friction_coeff());
+    assert_eq!(scratch.snapshot().unwrap().goal.pos, snap.goal.pos);
+    let mut worst: f32 = 0.0;
+    for t in 0..20 {
+        let a = expert.action(&env);
+        let (r1, r2) = (env.step(a.index() as i64).unwrap(), scratch.step(a.index() as i64).unwrap());
+        let (s1, s2) = (env.snapshot().unwrap(), scratch.snapshot().unwrap());
+        worst = worst.max((s1.gripper.pos - s2.gripper.pos).length()).max((s1.goal.pos - s2.goal.pos).length());
+        println!("step {t}: gripper {:?} vs {:?}, goal {:?} vs {:?}", s1.gripper.pos, s2.gripper.pos, s1.goal.pos, s2.goal.pos);
+        if r1.terminated || r2.terminated {
+            break;
+        }
+    }
+    assert!(worst < 5.0, "the restored episode drifted {worst} px");
 }
