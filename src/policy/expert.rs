@@ -100,17 +100,22 @@ impl Expert {
         }
         let Some(scratch) = self.scratch.as_mut() else { return base };
         let friction = env.friction_coeff();
-        let base_score = rollout(scratch, &s, friction, base, self.horizon);
+        let base_score = rollout(scratch, &s, friction, base, 1, self.horizon);
         if base_score >= SUCCESS_SCORE - 10_000.0 {
             return base; // the reactive plan already succeeds
         }
         // Another first action replaces the reactive one only when its rollout is clearly
         // better: near-equal scores would make the choice dither from step to step.
         let mut best = (base_score + OVERRIDE_MARGIN, base);
-        for first in Action::ALL.into_iter().filter(|a| *a != base) {
-            let score = rollout(scratch, &s, friction, first, self.horizon);
-            if score > best.0 {
-                best = (score, first);
+        for first in Action::ALL {
+            for repeat in [1, 3] {
+                if first == base && repeat == 1 {
+                    continue;
+                }
+                let score = rollout(scratch, &s, friction, first, repeat, self.horizon);
+                if score > best.0 {
+                    best = (score, first);
+                }
             }
         }
         best.1
@@ -121,10 +126,13 @@ const SUCCESS_SCORE: f32 = 100_000.0;
 /// How much better (in px of the goal's resting distance to the target) another first
 /// action's rollout must end for it to replace the reactive choice.
 const OVERRIDE_MARGIN: f32 = 40.0;
+/// Weight of the gripper's distance to the goal in a rollout's score (getting to the goal
+/// is progress too).
+const GRIPPER_WEIGHT: f32 = 0.3;
 
-/// Plays `first` then the reactive controller from the snapshot for `horizon` steps in
-/// the scratch env; higher is better.
-fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, horizon: usize) -> f32 {
+/// Plays `first` (`repeat` times) then the reactive controller from the snapshot for
+/// `horizon` steps in all, in the scratch env; higher is better.
+fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, repeat: usize, horizon: usize) -> f32 {
     scratch.restore(s, friction);
     let c = scratch.config().clone();
     let mut action = first;
@@ -132,6 +140,9 @@ fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, horizo
         let Ok(r) = scratch.step(action.index() as i64) else { return f32::NEG_INFINITY };
         if r.terminated {
             return if r.info.is_success { SUCCESS_SCORE - 100.0 * t as f32 } else { -SUCCESS_SCORE + 100.0 * t as f32 };
+        }
+        if t + 1 < repeat {
+            continue;
         }
         match snapshot(scratch.world()) {
             Some(now) => action = decide(&c, &now),
@@ -149,7 +160,7 @@ fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, horizo
         let outside = !(0.0..=crate::WORLD_SIZE).contains(&end.x) || !(0.0..=crate::WORLD_SIZE).contains(&end.y);
         (end - n.target).length() + if outside { 2000.0 } else { 0.0 }
     });
-    -(rest.unwrap_or(e.d_gt)) - 0.3 * e.d_gg
+    -(rest.unwrap_or(e.d_gt)) - GRIPPER_WEIGHT * e.d_gg
 }
 
 /// The expert as a [`Policy`].
