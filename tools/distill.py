@@ -3,7 +3,7 @@
 
     python tools/distill.py --level levels/exp3.ron --out runs/exp3-distill
         [--algo ppo|dqn] [--rounds 4] [--bc-steps 60000] [--dagger-steps 40000]
-        [--epochs 3] [--n-envs 16] [--batch-size 256] [--lr 3e-4] [--no-bf16]
+        [--epochs 3] [--n-envs 16] [--batch-size 256] [--lr 3e-4] [--bf16]
         [--shift 4] [--noise 0.1] [--beta 0.5] [--curriculum final|progress]
         [--demos FILE.mcap ...] [--eval-episodes 50] [--torch-threads 2] [--set k=v ...]
 
@@ -16,7 +16,7 @@ expert's action (`VectorEnv.expert_actions()`), adds them to the data and trains
 of it (DAgger). The student is SB3's network for the algorithm (PPO: the SPEC §10 actor-
 critic CnnPolicy that tools/train.py builds; DQN: the CnnPolicy Q-network), trained with
 cross-entropy on the expert's action; random shifts of up to `--shift` px augment the
-frames (DrQ); bf16 autocast on CPU unless --no-bf16.
+frames (DrQ); float32 in channels-last layout (bf16 autocast with --bf16).
 
 The data keeps every frame once and each sample as the indices of its stacked frames, so
 memory is 1/agent_history_len of storing stacks.
@@ -165,6 +165,7 @@ def train_round(algo, model, data: FrameData, epochs: float, batch_size: int, bf
     import torch.nn.functional as F
 
     policy = model.policy
+    policy.to(memory_format=torch.channels_last)
     policy.set_training_mode(True)
     opt = policy.optimizer
     n = data.n
@@ -174,7 +175,7 @@ def train_round(algo, model, data: FrameData, epochs: float, batch_size: int, bf
     for _ in range(steps):
         rows = rng.integers(0, n, batch_size)
         obs = torch.from_numpy(data.batch(rows)).float()
-        obs = random_shift(obs, shift)
+        obs = random_shift(obs, shift).contiguous(memory_format=torch.channels_last)
         labels = torch.from_numpy(data.labels[rows])
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             logits = student_logits(algo, policy, obs)
@@ -184,7 +185,7 @@ def train_round(algo, model, data: FrameData, epochs: float, batch_size: int, bf
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         correct += int((logits.argmax(1) == labels).sum())
         seen += batch_size
     policy.set_training_mode(False)
@@ -303,7 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-envs", type=int, default=16, help="environments stepped together (default 16)")
     ap.add_argument("--batch-size", type=int, default=256)
     ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--no-bf16", action="store_true", help="train and infer in float32")
+    ap.add_argument("--bf16", action="store_true",
+                    help="bf16 autocast (faster only where the CPU has AMX; measured 2x slower on AVX-512 alone)")
     ap.add_argument("--shift", type=int, default=4, help="random-shift augmentation, px (0: none)")
     ap.add_argument("--noise", type=float, default=0.1, help="probability of a random executed action")
     ap.add_argument("--beta", type=float, default=0.5, help="expert's share of driving in round r is beta**r")
@@ -346,7 +348,7 @@ def run(a) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(a.seed)
     torch.manual_seed(a.seed)
-    bf16 = not a.no_bf16
+    bf16 = a.bf16
     t_start = time.time()
 
     vec = bge.NativeVectorEnv(a.n_envs, str(level), overrides, a.curriculum, a.threads, "next_step")
