@@ -1,24 +1,27 @@
-//! The privileged expert: a hand-written controller that reads the world (every pose and
-//! velocity, through [`crate::state::Snapshot`]) instead of the pixels. It is the upper
-//! reference in every evaluation table and the teacher that pixel students imitate
-//! (`tools/distill.py`: behaviour cloning, then DAgger).
+//! The privileged expert: a controller that reads the world (every pose and velocity,
+//! through [`crate::state::Snapshot`]) instead of the pixels. It is the upper reference in
+//! every evaluation table and the teacher that pixel students imitate (`tools/distill.py`:
+//! behaviour cloning, then DAgger), so it must be able to label any state a student visits.
 //!
-//! It is reactive (one decision from one snapshot, no memory), so it can label any state a
-//! student visits. Each decision picks a desired travel direction, then the action that
-//! realises it under the level's control mode:
-//! - **carry**: the goal sits in the mouth: travel from the goal towards the target;
-//! - **line up**: the gripper is behind the goal (seen from the target): travel along the
-//!   line through the goal, aiming at a point ahead on it, so the goal enters the mouth
-//!   centred;
-//! - **go round**: otherwise circle the goal at a safe distance towards its far side;
-//! - a travel direction that would cross clutter is bent around it, and near the world's
-//!   edge the gripper turns back before its centre (or the goal it carries) leaves.
+//! Two layers:
+//! - [`decide`], a reactive controller (one decision from one snapshot). It picks a *shot
+//!   line*: one of the gripper's lattice directions (under `momentum` it can only travel
+//!   along the 16 directions its heading visits) through the goal, the one passing closest
+//!   to the target with room behind the goal to line up. Far from the line it goes round the
+//!   goal on a circle to the line's back end; on the line it closes the lateral gap, then
+//!   drives through the goal, keeping the heading in the narrowest band the spin allows so a
+//!   carried goal stays in the mouth. Clutter is passed tangentially, and a safety filter
+//!   overrides any action that would, within two steps, bring the gripper's reach onto
+//!   clutter (or onto the goal while going round it) or its centre out of the world.
+//! - [`Expert`], which improves that controller by rollouts: it replays the state in a
+//!   scratch copy of the physics ([`Env::restore`]), tries each action (once, and held for
+//!   three steps) followed by the reactive controller, and takes another action than the
+//!   reactive one only when its rollout ends clearly better (success sooner, then the goal
+//!   resting nearer the target; a failure worst).
 //!
-//! Under `momentum` the gripper never stops once moved and keeps spinning once turned: a
-//! forward or backward sets the velocity along the heading of that moment, a turn only
-//! flips the spin's sign. The controller therefore steers the velocity in lattice steps
-//! (a forward when the heading points the right way) and uses turns to bring the heading
-//! there; under `direct` the same choice turns in place and drives.
+//! The physics it plays against: under `momentum` the gripper never stops once moved and
+//! keeps spinning once turned; a knocked goal leaves the mouth at about 4/3 of the gripper's
+//! speed and slides v²/(2µg), 300 to 400 px.
 
 use super::{Policy, PolicyError};
 use crate::config::{EnvConfig, GripperControl};
