@@ -513,11 +513,7 @@ impl PyRecording {
             }
         }
         let actions: Vec<i64> = ep.steps.iter().filter_map(|s| s.action.map(|a| a as i64)).collect();
-        let outcome = ep.header.outcome.map(|o| match o {
-            crate::sim::Outcome::Success => "success".to_owned(),
-            crate::sim::Outcome::Failure => "failure".to_owned(),
-            crate::sim::Outcome::Truncated => "truncated".to_owned(),
-        });
+        let outcome = ep.header.outcome.map(|o| o.name().to_owned());
         let frames = PyArray1::from_vec(py, planar).reshape([t, c, crate::observe::OBS_SIZE, crate::observe::OBS_SIZE])?;
         Ok((frames, PyArray1::from_vec(py, actions), outcome, ep.header.policy.clone()))
     }

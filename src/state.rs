@@ -81,6 +81,12 @@ pub fn snapshot(world: &World) -> Option<Snapshot> {
     Some(s)
 }
 
+/// `v` (a world vector) in the frame of a body whose heading is `angle` (+x the heading).
+pub fn to_frame(angle: f32, v: Vec2) -> Vec2 {
+    let (sin, cos) = angle.sin_cos();
+    Vec2::new(cos * v.x + sin * v.y, -sin * v.x + cos * v.y)
+}
+
 /// Length scale of the state vector's positions and sizes: half the view, px.
 pub const POS_SCALE: f32 = 400.0;
 
@@ -128,7 +134,7 @@ pub fn state_vector(c: &EnvConfig, s: &Snapshot, out: &mut [f32]) {
     out.fill(0.0);
     let g = &s.gripper;
     let (sin, cos) = g.angle.sin_cos();
-    let to_local = |v: Vec2| Vec2::new(cos * v.x + sin * v.y, -sin * v.x + cos * v.y);
+    let to_local = |v: Vec2| to_frame(g.angle, v);
     let speed = if c.agent_speed > 0.0 { c.agent_speed } else { 1.0 };
     let ang = if c.agent_ang_speed > 0.0 { c.agent_ang_speed } else { 1.0 };
     let gv = to_local(g.vel) / speed;

@@ -39,8 +39,8 @@ struct Slot {
     was_reset: bool,
     /// With SameStep: the info of the step that ended the episode.
     final_info: Option<Info>,
-    /// The expert that labels this env's states (made on first use).
-    expert: Option<crate::policy::Expert>,
+    /// The expert that labels this env's states (its scratch physics is made on first use).
+    expert: crate::policy::Expert,
 }
 
 /// A vector of environments over one level.
@@ -60,7 +60,7 @@ impl VectorEnv {
         for _ in 0..n {
             let mut env = Env::new(level.clone())?;
             env.set_curriculum_mode(curriculum);
-            slots.push(Slot { env, pending_reset: false, info: None, was_reset: false, final_info: None, expert: None });
+            slots.push(Slot { env, pending_reset: false, info: None, was_reset: false, final_info: None, expert: crate::policy::Expert::new() });
         }
         let threads = threads.clamp(1, n.max(1));
         let pool = if threads > 1 {
@@ -230,7 +230,7 @@ impl VectorEnv {
     pub fn expert_actions(&mut self, out: &mut [i64]) -> Result<(), EnvError> {
         let mut items: Vec<_> = self.slots.iter_mut().zip(out.iter_mut()).collect();
         run_each(self.pool.as_ref(), self.threads, &mut items, |(slot, a)| {
-            **a = slot.expert.get_or_insert_with(crate::policy::Expert::new).action(&slot.env).index() as i64;
+            **a = slot.expert.action(&slot.env).index() as i64;
             Ok(())
         })
     }

@@ -44,30 +44,6 @@ pub struct BenchArgs {
     pub set: Vec<String>,
 }
 
-/// Steps a state-only env (pixels off) with random actions for `secs`; returns steps.
-fn state_steps(level: &crate::level::Level, secs: f64, seed: u64) -> anyhow::Result<u64> {
-    let mut env = Env::new(level.clone())?;
-    env.set_pixels(false);
-    let mut rng = action_rng(seed);
-    let mut state = vec![0f32; env.state_len()];
-    let mut episode = 0u64;
-    env.reset(Some(seed))?;
-    let deadline = Instant::now() + Duration::from_secs_f64(secs);
-    let mut steps = 0u64;
-    while Instant::now() < deadline {
-        for _ in 0..64 {
-            if env.needs_reset() {
-                episode += 1;
-                env.reset(Some(seed.wrapping_add(episode)))?;
-            }
-            env.step(rng.random_range(0..4))?;
-            env.write_state(&mut state);
-            steps += 1;
-        }
-    }
-    Ok(steps)
-}
-
 /// Drives state-only episodes with the expert for `secs`; returns (decisions, time spent
 /// deciding, episodes, successes).
 fn expert_decisions(level: &crate::level::Level, secs: f64) -> anyhow::Result<(u64, Duration, u64, u64)> {
@@ -93,9 +69,12 @@ fn expert_decisions(level: &crate::level::Level, secs: f64) -> anyhow::Result<(u
     Ok((n, spent, episodes, wins))
 }
 
-/// Steps a set of envs with random actions for `secs`; returns steps taken.
-fn random_steps(level: &crate::level::Level, secs: f64, seed: u64) -> anyhow::Result<u64> {
+/// Steps an env with random actions for `secs`; returns steps taken. With `pixels` off it
+/// is the state-only env: no raster, the state vector written after every step instead.
+fn random_steps(level: &crate::level::Level, secs: f64, seed: u64, pixels: bool) -> anyhow::Result<u64> {
     let mut env = Env::new(level.clone())?;
+    env.set_pixels(pixels);
+    let mut state = if pixels { Vec::new() } else { vec![0f32; env.state_len()] };
     let mut rng = action_rng(seed);
     let mut episode = 0u64;
     env.reset(Some(seed))?;
@@ -108,6 +87,9 @@ fn random_steps(level: &crate::level::Level, secs: f64, seed: u64) -> anyhow::Re
                 env.reset(Some(seed.wrapping_add(episode)))?;
             }
             env.step(rng.random_range(0..4))?;
+            if !pixels {
+                env.write_state(&mut state);
+            }
             steps += 1;
         }
     }
@@ -121,17 +103,17 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     println!("{}: random actions, {}-channel observations, resets included", level.name, level.config.obs_channels());
-    let one = random_steps(&level, a.seconds, 1)?;
+    let one = random_steps(&level, a.seconds, 1, true)?;
     println!("  1 thread : {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
     let total: anyhow::Result<u64> = std::thread::scope(|s| {
-        let hs: Vec<_> = (0..jobs).map(|j| { let level = &level; s.spawn(move || random_steps(level, a.seconds, 100 + j as u64)) }).collect();
+        let hs: Vec<_> = (0..jobs).map(|j| { let level = &level; s.spawn(move || random_steps(level, a.seconds, 100 + j as u64, true)) }).collect();
         hs.into_iter().map(|h| h.join().map_err(|_| anyhow::anyhow!("a bench thread panicked"))?).sum()
     });
     let total = total?;
     println!("  {jobs} threads: {:>9.0} steps/s", total as f64 / a.seconds);
 
     if a.expert {
-        let one = state_steps(&level, a.seconds, 1)?;
+        let one = random_steps(&level, a.seconds, 1, false)?;
         println!("  state only (no raster), 1 thread: {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
         let (n, spent, episodes, wins) = expert_decisions(&level, a.seconds)?;
         println!(

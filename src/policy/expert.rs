@@ -27,7 +27,7 @@ use super::{Policy, PolicyError};
 use crate::config::{EnvConfig, GripperControl};
 use crate::env::Env;
 use crate::sim::{Action, DT};
-use crate::state::{snapshot, Snapshot};
+use crate::state::{snapshot, to_frame, Snapshot};
 use bevy::math::Vec2;
 use rand_chacha::ChaCha8Rng;
 use std::f32::consts::PI;
@@ -60,16 +60,22 @@ const CLUTTER_CLEARANCE: f32 = 8.0;
 pub const HORIZON: usize = 32;
 
 /// The expert: the reactive controller ([`decide`]) improved by rollouts. Each decision
-/// tries the four actions from the current state in a scratch copy of the physics (the
-/// bodies restored from the snapshot), lets the reactive controller continue for
-/// [`HORIZON`] steps, and takes the action whose rollout ends best (success soonest, then
-/// the goal nearest the target; failure worst). The scratch environment is made on first
+/// plays the reactive choice from the current state in a scratch copy of the physics (the
+/// bodies restored from the snapshot), then each action once and held for three steps,
+/// each followed by the reactive controller up to [`HORIZON`] steps, and takes another
+/// action only when its rollout ends clearly better (success soonest, then the goal
+/// resting nearest the target; failure worst). The scratch environment is made on first
 /// use and reused.
-#[derive(Default)]
 pub struct Expert {
     scratch: Option<Env>,
     /// Steps each rollout looks ahead; 0 acts on [`decide`] alone.
     pub horizon: usize,
+}
+
+impl Default for Expert {
+    fn default() -> Expert {
+        Expert::new()
+    }
 }
 
 impl Expert {
@@ -158,7 +164,7 @@ fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, repeat
     let rest = snapshot(scratch.world()).map(|n| {
         let v = n.goal.vel;
         let speed = v.length();
-        let slide = if speed > 1.0 { v / speed * (speed * speed / (2.0 * friction.max(0.02) * crate::sim::G)) } else { Vec2::ZERO };
+        let slide = if speed > 1.0 { v / speed * slide_distance(speed, friction) } else { Vec2::ZERO };
         let end = n.goal.pos + slide;
         let outside = !(0.0..=crate::WORLD_SIZE).contains(&end.x) || !(0.0..=crate::WORLD_SIZE).contains(&end.y);
         (end - n.target).length() + if outside { 2000.0 } else { 0.0 }
@@ -169,21 +175,16 @@ fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, repeat
 /// The expert as a [`Policy`].
 #[derive(Default)]
 pub struct ExpertPolicy {
-    expert: Option<Expert>,
+    expert: Expert,
 }
 
 impl Policy for ExpertPolicy {
     fn act(&mut self, envs: &[&Env], _rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
         actions.clear();
-        let expert = self.expert.get_or_insert_with(Expert::new);
         for env in envs {
-            actions.push(expert.action(env).index());
+            actions.push(self.expert.action(env).index());
         }
         Ok(())
-    }
-
-    fn needs_pixels(&self) -> bool {
-        false
     }
 }
 
@@ -222,14 +223,10 @@ pub fn decide(c: &EnvConfig, s: &Snapshot) -> Action {
     let p = g.pos;
     let th = g.angle;
     let goal = s.goal.pos;
-    let delta = c.agent_ang_speed * c.agent_act_repeat as f32 * DT;
-    let slide = slide_reach(c, s);
+    let delta = turn_per_step(c);
+    let slide = slide_distance(c.agent_speed * KNOCK_SPEED, c.friction_coeff);
     // The goal in the gripper's frame.
-    let (sin, cos) = th.sin_cos();
-    let q = {
-        let d = goal - p;
-        Vec2::new(cos * d.x + sin * d.y, -sin * d.x + cos * d.y)
-    };
+    let q = to_frame(th, goal - p);
     let in_mouth = q.x > -8.0 && q.x < 30.0 && q.y.abs() < 18.0;
     let mut k = shot_direction(s, th, delta, slide);
     // Carrying on a course that passes the target: keep it (every change of the velocity
@@ -284,14 +281,19 @@ pub fn decide(c: &EnvConfig, s: &Snapshot) -> Action {
 /// whose bounding circle stays this far off is never touched, however the gripper spins.
 const REACH: f32 = 50.0;
 
-/// How far a goal slides after the gripper knocks it: it leaves the mouth faster than the
-/// gripper (about 4/3 of its speed: the contact's position correction adds to it) and
-/// ground friction stops it over v² / (2 µ g), px.
-fn slide_reach(c: &EnvConfig, s: &Snapshot) -> f32 {
-    let _ = s;
-    let v = c.agent_speed * 4.0 / 3.0;
-    let mu = c.friction_coeff.max(0.02);
-    v * v / (2.0 * mu * crate::sim::G)
+/// A knocked goal leaves the mouth faster than the gripper: about 4/3 of its speed (the
+/// contact's position correction adds to it).
+const KNOCK_SPEED: f32 = 4.0 / 3.0;
+
+/// How far a body sliding at `speed` goes before ground friction `mu` stops it: v² / (2 µ g),
+/// px (µ floored at 0.02, so a frictionless table still gives a finite reach).
+fn slide_distance(speed: f32, mu: f32) -> f32 {
+    speed * speed / (2.0 * mu.max(0.02) * crate::sim::G)
+}
+
+/// The heading change of one turning agent step, radians.
+fn turn_per_step(c: &EnvConfig) -> f32 {
+    c.agent_ang_speed * c.agent_act_repeat as f32 * DT
 }
 
 /// Whether the goal, sliding as it is, passes within the target's radius before it stops.
@@ -302,7 +304,7 @@ fn goal_will_pass_target(c: &EnvConfig, s: &Snapshot) -> bool {
         return false;
     }
     let d = v / speed;
-    let reach = speed * speed / (2.0 * c.friction_coeff.max(0.02) * crate::sim::G);
+    let reach = slide_distance(speed, c.friction_coeff);
     let rel = s.target - s.goal.pos;
     let t = rel.dot(d).clamp(0.0, reach);
     (rel - d * t).length() < s.target_radius * 0.7
@@ -396,7 +398,7 @@ fn avoid_obstacles(s: &Snapshot, p: Vec2, aim: f32, mode: Mode) -> f32 {
 
 /// The action that best realises travel in direction `aim`.
 fn steer(c: &EnvConfig, vel: Vec2, spin: f32, th: f32, aim: f32, forward_only: bool) -> Action {
-    let delta = c.agent_ang_speed * c.agent_act_repeat as f32 * DT;
+    let delta = turn_per_step(c);
     let tol = delta * 0.5 + 1e-3;
     let e_f = wrap(aim - th);
     let e_b = wrap(aim - th - PI);
@@ -414,15 +416,9 @@ fn steer(c: &EnvConfig, vel: Vec2, spin: f32, th: f32, aim: f32, forward_only: b
         let forward = wrap(th - angle_of(vel)).abs() <= PI / 2.0;
         let reference = if forward { angle_of(vel) } else { angle_of(vel) + PI };
         let off = wrap(th - reference);
-        return if off > tol * 0.5 {
-            Action::TurnRight
-        } else if off < -tol * 0.5 {
-            Action::TurnLeft
-        } else if spin_sign <= 0.0 {
-            Action::TurnLeft
-        } else {
-            Action::TurnRight
-        };
+        // Left of the band's reference: turn right; right of it: left; on it: reverse the spin.
+        let turn_right = if off.abs() > tol * 0.5 { off > 0.0 } else { spin_sign > 0.0 };
+        return if turn_right { Action::TurnRight } else { Action::TurnLeft };
     }
     if err.abs() <= tol {
         return drive;

@@ -23,12 +23,6 @@ pub trait Policy: Send {
     /// stream of the episode `envs[i]` runs. A pixel policy reads `env.observation()`; a
     /// privileged one (the expert) reads the world.
     fn act(&mut self, envs: &[&Env], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError>;
-
-    /// Whether the policy reads the pixel observation (the expert and the random policy
-    /// do not, so an evaluation of them could skip the raster).
-    fn needs_pixels(&self) -> bool {
-        true
-    }
 }
 
 /// Uniformly random actions.
@@ -40,10 +34,6 @@ impl Policy for RandomPolicy {
         actions.clear();
         actions.extend(rngs.iter_mut().take(envs.len()).map(|r| r.random_range(0..4u8)));
         Ok(())
-    }
-
-    fn needs_pixels(&self) -> bool {
-        false
     }
 }
 

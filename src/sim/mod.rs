@@ -218,6 +218,17 @@ pub enum Outcome {
     Truncated,
 }
 
+impl Outcome {
+    /// Its name as serialised: `success`, `failure` or `truncated`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Success => "success",
+            Outcome::Failure => "failure",
+            Outcome::Truncated => "truncated",
+        }
+    }
+}
+
 /// Which body left the world.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
