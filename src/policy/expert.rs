@@ -30,6 +30,7 @@ use crate::sim::{Action, DT};
 use crate::state::{snapshot, to_frame, Snapshot};
 use bevy::math::Vec2;
 use rand_chacha::ChaCha8Rng;
+use std::collections::VecDeque;
 use std::f32::consts::PI;
 
 /// The line pursuit aims this far ahead of the gripper's projection on the line, px.
@@ -66,10 +67,45 @@ pub const HORIZON: usize = 32;
 /// action only when its rollout ends clearly better (success soonest, then the goal
 /// resting nearest the target; failure worst). The scratch environment is made on first
 /// use and reused.
+///
+/// A one-step improvement over a truncated rollout can cycle: the override backs away from
+/// what the reactive plan would do, the reactive plan drives back, and the episode returns
+/// to the very same state every few steps until it is truncated. So the expert remembers
+/// the states it decided at in the current episode (the last [`LOOP_MEMORY`]); back at one
+/// of them, it looks [`LOOP_HORIZON_FACTOR`] times further ahead and takes the best action
+/// it has not taken there before.
 pub struct Expert {
     scratch: Option<Env>,
     /// Steps each rollout looks ahead; 0 acts on [`decide`] alone.
     pub horizon: usize,
+    /// The states decided at in this episode, oldest first, with the action taken.
+    visited: VecDeque<(Key, Action)>,
+    /// The episode those states belong to: its seed and the step of the last decision.
+    episode: Option<(Option<u64>, u32)>,
+}
+
+/// The states the loop memory holds (a cycle longer than this is not recognised).
+pub const LOOP_MEMORY: usize = 24;
+/// How much further the rollouts look ahead from a state the episode returned to.
+pub const LOOP_HORIZON_FACTOR: usize = 3;
+
+/// What identifies a state for the loop memory: the gripper's pose and the goal's position.
+#[derive(Debug, Clone, Copy)]
+struct Key {
+    gripper: Vec2,
+    angle: f32,
+    goal: Vec2,
+}
+
+impl Key {
+    fn of(s: &Snapshot) -> Key {
+        Key { gripper: s.gripper.pos, angle: s.gripper.angle, goal: s.goal.pos }
+    }
+
+    /// The same state, to within what one physics frame could change.
+    fn matches(&self, o: &Key) -> bool {
+        (self.gripper - o.gripper).length() < 1.5 && wrap(self.angle - o.angle).abs() < 0.03 && (self.goal - o.goal).length() < 1.5
+    }
 }
 
 impl Default for Expert {
@@ -81,7 +117,7 @@ impl Default for Expert {
 impl Expert {
     /// An expert that looks [`HORIZON`] steps ahead.
     pub fn new() -> Expert {
-        Expert { scratch: None, horizon: HORIZON }
+        Expert { scratch: None, horizon: HORIZON, visited: VecDeque::new(), episode: None }
     }
 
     /// The expert's action for an environment's current state (forward before the first
@@ -107,21 +143,47 @@ impl Expert {
                 Err(_) => return base,
             }
         }
+        // A new episode (or a jump back in time) forgets the states of the last one.
+        let here = (env.episode_seed(), env.episode().steps);
+        if self.episode.is_none_or(|(seed, step)| seed != here.0 || step >= here.1) {
+            self.visited.clear();
+        }
+        self.episode = Some(here);
+        let key = Key::of(&s);
+        let tabu: Vec<Action> = self.visited.iter().filter(|(k, _)| k.matches(&key)).map(|(_, a)| *a).collect();
+        let action = self.choose(env, &s, base, &tabu);
+        if self.visited.len() == LOOP_MEMORY {
+            self.visited.pop_front();
+        }
+        self.visited.push_back((key, action));
+        action
+    }
+
+    /// The rollout choice from a snapshot: `base` unless another first action is clearly
+    /// better; at a state the episode returned to, the best action not in `tabu`, looking
+    /// further ahead.
+    fn choose(&mut self, env: &Env, s: &Snapshot, base: Action, tabu: &[Action]) -> Action {
         let Some(scratch) = self.scratch.as_mut() else { return base };
         let friction = env.friction_coeff();
-        let base_score = rollout(scratch, &s, friction, base, 1, self.horizon);
-        if base_score >= SUCCESS_SCORE - 10_000.0 {
+        let looping = !tabu.is_empty();
+        let horizon = if looping { self.horizon * LOOP_HORIZON_FACTOR } else { self.horizon };
+        let allowed = |a: Action| !looping || !tabu.contains(&a) || tabu.len() >= Action::ALL.len();
+        let base_score = rollout(scratch, s, friction, base, 1, horizon);
+        if !looping && base_score >= SUCCESS_SCORE - 10_000.0 {
             return base; // the reactive plan already succeeds
         }
         // Another first action replaces the reactive one only when its rollout is clearly
         // better: near-equal scores would make the choice dither from step to step.
-        let mut best = (base_score + OVERRIDE_MARGIN, base);
+        let mut best = if allowed(base) { (base_score + if looping { 0.0 } else { OVERRIDE_MARGIN }, base) } else { (f32::NEG_INFINITY, base) };
         for first in Action::ALL {
+            if !allowed(first) {
+                continue;
+            }
             for repeat in [1, 3] {
                 if first == base && repeat == 1 {
                     continue;
                 }
-                let score = rollout(scratch, &s, friction, first, repeat, self.horizon);
+                let score = rollout(scratch, s, friction, first, repeat, horizon);
                 if score > best.0 {
                     best = (score, first);
                 }
@@ -172,17 +234,21 @@ fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, repeat
     -(rest.unwrap_or(e.d_gt)) - GRIPPER_WEIGHT * e.d_gg
 }
 
-/// The expert as a [`Policy`].
+/// The expert as a [`Policy`]: one [`Expert`] (scratch physics and loop memory) per
+/// environment position in the batch it is called with.
 #[derive(Default)]
 pub struct ExpertPolicy {
-    expert: Expert,
+    experts: Vec<Expert>,
 }
 
 impl Policy for ExpertPolicy {
     fn act(&mut self, envs: &[&Env], _rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
         actions.clear();
-        for env in envs {
-            actions.push(self.expert.action(env).index());
+        if self.experts.len() < envs.len() {
+            self.experts.resize_with(envs.len(), Expert::new);
+        }
+        for (env, expert) in envs.iter().zip(&mut self.experts) {
+            actions.push(expert.action(env).index());
         }
         Ok(())
     }

@@ -34,18 +34,20 @@ fn expert_solves_hand_made_levels() {
 }
 
 #[test]
-fn expert_beats_random_on_seeded_random_layouts() {
+fn expert_solves_seeded_random_layouts() {
     // exp3's task (random layouts, 3 clutter) under momentum: a regression floor over fixed
-    // seeds (9 of these 20 today; random play succeeds about once in 100), not a benchmark:
-    // the note gives the 200-episode rates of `bge eval --policy expert`.
+    // seeds, not a benchmark (the note gives the 200-episode rates of `bge eval --policy
+    // expert`). Before the loop memory 9 of these 20 succeeded: episodes 3, 4, 6, 7, 8, 12
+    // and 19 (among others) cycled through the same four states until truncation.
     let mut env = env_for("levels/exp3.ron", &[]);
-    let mut wins = 0;
+    let mut lost = Vec::new();
     for i in 0..20u64 {
-        if run_expert(&mut env, bge::util::episode_seed(0, i)).0 == Outcome::Success {
-            wins += 1;
+        let (outcome, steps) = run_expert(&mut env, bge::util::episode_seed(0, i));
+        if outcome != Outcome::Success {
+            lost.push((i, outcome, steps));
         }
     }
-    assert!(wins >= 6, "{wins}/20 successes");
+    assert!(lost.len() <= 1, "episodes not solved: {lost:?}");
 }
 
 #[test]
