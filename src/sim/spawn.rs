@@ -220,6 +220,11 @@ pub fn spawn_episode(world: &mut World, layout: &Layout, mass: f32, params: Epis
     world.resource_mut::<Messages<MassModifiedEvent>>().clear();
     world.resource_mut::<Messages<CollisionEvent>>().clear();
     world.resource_mut::<Messages<ContactForceEvent>>().clear();
+    // The despawns' removed-component records live until the world's trackers are
+    // cleared, which `App::update` does every frame and nothing here did: about 3.6 KB per
+    // reset, for ever. Clearing here keeps one episode's worth (systems that read removals
+    // still see this reset's during its no-ops).
+    world.clear_trackers();
     let mut sim = RapierContextSimulation::default();
     sim.integration_parameters.dt = DT;
     sim.integration_parameters.length_unit = 100.0;
