@@ -31,6 +31,23 @@ pub enum EnvError {
     /// A layout could not be drawn.
     #[error(transparent)]
     Spawn(#[from] SpawnError),
+    /// A count outside its bounds (see [`crate::limits`]).
+    #[error("{what} must lie in 1..={max}, found {found}")]
+    Count {
+        /// What was counted.
+        what: &'static str,
+        /// The value given.
+        found: u64,
+        /// Its bound.
+        max: u64,
+    },
+}
+
+impl EnvError {
+    /// `Ok` when `found` lies in `1..=max`, else [`EnvError::Count`].
+    pub fn check_count(what: &'static str, found: u64, max: u64) -> Result<(), EnvError> {
+        if (1..=max).contains(&found) { Ok(()) } else { Err(EnvError::Count { what, found, max }) }
+    }
 }
 
 /// What `reset` and `step` report besides the observation (Gymnasium's `info`).

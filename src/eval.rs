@@ -165,12 +165,16 @@ pub fn evaluate_with(
     on_done: &(dyn Fn(&EpisodeResult) + Sync),
     sinks: EvalSinks<'_>,
 ) -> Result<(Vec<EpisodeResult>, Vec<String>), EvalError> {
+    use crate::limits::{MAX_BATCH, MAX_EPISODES, MAX_JOBS};
+    EnvError::check_count("the number of episodes", opts.episodes as u64, MAX_EPISODES)?;
+    EnvError::check_count("the number of jobs", opts.jobs as u64, MAX_JOBS)?;
+    EnvError::check_count("the batch size", opts.batch as u64, MAX_BATCH)?;
     // Load once up front so a bad model fails before any thread starts.
     let (_, warnings) = policy.load(&level.config, &level.name)?;
     let next = AtomicUsize::new(0);
     let results = Mutex::new(Vec::with_capacity(opts.episodes));
     let first_error: Mutex<Option<EvalError>> = Mutex::new(None);
-    let jobs = opts.jobs.max(1).min(opts.episodes.max(1));
+    let jobs = opts.jobs.min(opts.episodes);
     std::thread::scope(|s| {
         for _ in 0..jobs {
             s.spawn(|| {
@@ -215,8 +219,10 @@ fn worker(
         slot.episode = Some((i, seed));
         Ok(())
     };
-    let mut slots = Vec::with_capacity(opts.batch.max(1));
-    for _ in 0..opts.batch.max(1) {
+    // No more environments than this worker can have episodes for.
+    let batch = opts.batch.min(opts.episodes.div_ceil(opts.jobs.min(opts.episodes)));
+    let mut slots = Vec::with_capacity(batch);
+    for _ in 0..batch {
         let mut slot = Slot { env: Env::new(level.clone())?, rng: action_rng(0), episode: None };
         if sinks.recorder.is_some() {
             slot.env.set_recording(&policy_name, sha.clone());

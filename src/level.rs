@@ -279,7 +279,7 @@ impl Level {
     /// Reads and validates a level file.
     pub fn load(path: impl AsRef<Path>) -> Result<Level, LevelError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|error| LevelError::Io { path: path.to_owned(), error })?;
+        let text = crate::util::read_text_bounded(path, crate::limits::MAX_LEVEL_BYTES).map_err(|error| LevelError::Io { path: path.to_owned(), error })?;
         Level::parse(&text, path)
     }
 

@@ -17,6 +17,7 @@ pub mod editor;
 pub mod env;
 pub mod eval;
 pub mod level;
+pub mod limits;
 pub mod observe;
 pub mod policy;
 pub mod record;

@@ -56,6 +56,7 @@ pub struct VectorEnv {
 impl VectorEnv {
     /// `n` environments of `level`, stepped by `threads` worker threads.
     pub fn new(level: &Level, n: usize, threads: usize, mode: Autoreset, curriculum: CurriculumMode) -> Result<VectorEnv, EnvError> {
+        EnvError::check_count("the number of environments", n as u64, crate::limits::MAX_VECTOR_ENVS)?;
         let mut slots = Vec::with_capacity(n);
         for _ in 0..n {
             let mut env = Env::new(level.clone())?;

@@ -156,6 +156,45 @@ def make_no_outputs(path: Path) -> None:
     ex.atomic_write(path, model.SerializeToString())
 
 
+def make_fuzz_seeds(out_dir: Path) -> None:
+    """The ONNX seeds of `bge fuzz onnx` (tests/fuzz/onnx): two tiny valid policies (one
+    conv, one linear layer; 15 KB, so mutations reach the graph as often as the weights)
+    with the logits and the q_values contract, and the no-outputs graph."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    inits = [
+        numpy_helper.from_array(rng.standard_normal((2, 4, 8, 8)).astype(np.float32), "w1"),
+        numpy_helper.from_array(np.zeros(2, np.float32), "b1"),
+        numpy_helper.from_array((rng.standard_normal((4, 800)) * 0.01).astype(np.float32), "w2"),
+        numpy_helper.from_array(np.zeros(4, np.float32), "b2"),
+        numpy_helper.from_array(np.array([255.0], np.float32), "scale"),
+    ]
+    for name, output in (("tiny_ppo", "logits"), ("tiny_dqn", "q_values")):
+        nodes = [
+            helper.make_node("Cast", ["obs"], ["f"], to=TensorProto.FLOAT),
+            helper.make_node("Div", ["f", "scale"], ["n"]),
+            helper.make_node("Conv", ["n", "w1", "b1"], ["c"], kernel_shape=[8, 8], strides=[4, 4], pads=[0, 0, 0, 0]),
+            helper.make_node("Relu", ["c"], ["r"]),
+            helper.make_node("Flatten", ["r"], ["fl"], axis=1),
+            helper.make_node("Gemm", ["fl", "w2", "b2"], [output], transB=1),
+        ]
+        graph = helper.make_graph(nodes, name, [helper.make_tensor_value_info("obs", TensorProto.UINT8, ["batch", 4, 84, 84])],
+                                  [helper.make_tensor_value_info(output, TensorProto.FLOAT, ["batch", 4])], initializer=inits)
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ex.OPSET)], producer_name="tools/make_fixtures.py")
+        model.ir_version = 10
+        ex.set_metadata(model, {
+            "bge.algo": "ppo" if output == "logits" else "dqn",
+            "bge.level": "exp3",
+            "bge.obs": json.dumps({"history_len": 4, "grayscale": True, "transpose": True, "act_repeat": 4}, separators=(",", ":")),
+        })
+        onnx.checker.check_model(model, full_check=True)
+        ex.atomic_write(out_dir / f"{name}.onnx", model.SerializeToString())
+    make_no_outputs(out_dir / "no_outputs.onnx")
+
+
 # name, algo, C, H=W, export kwargs, sidecar written next to the zip (None = no sidecar)
 FIXTURES = [
     ("ppo_gray", "ppo", 4, 84, dict(level="exp3"), None),
@@ -206,11 +245,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("out_dir", nargs="?", default=None,
                     help="default tests/fixtures (or required with --nature)")
+    ap.add_argument("--fuzz-seeds", action="store_true",
+                    help="write the ONNX seeds of `bge fuzz onnx` (default OUT_DIR tests/fuzz/onnx)")
     ap.add_argument("--nature", action="store_true",
                     help="write full-size (features_dim 512) untrained ppo/dqn models instead")
     a = ap.parse_args(argv)
     try:
-        if a.nature:
+        if a.fuzz_seeds:
+            root = Path(__file__).resolve().parent.parent
+            make_fuzz_seeds(Path(a.out_dir) if a.out_dir else root / "tests" / "fuzz" / "onnx")
+        elif a.nature:
             if not a.out_dir:
                 ap.error("--nature needs OUT_DIR")
             make_nature(Path(a.out_dir))

@@ -22,14 +22,14 @@ pub struct BenchArgs {
     #[arg(long)]
     pub policy: Option<PathBuf>,
     /// Batch sizes for the policy measurement.
-    #[arg(long, value_delimiter = ',', default_values_t = vec![1usize, 8, 32])]
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1usize, 8, 32], value_parser = crate::limits::count(crate::limits::MAX_BATCH))]
     pub batch: Vec<usize>,
     /// Threads for the all-cores figure (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::limits::count(crate::limits::MAX_JOBS))]
     pub jobs: Option<usize>,
     /// Also time the vector env (the Python binding's engine): this many envs stepped
     /// together on 1 and on all threads.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::limits::count(crate::limits::MAX_VECTOR_ENVS))]
     pub vector: Option<usize>,
     /// Also time seeking in this MCAP recording: random steps looked up through its chunk
     /// index (what the replay tool's timeline does).
@@ -147,7 +147,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(file) = &a.seek {
         let t = Instant::now();
-        let bytes = std::fs::read(file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+        let bytes = crate::util::read_bounded(file, crate::limits::MAX_DATA_BYTES).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
         let chunks = crate::record::read::chunk_times(&bytes).ok_or_else(|| anyhow::anyhow!("{}: no summary (truncated?)", file.display()))?;
         let open = t.elapsed();
         let (t0, t1) = (chunks.first().map(|c| c.0).unwrap_or(0), chunks.last().map(|c| c.1).unwrap_or(0));

@@ -19,18 +19,18 @@ pub struct EvalArgs {
     #[arg(long, default_value = "random")]
     pub policy: Vec<String>,
     /// Episodes per agent.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = crate::limits::count(crate::limits::MAX_EPISODES))]
     pub episodes: usize,
     /// The run's seed; episode i is seeded from it and i.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::limits::count(crate::limits::MAX_JOBS))]
     pub jobs: Option<usize>,
     /// Environments per worker stepped together (one policy call per step for all).
     /// Default: 8 for a model (inference is cheaper per observation in batches), 1 for
     /// `random` (one env per worker steps about 15% faster). Results do not depend on it.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::limits::count(crate::limits::MAX_BATCH))]
     pub batch: Option<usize>,
     /// Draw actions from softmax(logits) instead of argmax.
     #[arg(long)]
@@ -107,12 +107,6 @@ pub fn table(names: &[String], metrics: &[Metrics]) -> String {
 
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let mut level = super::load_level(&a.level, &a.set)?;
-    if a.episodes == 0 {
-        anyhow::bail!("--episodes must be at least 1");
-    }
-    if a.batch == Some(0) {
-        anyhow::bail!("--batch must be at least 1");
-    }
     let selection = match (a.sample, a.epsilon) {
         (true, Some(_)) => anyhow::bail!("--sample and --epsilon exclude each other"),
         (true, None) => Selection::Sample,

@@ -3,10 +3,12 @@
 
 mod bench;
 mod eval;
+mod fuzz;
 mod level;
 mod model;
 mod obs;
 mod record;
+mod soak;
 pub mod window;
 
 use clap::{Parser, Subcommand};
@@ -46,6 +48,12 @@ pub enum Command {
     Play(window::PlayArgs),
     /// The level editor (window).
     Edit(window::EditArgs),
+    /// Fuzz an input parser with mutations of a seed corpus (a development tool).
+    #[command(hide = true)]
+    Fuzz(fuzz::FuzzArgs),
+    /// Random play across levels and modes, checking every step's invariants (a development tool).
+    #[command(hide = true)]
+    Soak(soak::SoakArgs),
     /// ONNX models: inspect them, check them against reference outputs.
     Model {
         /// What to do with a model.
@@ -85,6 +93,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Model { command } => model::run(command),
         Command::Verify(a) => record::run_verify(a),
         Command::Render(a) => record::run_render(a),
+        Command::Fuzz(a) => fuzz::run(a),
+        Command::Soak(a) => soak::run(a),
         #[cfg(feature = "window")]
         Command::Replay(a) => crate::window::replay::run(a),
         #[cfg(feature = "window")]
@@ -109,9 +119,17 @@ use crate::config as bge_config;
 
 /// Loads a level and applies overrides, naming the file in any error.
 pub(crate) fn load_level(path: &std::path::Path, sets: &[String]) -> anyhow::Result<crate::level::Level> {
-    let level = crate::level::Level::load(path)?;
-    let ov = overrides(sets)?;
-    level.with_overrides(&ov).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    let mut level = crate::level::Level::load(path)?;
+    // The file was valid as loaded: an error now is the overrides' (each one's own, or
+    // the combination's), and says so.
+    for (text, (k, v)) in sets.iter().zip(overrides(sets)?) {
+        level.config.set(&k, &v).map_err(|e| anyhow::anyhow!("--set {text}: {e}"))?;
+    }
+    if !sets.is_empty() {
+        let given: Vec<String> = sets.iter().map(|s| format!("--set {s}")).collect();
+        level.validate().map_err(|e| anyhow::anyhow!("{} with {}: {e}", path.display(), given.join(" ")))?;
+    }
+    Ok(level)
 }
 
 #[cfg(test)]

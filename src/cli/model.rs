@@ -69,12 +69,18 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         ModelCommand::Verify { model, reference, tolerance } => {
-            let text = std::fs::read_to_string(&reference).with_context(|| format!("reading {}", reference.display()))?;
+            let text = crate::util::read_text_bounded(&reference, crate::limits::MAX_DATA_BYTES).with_context(|| format!("reading {}", reference.display()))?;
             let r: Reference = serde_json::from_str(&text).with_context(|| format!("{}: not a reference file", reference.display()))?;
             let input_path = reference.parent().unwrap_or(std::path::Path::new(".")).join(&r.input);
-            let input = std::fs::read(&input_path).with_context(|| format!("reading {}", input_path.display()))?;
-            if r.input_shape.len() != 4 || input.len() != r.input_shape.iter().product::<usize>() {
-                bail!("{}: {} bytes do not make the shape {:?}", input_path.display(), input.len(), r.input_shape);
+            let input = crate::util::read_bounded(&input_path, crate::limits::MAX_DATA_BYTES).with_context(|| format!("reading {}", input_path.display()))?;
+            // The shape is the reference file's word: checked (no zero extent, no product
+            // that overflows) before it divides anything.
+            let volume = r.input_shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).filter(|_| r.input_shape.iter().all(|&d| d > 0));
+            if r.input_shape.len() != 4 || volume != Some(input.len()) {
+                bail!("{}: {} bytes do not make the shape {:?} (4 extents, each at least 1)", input_path.display(), input.len(), r.input_shape);
+            }
+            if (r.input_shape[0] as u64) > crate::limits::MAX_BATCH {
+                bail!("{}: a batch of {} is more than the limit of {}", reference.display(), r.input_shape[0], crate::limits::MAX_BATCH);
             }
             let mut p = OnnxPolicy::load(&model, Selection::Greedy)?;
             let per = input.len() / r.input_shape[0];

@@ -41,113 +41,177 @@ pub struct RenderArgs {
     pub scale: u32,
 }
 
-/// Re-simulates every episode of a recording from its level, seed and actions.
-/// Returns `Ok(None)` when all are identical, else a description of the first difference.
-pub fn verify(rec: &Recording) -> anyhow::Result<Option<String>> {
-    for ep in &rec.episodes {
+/// What [`verify`] re-simulated.
+#[derive(Debug, Default)]
+pub struct Checked {
+    /// Episodes re-simulated in full (from the reset to the step that ended them).
+    pub episodes: usize,
+    /// Agent steps re-simulated (rewards, flags and every body's pose and velocity).
+    pub steps: usize,
+    /// An episode the file's early end cut off: its index and the steps it has (those
+    /// were re-simulated too).
+    pub cut_off: Option<(u64, usize)>,
+}
+
+/// Re-simulates every episode of a recording from its level, seed and actions, every
+/// recorded step of it. `Ok(Err(difference))` names the first difference, or the first
+/// thing that keeps a step from being checked (no steps, steps without states, a gap in the
+/// step numbers, an episode that stops before it ends in a complete file): it never says
+/// "identical" about what it did not re-simulate.
+pub fn verify(rec: &Recording) -> anyhow::Result<Result<Checked, String>> {
+    let mut checked = Checked::default();
+    let last = rec.episodes.len().saturating_sub(1);
+    for (n, ep) in rec.episodes.iter().enumerate() {
         let h = &ep.header;
         let k = h.episode;
+        if ep.steps.is_empty() {
+            return Ok(Err(format!("episode {k}: no /bge/step and /bge/state messages: nothing to re-simulate")));
+        }
+        if ep.steps.len() != ep.states.len() {
+            return Ok(Err(format!("episode {k}: {} /bge/step messages but {} /bge/state messages", ep.steps.len(), ep.states.len())));
+        }
+        for (i, (step, state)) in ep.steps.iter().zip(&ep.states).enumerate() {
+            if step.step as usize != i || state.step as usize != i {
+                return Ok(Err(format!("episode {k}: message {i} is numbered step {} (state {}): a step is missing or repeated", step.step, state.step)));
+            }
+        }
         let text = rec.attachments.get(&h.level_attachment).with_context(|| format!("episode {k}: the level attachment {} is missing", h.level_attachment))?;
         let mut level = Level::parse(text, &PathBuf::from(format!("{}#{}", rec.path.display(), h.level_attachment)))?;
         level.config = h.config.clone();
         let Some(seed) = h.seed else {
-            return Ok(Some(format!("episode {k}: reset without a seed; it cannot be re-simulated")));
+            return Ok(Err(format!("episode {k}: reset without a seed; it cannot be re-simulated")));
         };
         let mut env = Env::new(level)?;
         if let Some(c) = h.curriculum {
             env.set_curriculum_state(c);
         }
         env.reset(Some(seed))?;
+        let mut ended = false;
         for (i, (step, state)) in ep.steps.iter().zip(&ep.states).enumerate() {
+            if ended {
+                return Ok(Err(format!("episode {k}: step {i} is recorded after the step that ended the episode")));
+            }
             if i > 0 {
                 let a = step.action.with_context(|| format!("episode {k}: step {i} has no action"))?;
                 let r = env.step(a as i64)?;
                 if r.reward.to_bits() != step.reward.to_bits() || r.terminated != step.terminated || r.truncated != step.truncated {
-                    return Ok(Some(format!(
+                    return Ok(Err(format!(
                         "episode {k}: step {i}: reward/flags differ: recorded {} {}/{}, re-simulated {} {}/{}",
                         step.reward, step.terminated, step.truncated, r.reward, r.terminated, r.truncated
                     )));
                 }
+                ended = r.terminated || r.truncated;
+                checked.steps += 1;
             }
             let now = env.body_states();
+            if state.bodies.len() != now.len() {
+                return Ok(Err(format!("episode {k}: step {i}: {} bodies recorded, {} re-simulated", state.bodies.len(), now.len())));
+            }
             for (want, got) in state.bodies.iter().zip(&now) {
                 let same = want.name == got.name
                     && want.pose.iter().zip(&got.pose).all(|(a, b)| a.to_bits() == b.to_bits())
                     && want.velocity.iter().zip(&got.velocity).all(|(a, b)| a.to_bits() == b.to_bits());
                 if !same {
-                    return Ok(Some(format!(
+                    return Ok(Err(format!(
                         "episode {k}: step {i}: body `{}` differs: recorded pose {:?} velocity {:?}, re-simulated pose {:?} velocity {:?}",
                         want.name, want.pose, want.velocity, got.pose, got.velocity
                     )));
                 }
             }
-            if state.bodies.len() != now.len() {
-                return Ok(Some(format!("episode {k}: step {i}: {} bodies recorded, {} re-simulated", state.bodies.len(), now.len())));
-            }
         }
+        if !ended {
+            // Only the file's last episode can stop short, and only where the file does.
+            if rec.truncated && n == last {
+                checked.cut_off = Some((k, ep.steps.len() - 1));
+                continue;
+            }
+            return Ok(Err(format!("episode {k}: the recording stops after step {} without the step that ends the episode", ep.steps.len() - 1)));
+        }
+        checked.episodes += 1;
     }
-    Ok(None)
+    Ok(Ok(checked))
 }
 
 pub fn run_verify(a: VerifyArgs) -> anyhow::Result<ExitCode> {
     let rec = Recording::open(&a.file)?;
-    if rec.truncated {
-        eprintln!("warning: {}: the file ends early; verifying its {} complete episodes", a.file.display(), rec.episodes.len());
-    }
-    let steps: usize = rec.episodes.iter().map(|e| e.steps.len().saturating_sub(1)).sum();
     match verify(&rec)? {
-        None => {
-            println!("{}: identical: {} episodes, {steps} steps re-simulated bit for bit", a.file.display(), rec.episodes.len());
+        Ok(c) => {
+            println!(
+                "{}: identical: {} episodes, {} steps re-simulated bit for bit (reward, flags, every body's pose and velocity)",
+                a.file.display(),
+                c.episodes,
+                c.steps
+            );
+            if let Some((k, steps)) = c.cut_off {
+                eprintln!("warning: {}: the file ends early: episode {k} is cut off after step {steps} (its steps were re-simulated too)", a.file.display());
+            } else if rec.truncated {
+                eprintln!("warning: {}: the file ends early (between episodes; every recorded episode was re-simulated)", a.file.display());
+            }
             Ok(ExitCode::SUCCESS)
         }
-        Some(diff) => {
+        Err(diff) => {
             println!("{}: differs: {diff}", a.file.display());
             Ok(ExitCode::from(1))
         }
     }
 }
 
-/// Frames of an episode as RGB images `(width, height, pixels)`.
-fn frames(ep: &EpisodeRecord, view: RenderView, scale: u32) -> anyhow::Result<(u32, u32, Vec<Vec<u8>>)> {
+/// How many frames a view of an episode has.
+fn frame_count(ep: &EpisodeRecord, view: RenderView) -> usize {
+    match view {
+        RenderView::Full => ep.states.len(),
+        RenderView::Agent => ep.frames.len(),
+    }
+}
+
+/// The side of a view's square frames, px.
+fn frame_side(view: RenderView, scale: u32) -> u32 {
+    match view {
+        RenderView::Full => 800,
+        RenderView::Agent => 84 * scale.max(1),
+    }
+}
+
+/// Frame `k` of a view of an episode, as RGB (one frame at a time: rendering a long
+/// episode needs the memory of one frame, not of all of them).
+fn frame(ep: &EpisodeRecord, view: RenderView, scale: u32, k: usize, pm: &mut tiny_skia::Pixmap) -> anyhow::Result<Vec<u8>> {
     match view {
         RenderView::Full => {
-            let mut pm = tiny_skia::Pixmap::new(800, 800).context("pixmap")?;
-            let mut out = Vec::new();
-            for k in 0..ep.states.len() {
-                let scene = ep.scene(k).context("a recorded state lacks the gripper or the goal")?;
-                render_rgb(&mut pm, &scene, View::Fixed);
-                out.push(pm.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect());
-            }
-            Ok((800, 800, out))
+            let scene = ep.scene(k).with_context(|| format!("state {k} lacks the gripper or the goal"))?;
+            render_rgb(pm, &scene, View::Fixed);
+            Ok(pm.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect())
         }
         RenderView::Agent => {
             let c = ep.header.config.frame_channels();
+            let f = &ep.frames[k];
+            if f.len() != 84 * 84 * c {
+                bail!("observation frame {k} has {} bytes; the episode's config makes {} (84 × 84 × {c})", f.len(), 84 * 84 * c);
+            }
             let s = scale.max(1) as usize;
             let w = 84 * s;
-            let out = ep
-                .frames
-                .iter()
-                .map(|f| {
-                    let mut img = vec![0u8; w * w * 3];
-                    for y in 0..w {
-                        for x in 0..w {
-                            let i = (y / s) * 84 + x / s;
-                            let rgb = if c == 1 { [f[i]; 3] } else { [f[3 * i], f[3 * i + 1], f[3 * i + 2]] };
-                            img[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&rgb);
-                        }
-                    }
-                    img
-                })
-                .collect();
-            Ok((w as u32, w as u32, out))
+            let mut img = vec![0u8; w * w * 3];
+            for y in 0..w {
+                for x in 0..w {
+                    let i = (y / s) * 84 + x / s;
+                    let rgb = if c == 1 { [f[i]; 3] } else { [f[3 * i], f[3 * i + 1], f[3 * i + 2]] };
+                    img[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&rgb);
+                }
+            }
+            Ok(img)
         }
     }
 }
 
-fn write_gif(path: &Path, w: u32, h: u32, frames: &[Vec<u8>], delay_cs: u16) -> anyhow::Result<()> {
-    // The scene has a handful of flat colours: an exact global palette, no quantisation.
+/// Writes the episode as an animated GIF, streaming: one pass collects the exact palette
+/// (the scene has a handful of flat colours: no quantisation), a second encodes frame by
+/// frame into the output file.
+fn write_gif(path: &Path, ep: &EpisodeRecord, view: RenderView, scale: u32, delay_cs: u16) -> anyhow::Result<usize> {
+    let side = frame_side(view, scale);
+    let n = frame_count(ep, view);
+    let mut pm = tiny_skia::Pixmap::new(800, 800).context("pixmap")?;
     let mut palette: Vec<[u8; 3]> = Vec::new();
-    for f in frames {
+    for k in 0..n {
+        let f = frame(ep, view, scale, k, &mut pm)?;
         for p in f.chunks_exact(3) {
             let c = [p[0], p[1], p[2]];
             if !palette.contains(&c) {
@@ -159,39 +223,57 @@ fn write_gif(path: &Path, w: u32, h: u32, frames: &[Vec<u8>], delay_cs: u16) -> 
         }
     }
     let flat: Vec<u8> = palette.iter().flatten().copied().collect();
-    let mut bytes = Vec::new();
-    {
-        let mut enc = gif::Encoder::new(&mut bytes, w as u16, h as u16, &flat).context("GIF encoder")?;
-        enc.set_repeat(gif::Repeat::Infinite).context("GIF repeat")?;
-        for f in frames {
-            let idx: Vec<u8> = f.chunks_exact(3).map(|p| palette.iter().position(|c| c == &[p[0], p[1], p[2]]).unwrap_or(0) as u8).collect();
-            let mut frame = gif::Frame::from_indexed_pixels(w as u16, h as u16, idx, None);
-            frame.delay = delay_cs;
-            enc.write_frame(&frame).context("GIF frame")?;
-        }
+    let file = crate::util::AtomicFile::create(path).with_context(|| format!("writing {}", path.display()))?;
+    let mut enc = gif::Encoder::new(file, side as u16, side as u16, &flat).context("GIF encoder")?;
+    enc.set_repeat(gif::Repeat::Infinite).context("GIF repeat")?;
+    for k in 0..n {
+        let f = frame(ep, view, scale, k, &mut pm)?;
+        let idx: Vec<u8> = f.chunks_exact(3).map(|p| palette.iter().position(|c| c == &[p[0], p[1], p[2]]).unwrap_or(0) as u8).collect();
+        let mut g = gif::Frame::from_indexed_pixels(side as u16, side as u16, idx, None);
+        g.delay = delay_cs;
+        enc.write_frame(&g).with_context(|| format!("writing {}", path.display()))?;
     }
-    crate::util::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+    let file = enc.into_inner().with_context(|| format!("writing {}", path.display()))?;
+    file.commit().with_context(|| format!("writing {}", path.display()))?;
+    Ok(n)
 }
 
 pub fn run_render(a: RenderArgs) -> anyhow::Result<ExitCode> {
     let rec = Recording::open(&a.file)?;
     let ep = rec.episode(a.episode)?;
-    let (w, h, imgs) = frames(ep, a.view, a.scale)?;
-    if imgs.is_empty() {
+    let n = frame_count(ep, a.view);
+    if n == 0 {
         bail!("{}: episode {} has no frames", a.file.display(), a.episode);
     }
+    let side = frame_side(a.view, a.scale);
+    let context = || format!("{}: episode {}", a.file.display(), a.episode);
     let delay = ((ep.header.config.agent_act_repeat as f32 * 2.0).round() as u16).max(1);
     if a.out.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif")) {
-        write_gif(&a.out, w, h, &imgs, delay)?;
-        println!("wrote {} ({} frames, {w} × {h})", a.out.display(), imgs.len());
+        write_gif(&a.out, ep, a.view, a.scale, delay).with_context(context)?;
+        println!("wrote {} ({n} frames, {side} × {side})", a.out.display());
     } else {
         std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-        for (k, img) in imgs.iter().enumerate() {
+        let mut pm = tiny_skia::Pixmap::new(800, 800).context("pixmap")?;
+        for k in 0..n {
+            let img = frame(ep, a.view, a.scale, k, &mut pm).with_context(context)?;
             let p = a.out.join(format!("frame_{k:04}.png"));
-            let png = super::obs::png_bytes(w as usize, h as usize, 3, img, 1)?;
+            let png = super::obs::png_bytes(side as usize, side as usize, 3, &img, 1)?;
             crate::util::write_atomic(&p, &png).with_context(|| format!("writing {}", p.display()))?;
         }
-        println!("wrote {} PNG frames to {}", imgs.len(), a.out.display());
+        println!("wrote {n} PNG frames to {}", a.out.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Renders every agent-view frame and the first full-view frames of an episode: the
+/// fuzzer's check that what reading accepts also renders.
+pub(crate) fn render_all(ep: &EpisodeRecord) -> anyhow::Result<()> {
+    let mut pm = tiny_skia::Pixmap::new(800, 800).context("pixmap")?;
+    for k in 0..frame_count(ep, RenderView::Agent) {
+        frame(ep, RenderView::Agent, 1, k, &mut pm)?;
+    }
+    for k in 0..frame_count(ep, RenderView::Full).min(3) {
+        frame(ep, RenderView::Full, 1, k, &mut pm)?;
+    }
+    Ok(())
 }

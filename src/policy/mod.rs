@@ -7,6 +7,7 @@
 
 pub mod expert;
 pub mod onnx;
+pub mod onnx_check;
 
 use crate::config::EnvConfig;
 use crate::env::Env;
@@ -79,7 +80,7 @@ impl PolicySpec {
             PolicySpec::Random => Ok(("random".into(), None)),
             PolicySpec::Expert => Ok(("expert".into(), None)),
             PolicySpec::Onnx { path, .. } => {
-                let bytes = std::fs::read(path).map_err(|e| PolicyError::Io { path: path.clone(), message: e.to_string() })?;
+                let bytes = crate::util::read_bounded(path, crate::limits::MAX_MODEL_BYTES).map_err(|e| PolicyError::Io { path: path.clone(), message: e.to_string() })?;
                 Ok((path.display().to_string(), Some(crate::util::sha256_hex(&bytes))))
             }
         }

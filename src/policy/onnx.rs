@@ -34,6 +34,15 @@ pub enum PolicyError {
         /// What the decoder said.
         message: String,
     },
+    /// The model is outside what a policy network needs (checked before the backend
+    /// sees it: see [`super::onnx_check`]).
+    #[error("{path}: refused before loading: {problem}")]
+    Refused {
+        /// The model.
+        path: PathBuf,
+        /// What is outside the contract.
+        problem: String,
+    },
     /// The inference backend refused the model or failed to run it.
     #[error("{path}: {backend}: {message}")]
     Backend {
@@ -302,8 +311,9 @@ fn describe(v: &ValueType) -> String {
 impl OnnxPolicy {
     /// Loads a model and checks its input and outputs against the contract.
     pub fn load(path: &Path, selection: Selection) -> Result<OnnxPolicy, PolicyError> {
-        let bytes = std::fs::read(path).map_err(|e| PolicyError::Io { path: path.to_owned(), message: e.to_string() })?;
+        let bytes = crate::util::read_bounded(path, crate::limits::MAX_MODEL_BYTES).map_err(|e| PolicyError::Io { path: path.to_owned(), message: e.to_string() })?;
         let meta = read_meta(path, &bytes)?;
+        super::onnx_check::check_graph(path, &bytes)?;
         let backend = backend()?.name.clone();
         let be = |message: String| PolicyError::Backend { path: path.to_owned(), backend: backend.clone(), message };
         let session = Session::builder(environment()?)

@@ -41,7 +41,7 @@ struct RawImageMsg {
 impl Recording {
     /// Reads every message of a recording.
     pub fn open(path: &Path) -> Result<Recording, RecordError> {
-        let bytes = std::fs::read(path).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
+        let bytes = crate::util::read_bounded(path, crate::limits::MAX_DATA_BYTES).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
         Recording::from_bytes(path, &bytes)
     }
 
@@ -53,30 +53,27 @@ impl Recording {
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
         }
+        // A file that stops mid-record was cut off (a killed recorder): what precedes the
+        // cut is read. Any other error is corruption and fails the read, which is what
+        // the chunk CRCs are for: a flipped byte must not pass for an early end.
         let records = mcap::read::LinearReader::new(bytes).map_err(|e| fmt(format!("not an MCAP file: {e}")))?;
-        for rec in records {
+        for (n, rec) in records.enumerate() {
             match rec {
                 Ok(mcap::records::Record::Attachment { header, data, .. }) => {
                     attachments.insert(header.name.clone(), String::from_utf8_lossy(&data).into_owned());
                 }
                 Ok(_) => {}
-                Err(_) => {
+                Err(e) if is_cut_off(&e) => {
                     truncated = true;
                     break;
                 }
+                Err(e) => return Err(fmt(format!("corrupt: record {n} of the file: {e}"))),
             }
         }
-        // Messages (in chunks) through the message stream, which decompresses them.
+        // Messages (in chunks) through the message stream, which decompresses them and
+        // checks each chunk's CRC.
         let mut acc = Accumulator::default();
-        for m in mcap::MessageStream::new(bytes).map_err(|e| fmt(format!("not an MCAP file: {e}")))? {
-            match m {
-                Ok(m) => acc.add(path, &m.channel.topic, &m.data)?,
-                Err(_) => {
-                    truncated = true;
-                    break;
-                }
-            }
-        }
+        truncated |= each_streamed_message(path, bytes, |topic, data| acc.add(path, topic, data))?;
         let Accumulator { headers, mut steps, mut states, mut frames, .. } = acc;
         if headers.is_empty() {
             return Err(fmt(if truncated {
@@ -90,7 +87,7 @@ impl Recording {
             let st = steps.remove(&i).unwrap_or_default();
             let sa = states.remove(&i).unwrap_or_default();
             let fr = frames.remove(&i).unwrap_or_default();
-            episodes.push(EpisodeRecord::assemble(header, st, sa, fr));
+            episodes.push(EpisodeRecord::assemble(header, st, sa, fr, truncated));
         }
         Ok(Recording { path: path.to_owned(), episodes, attachments, truncated })
     }
@@ -101,6 +98,47 @@ impl Recording {
             path: self.path.clone(),
             message: format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len()),
         })
+    }
+}
+
+/// The largest record (or decompressed chunk) a recording may hold, bytes: BGE writes
+/// 1 MiB chunks, and a length field past this is damage, refused before anything is
+/// allocated for it (a flipped length once asked for 7 EB).
+const MAX_RECORD_BYTES: usize = 256 << 20;
+
+/// Every message of the file in order, through the sans-io reader with each chunk's CRC
+/// checked before any of its messages is handed out and every record's length bounded.
+/// Returns whether the file stops early; damage is an error.
+fn each_streamed_message(path: &Path, bytes: &[u8], mut f: impl FnMut(&str, &[u8]) -> Result<(), RecordError>) -> Result<bool, RecordError> {
+    use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
+    let options = LinearReaderOptions::default().with_prevalidate_chunk_crcs(true).with_record_length_limit(MAX_RECORD_BYTES);
+    let mut reader = MessageReader::new_with_options(options);
+    let (mut n, mut rest) = (0usize, bytes);
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(MessageReadEvent::ReadRequest(need)) => {
+                let k = need.min(rest.len());
+                reader.insert(k).copy_from_slice(&rest[..k]);
+                reader.notify_read(k);
+                rest = &rest[k..];
+            }
+            Ok(MessageReadEvent::Message(m)) => {
+                f(&m.channel.topic, &m.data)?;
+                n += 1;
+            }
+            Err(e) if is_cut_off(&e) => return Ok(true),
+            Err(e) => return Err(RecordError::Format { path: path.to_owned(), message: format!("corrupt: after message {n}: {e}") }),
+        }
+    }
+    Ok(false)
+}
+
+/// Whether an MCAP read error means the file stops early (a cut, not damage).
+fn is_cut_off(e: &mcap::McapError) -> bool {
+    match e {
+        mcap::McapError::UnexpectedEof => true,
+        mcap::McapError::Io(io) => io.kind() == std::io::ErrorKind::UnexpectedEof,
+        _ => false,
     }
 }
 
@@ -147,12 +185,15 @@ impl Accumulator {
 }
 
 impl EpisodeRecord {
-    fn assemble(header: EpisodeMsg, steps: Vec<StepMsg>, states: Vec<StateMsg>, frames: Vec<Vec<u8>>) -> EpisodeRecord {
-        // An episode cut off by truncation keeps the steps that have their state.
-        let n = steps.len().min(states.len());
+    fn assemble(header: EpisodeMsg, steps: Vec<StepMsg>, states: Vec<StateMsg>, frames: Vec<Vec<u8>>, cut_off: bool) -> EpisodeRecord {
+        // An episode cut off by truncation keeps the steps that have their state; in a
+        // complete file a mismatch stays, for `bge verify` to report.
         let (mut steps, mut states) = (steps, states);
-        steps.truncate(n);
-        states.truncate(n);
+        if cut_off {
+            let n = steps.len().min(states.len());
+            steps.truncate(n);
+            states.truncate(n);
+        }
         EpisodeRecord { header, steps, states, frames }
     }
 
@@ -198,7 +239,7 @@ enum Source {
 impl IndexedRecording {
     /// Opens a recording: reads the summary and the episode headers.
     pub fn open(path: &Path) -> Result<IndexedRecording, RecordError> {
-        let bytes = std::fs::read(path).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
+        let bytes = crate::util::read_bounded(path, crate::limits::MAX_DATA_BYTES).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
         let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
@@ -216,6 +257,9 @@ impl IndexedRecording {
                 });
             }
         };
+        // One checked pass over every chunk (CRCs, record lengths) before any is read
+        // through the index, which trusts them.
+        each_streamed_message(path, &bytes, |_, _| Ok(()))?;
         let mut acc = Accumulator::default();
         each_message(path, &bytes, &summary, |_| true, |m| {
             if m.channel.topic == "/bge/episode" {
@@ -267,6 +311,7 @@ impl IndexedRecording {
                     acc.steps.remove(&i).unwrap_or_default(),
                     acc.states.remove(&i).unwrap_or_default(),
                     acc.frames.remove(&i).unwrap_or_default(),
+                    false,
                 ))
             }
         }
@@ -284,6 +329,11 @@ fn each_message<'a>(
 ) -> Result<(), RecordError> {
     let bad = |c: &mcap::records::ChunkIndex, e: mcap::McapError| RecordError::Format { path: path.to_owned(), message: format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset) };
     for c in summary.chunk_indexes.iter().filter(|c| which(c)) {
+        // The index's offsets are the file's word: in bounds before they slice anything.
+        let fits = c.chunk_start_offset.checked_add(c.chunk_length).is_some_and(|end| end <= bytes.len() as u64) && c.chunk_length >= 9;
+        if !fits {
+            return Err(bad(c, mcap::McapError::BadIndex));
+        }
         for m in summary.stream_chunk(bytes, c).map_err(|e| bad(c, e))? {
             f(&m.map_err(|e| bad(c, e))?)?;
         }
@@ -304,6 +354,9 @@ pub fn messages_at(bytes: &[u8], t: u64) -> Option<Vec<(String, Vec<u8>)>> {
     let s = mcap::Summary::read(bytes).ok().flatten()?;
     let mut out = Vec::new();
     for c in s.chunk_indexes.iter().filter(|c| c.message_start_time <= t && t <= c.message_end_time) {
+        if !c.chunk_start_offset.checked_add(c.chunk_length).is_some_and(|end| end <= bytes.len() as u64) || c.chunk_length < 9 {
+            return None;
+        }
         for m in s.stream_chunk(bytes, c).ok()? {
             let m = m.ok()?;
             if m.log_time == t {

@@ -200,7 +200,7 @@ fn button(name: &str) -> Option<MouseButton> {
 impl Script {
     /// Reads a script; errors name the file and line.
     pub fn load(path: &Path) -> anyhow::Result<Script> {
-        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let text = crate::util::read_text_bounded(path, crate::limits::MAX_DATA_BYTES).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         Script::parse(&text, path)
     }
 

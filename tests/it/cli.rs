@@ -78,3 +78,42 @@ fn obs_writes_what_the_agent_sees() {
         assert_eq!((f.width(), f.height()), (84, 84));
     }
 }
+
+#[test]
+fn fuzz_targets_run_clean_on_their_corpus() {
+    // The CI-sized run of each fuzz target over its committed corpus (tests/fuzz/TARGET);
+    // the note gives the million-input runs. Seed 1 of `mcap` reproduces the input that
+    // once aborted the process (a garbage record length inside a chunk asked for 7 EB).
+    for target in ["level", "set", "mcap", "onnx"] {
+        let o = bge(&["fuzz", target, "--execs", "3000", "--seed", "1", "--crashes", "target-fuzz-crashes"]);
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{target}: {out}{}", String::from_utf8_lossy(&o.stderr));
+        assert!(out.contains("3000 execs") && out.contains(" 0 panics"), "{target}: {out}");
+    }
+}
+
+#[test]
+fn random_play_keeps_every_invariant() {
+    // Every shipped level, both control modes, with and without domain randomisation.
+    let o = bge(&["soak", "--steps", "24000", "--jobs", "2"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success() && out.contains("every invariant held"), "{out}{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn bad_counts_and_special_files_are_clean_errors() {
+    for (args, want) in [
+        (&["eval", "levels/exp3.ron", "--episodes", "18446744073709551615"][..], "not in 1..=10000000"),
+        (&["eval", "levels/exp3.ron", "--episodes", "2", "--batch", "100000"][..], "not in 1..=4096"),
+        (&["eval", "levels/exp3.ron", "--jobs", "0"][..], "not in 1..=1024"),
+        (&["level", "check", "/dev/zero"][..], "not a regular file"),
+        (&["verify", "/dev/zero"][..], "not a regular file"),
+        (&["model", "info", "/dev/zero"][..], "not a regular file"),
+        (&["eval", "levels/exp3.ron", "--set", "max_timesteps=-3"][..], "--set max_timesteps=-3"),
+    ] {
+        let o = bge(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(matches!(o.status.code(), Some(1) | Some(2)), "{args:?}: {:?} {err}", o.status);
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}

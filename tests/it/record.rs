@@ -115,7 +115,7 @@ fn verify_passes_on_a_fresh_recording_and_catches_a_doctored_one() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success() && out.contains("identical: 4 episodes"), "{out}");
 
-    let mut eps = record_episodes("levels/exp3.ron", 2, 30);
+    let mut eps = record_episodes("levels/exp3.ron", 2, 300);
     eps[1].steps[5].state.bodies[1].pose[0] += 0.001;
     let doctored = dir.join("doctored.mcap");
     write(&doctored, &eps);
@@ -123,6 +123,48 @@ fn verify_passes_on_a_fresh_recording_and_catches_a_doctored_one() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert_eq!(o.status.code(), Some(1), "{out}");
     assert!(out.contains("episode 1: step 5: body `goal` differs"), "{out}");
+}
+
+#[test]
+fn verify_fails_on_what_it_cannot_check_and_on_damage() {
+    let dir = crate::scratch("record-verify-strict");
+    let run = |name: &str, eps: &[RecordedEpisode]| {
+        let path = dir.join(name);
+        write(&path, eps);
+        let o = bge(&["verify", path.to_str().unwrap()]);
+        (o.status.code(), String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr))
+    };
+    let full = record_episodes("levels/exp3.ron", 3, 300);
+    // An episode without steps (no /bge/step, no /bge/state) is not "identical".
+    let mut eps = full.clone();
+    eps[1].steps.clear();
+    let (code, out) = run("no-steps.mcap", &eps);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("episode 1: no /bge/step"), "{out}");
+    // An episode that stops before its end, in a file that does not.
+    let mut eps = full.clone();
+    eps[2].steps.truncate(20);
+    let (code, out) = run("short.mcap", &eps);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("episode 2: the recording stops after step 19"), "{out}");
+    // A step missing from the middle.
+    let mut eps = full.clone();
+    eps[0].steps.remove(7);
+    let (code, out) = run("gap.mcap", &eps);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("episode 0: message 7 is numbered step 8"), "{out}");
+    // One byte flipped inside a chunk is damage (the chunk CRC), not an early end.
+    let path = dir.join("whole.mcap");
+    write(&path, &full);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x55;
+    let flipped = dir.join("flipped.mcap");
+    std::fs::write(&flipped, &bytes).unwrap();
+    let o = bge(&["verify", flipped.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && !String::from_utf8_lossy(&o.stdout).contains("identical"), "{err}");
+    assert!(err.contains("flipped.mcap") && err.contains("corrupt"), "{err}");
 }
 
 #[test]
@@ -141,6 +183,7 @@ fn a_truncated_recording_still_reads_its_complete_chunks() {
     assert_eq!(rec.episodes[0], full.episodes[0]);
     let o = bge(&["verify", cut.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("the file ends early"));
     // Not a recording at all.
     let junk = dir.join("junk.mcap");
     std::fs::write(&junk, b"not mcap").unwrap();
@@ -169,32 +212,34 @@ fn render_writes_a_gif_and_a_png_sequence() {
 }
 
 #[test]
-fn ctrl_c_finishes_the_recording() {
-    let dir = crate::scratch("record-sigint");
-    let path = dir.join("long.mcap");
-    let child = Command::new(env!("CARGO_BIN_EXE_bge"))
-        .args(["eval", "levels/exp3.ron", "--episodes", "1000000", "--no-baseline", "--jobs", "2", "--record", path.to_str().unwrap()])
-        .current_dir(repo(""))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Wait until episodes are being written, then interrupt.
-    let t0 = std::time::Instant::now();
-    while std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0) < 2_000_000 {
-        assert!(t0.elapsed().as_secs() < 120, "the recording never grew");
-        std::thread::sleep(std::time::Duration::from_millis(50));
+fn ctrl_c_and_sigterm_finish_the_recording() {
+    for signal in ["INT", "TERM"] {
+        let dir = crate::scratch(&format!("record-sig{signal}"));
+        let path = dir.join("long.mcap");
+        let child = Command::new(env!("CARGO_BIN_EXE_bge"))
+            .args(["eval", "levels/exp3.ron", "--episodes", "1000000", "--no-baseline", "--jobs", "2", "--record", path.to_str().unwrap()])
+            .current_dir(repo(""))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Wait until episodes are being written, then interrupt.
+        let t0 = std::time::Instant::now();
+        while std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0) < 2_000_000 {
+            assert!(t0.elapsed().as_secs() < 120, "the recording never grew");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        let kill = Command::new("kill").args([&format!("-{signal}"), &child.id().to_string()]).status().unwrap();
+        assert!(kill.success());
+        let out = child.wait_with_output().unwrap();
+        assert_eq!(out.status.code(), Some(130), "SIG{signal}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(String::from_utf8_lossy(&out.stderr).contains("(interrupted)"));
+        // A finished file: summary and index present, every episode complete.
+        let rec = Recording::open(&path).unwrap();
+        assert!(!rec.truncated, "SIG{signal} finished the file");
+        assert!(!rec.episodes.is_empty());
+        assert!(rec.episodes.iter().all(|e| e.header.outcome.is_some()));
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(bge::record::read::chunk_times(&bytes).is_some());
     }
-    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
-    assert!(kill.success());
-    let out = child.wait_with_output().unwrap();
-    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("(interrupted)"));
-    // A finished file: summary and index present, every episode complete.
-    let rec = Recording::open(&path).unwrap();
-    assert!(!rec.truncated, "Ctrl-C finished the file");
-    assert!(!rec.episodes.is_empty());
-    assert!(rec.episodes.iter().all(|e| e.header.outcome.is_some()));
-    let bytes = std::fs::read(&path).unwrap();
-    assert!(bge::record::read::chunk_times(&bytes).is_some());
 }
