@@ -253,7 +253,11 @@ pub fn find_key(text: &str, key: &str, from: usize) -> Option<Location> {
 /// The key whose value is being read at byte `offset`: the last `ident:` before it.
 fn key_before(text: &str, offset: usize) -> Option<String> {
     let mask = code_mask(text);
-    let head = &text[..offset.min(text.len())];
+    // The character at the error is the key's own `:` when the value after it is missing
+    // (the file ends there): it belongs to the head, or the previous key would be named.
+    let offset = offset.min(text.len());
+    let end = text.get(offset..).and_then(|t| t.chars().next()).map_or(offset, |c| offset + c.len_utf8());
+    let head = &text[..end];
     let bytes = head.as_bytes();
     let mut i = bytes.len();
     while i > 0 {
@@ -444,6 +448,13 @@ impl Level {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_value_missing_at_the_end_names_its_own_key() {
+        let text = "(\n    version: 1,\n    name: \"x\",\n    config: (\n        seed: 5,\n        clutter_items:";
+        let e = Level::parse(text, Path::new("cut.ron")).unwrap_err().to_string();
+        assert!(e.starts_with("cut.ron:6:") && e.contains("`clutter_items`") && !e.contains("`seed`"), "{e}");
+    }
 
     fn parse(s: &str) -> Result<Level, LevelError> {
         Level::parse(s, Path::new("t.ron"))

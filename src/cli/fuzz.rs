@@ -98,7 +98,7 @@ fn run_one(target: Target, bytes: &[u8], onnx_backend: bool, scratch: &Path) -> 
             let rec = crate::record::read::Recording::from_bytes(path, bytes).map_err(|e| e.to_string())?;
             let steps: usize = rec.episodes.iter().map(|e| e.steps.len()).sum();
             if steps <= 2_000 {
-                let _ = super::record::verify(&rec).map_err(|e| e.to_string())?;
+                let _ = super::record::verify(&rec).map_err(|e| format!("{e:#}"))?;
             }
             for ep in rec.episodes.iter().take(4) {
                 super::record::render_all(ep).map_err(|e| e.to_string())?;
@@ -223,7 +223,7 @@ fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> 
     let seeds: Vec<Vec<u8>> = corpus.iter().map(|(_, b)| b.clone()).collect();
     let crashes = a.crashes.clone().unwrap_or_else(|| PathBuf::from("fuzz-crashes").join(a.target.name()));
     let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
-    let (mut accepted, mut backend_runs, mut panics) = (0u64, 0u64, 0u64);
+    let (mut accepted, mut backend_runs, mut panics, mut unnamed) = (0u64, 0u64, 0u64, 0u64);
     let mut passed_check = 0u64;
     let t0 = Instant::now();
     // The corpus itself first, unmutated: every seed must run clean.
@@ -246,6 +246,14 @@ fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> 
         backend_runs += backend as u64;
         match once(&data, backend) {
             Ok(Ok(())) => accepted += 1,
+            // A rejection must say which file it is about (the `--set` target names the
+            // override instead, which its caller prefixes).
+            Ok(Err(e)) if a.target != Target::Set && !e.contains("fuzz-input") && !(backend && e.contains("model.onnx")) => {
+                unnamed += 1;
+                if unnamed <= 5 {
+                    eprintln!("exec {i}: a rejection that names no file: {e}");
+                }
+            }
             Ok(Err(_)) => {}
             Err(_) => {
                 panics += 1;
@@ -258,7 +266,7 @@ fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> 
     }
     let secs = t0.elapsed().as_secs_f64();
     println!(
-        "fuzz {}: {} execs in {secs:.1} s ({:.0}/s), seed {}, corpus {} ({} files): {accepted} accepted, {} rejected cleanly, {panics} panics{}",
+        "fuzz {}: {} execs in {secs:.1} s ({:.0}/s), seed {}, corpus {} ({} files): {accepted} accepted, {} rejected cleanly ({unnamed} naming no file), {panics} panics{}",
         a.target.name(),
         a.execs,
         a.execs as f64 / secs.max(1e-9),
@@ -268,5 +276,5 @@ fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> 
         a.execs - accepted - panics,
         if a.target == Target::Onnx { format!("; {passed_check} passed the graph check, {backend_runs} loaded and run on the backend") } else { String::new() }
     );
-    Ok(if panics == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if panics == 0 && unnamed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

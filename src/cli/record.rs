@@ -75,25 +75,26 @@ pub fn verify(rec: &Recording) -> anyhow::Result<Result<Checked, String>> {
                 return Ok(Err(format!("episode {k}: message {i} is numbered step {} (state {}): a step is missing or repeated", step.step, state.step)));
             }
         }
-        let text = rec.attachments.get(&h.level_attachment).with_context(|| format!("episode {k}: the level attachment {} is missing", h.level_attachment))?;
+        let file = rec.path.display();
+        let text = rec.attachments.get(&h.level_attachment).with_context(|| format!("{file}: episode {k}: the level attachment {} is missing", h.level_attachment))?;
         let mut level = Level::parse(text, &PathBuf::from(format!("{}#{}", rec.path.display(), h.level_attachment)))?;
         level.config = h.config.clone();
         let Some(seed) = h.seed else {
             return Ok(Err(format!("episode {k}: reset without a seed; it cannot be re-simulated")));
         };
-        let mut env = Env::new(level)?;
+        let mut env = Env::new(level).with_context(|| format!("{file}: episode {k}"))?;
         if let Some(c) = h.curriculum {
             env.set_curriculum_state(c);
         }
-        env.reset(Some(seed))?;
+        env.reset(Some(seed)).map_err(|e| anyhow::anyhow!("{file}: episode {k}: reset: {e}"))?;
         let mut ended = false;
         for (i, (step, state)) in ep.steps.iter().zip(&ep.states).enumerate() {
             if ended {
                 return Ok(Err(format!("episode {k}: step {i} is recorded after the step that ended the episode")));
             }
             if i > 0 {
-                let a = step.action.with_context(|| format!("episode {k}: step {i} has no action"))?;
-                let r = env.step(a as i64)?;
+                let a = step.action.with_context(|| format!("{file}: episode {k}: step {i} has no action"))?;
+                let r = env.step(a as i64).map_err(|e| anyhow::anyhow!("{file}: episode {k}: step {i}: {e}"))?;
                 if r.reward.to_bits() != step.reward.to_bits() || r.terminated != step.terminated || r.truncated != step.truncated {
                     return Ok(Err(format!(
                         "episode {k}: step {i}: reward/flags differ: recorded {} {}/{}, re-simulated {} {}/{}",
