@@ -195,6 +195,39 @@ def make_fuzz_seeds(out_dir: Path) -> None:
     make_no_outputs(out_dir / "no_outputs.onnx")
 
 
+def make_hostile(out_dir: Path) -> None:
+    """Models the pre-backend check must refuse (tests/fixtures/hostile): each was, or is
+    of the kind that was, a panic or an abort inside tract. Graph-valid ONNX, tiny files."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    obs = helper.make_tensor_value_info("obs", TensorProto.UINT8, ["batch", 4, 84, 84])
+    cast = helper.make_node("Cast", ["obs"], ["f"], to=TensorProto.FLOAT)
+
+    def save(name, nodes, inits, out_type=TensorProto.FLOAT, out_name="logits"):
+        out = helper.make_tensor_value_info(out_name, out_type, None)
+        graph = helper.make_graph([cast] + nodes, name, [obs], [out], initializer=inits)
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ex.OPSET)], producer_name="tools/make_fixtures.py")
+        model.ir_version = 10
+        ex.atomic_write(out_dir / f"{name}.onnx", model.SerializeToString())
+
+    i64 = lambda name, v: numpy_helper.from_array(np.array(v, np.int64), name)
+    save("tile", [helper.make_node("Tile", ["f", "reps"], ["logits"])], [i64("reps", [1, 1, 100000, 100000])])
+    save("gather", [helper.make_node("Gather", ["f", "idx"], ["logits"], axis=1)], [i64("idx", [1 << 40])])
+    w = numpy_helper.from_array(np.zeros((4, 4, 3, 3), np.float32), "w")
+    save("huge_pads", [helper.make_node("Conv", ["f", "w"], ["logits"], kernel_shape=[3, 3], pads=[1 << 30] * 4)], [w])
+    # A broadcast against a small constant: [1,4,84,84] + [1024,1,1,1] is 29M elements.
+    c = numpy_helper.from_array(np.zeros((1024, 1, 1, 1), np.float32), "c")
+    save("broadcast", [helper.make_node("Add", ["f", "c"], ["logits"])], [c])
+    wide = numpy_helper.from_array(np.zeros((4096, 4, 1, 1), np.float32), "wide")
+    save("wide_conv", [helper.make_node("Conv", ["f", "wide"], ["logits"], kernel_shape=[1, 1], pads=[8, 8, 8, 8])], [wide])
+    save("string_output", [helper.make_node("Cast", ["f"], ["logits"], to=TensorProto.STRING)], [], out_type=TensorProto.STRING)
+    then = helper.make_graph([helper.make_node("Identity", ["f"], ["t"])], "then", [], [helper.make_tensor_value_info("t", TensorProto.FLOAT, None)])
+    cond = numpy_helper.from_array(np.array(True), "cond")
+    save("subgraph", [helper.make_node("If", ["cond"], ["logits"], then_branch=then, else_branch=then)], [cond])
+
+
 # name, algo, C, H=W, export kwargs, sidecar written next to the zip (None = no sidecar)
 FIXTURES = [
     ("ppo_gray", "ppo", 4, 84, dict(level="exp3"), None),
@@ -246,7 +279,8 @@ def main(argv=None) -> int:
     ap.add_argument("out_dir", nargs="?", default=None,
                     help="default tests/fixtures (or required with --nature)")
     ap.add_argument("--fuzz-seeds", action="store_true",
-                    help="write the ONNX seeds of `bge fuzz onnx` (default OUT_DIR tests/fuzz/onnx)")
+                    help="write the ONNX seeds of `bge fuzz onnx` (default OUT_DIR tests/fuzz/onnx) "
+                         "and the hostile models of tests/fixtures/hostile")
     ap.add_argument("--nature", action="store_true",
                     help="write full-size (features_dim 512) untrained ppo/dqn models instead")
     a = ap.parse_args(argv)
@@ -254,6 +288,7 @@ def main(argv=None) -> int:
         if a.fuzz_seeds:
             root = Path(__file__).resolve().parent.parent
             make_fuzz_seeds(Path(a.out_dir) if a.out_dir else root / "tests" / "fuzz" / "onnx")
+            make_hostile(root / "tests" / "fixtures" / "hostile")
         elif a.nature:
             if not a.out_dir:
                 ap.error("--nature needs OUT_DIR")

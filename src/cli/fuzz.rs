@@ -244,7 +244,17 @@ fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> 
             pass && passed_check % a.backend_every == 0
         };
         backend_runs += backend as u64;
-        match once(&data, backend) {
+        // A backend abort cannot be caught: the input it aborts on is kept on disk first.
+        let pending = crashes.join("pending-backend-input");
+        if backend {
+            std::fs::create_dir_all(&crashes).with_context(|| format!("creating {}", crashes.display()))?;
+            std::fs::write(&pending, &data).with_context(|| format!("writing {}", pending.display()))?;
+        }
+        let result = once(&data, backend);
+        if backend {
+            let _ = std::fs::remove_file(&pending);
+        }
+        match result {
             Ok(Ok(())) => accepted += 1,
             // A rejection must say which file it is about (the `--set` target names the
             // override instead, which its caller prefixes).

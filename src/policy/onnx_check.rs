@@ -22,6 +22,9 @@ pub const ALLOWED_OPS: &[&str] = &[
 pub const MAX_NODES: usize = 10_000;
 /// Rank of any tensor (initialisers, constants, inputs, outputs).
 pub const MAX_RANK: usize = 8;
+/// Elements of any intermediate tensor for one observation (16 Mi: 64 MiB of float32),
+/// from the shapes propagated through the graph.
+pub const MAX_ACTIVATION_ELEMENTS: u64 = 1 << 24;
 /// Elements in any one initialiser or constant (64 Mi: 256 MiB of float32).
 pub const MAX_TENSOR_ELEMENTS: u64 = 1 << 26;
 /// Convolution and pooling windows, strides, dilations and pads, per axis.
@@ -51,6 +54,10 @@ mod pb {
     }
     #[derive(Clone, PartialEq, prost::Message)]
     pub struct NodeProto {
+        #[prost(string, repeated, tag = "1")]
+        pub input: Vec<String>,
+        #[prost(string, repeated, tag = "2")]
+        pub output: Vec<String>,
         #[prost(string, tag = "4")]
         pub op_type: String,
         #[prost(string, tag = "3")]
@@ -66,6 +73,8 @@ mod pb {
         pub name: String,
         #[prost(int64, tag = "3")]
         pub i: i64,
+        #[prost(bytes = "vec", tag = "4")]
+        pub s: Vec<u8>,
         #[prost(message, optional, tag = "5")]
         pub t: Option<TensorProto>,
         #[prost(message, optional, tag = "6")]
@@ -83,6 +92,8 @@ mod pb {
         pub dims: Vec<i64>,
         #[prost(int32, tag = "2")]
         pub data_type: i32,
+        #[prost(int64, repeated, tag = "7")]
+        pub int64_data: Vec<i64>,
         #[prost(string, tag = "8")]
         pub name: String,
         #[prost(bytes = "vec", tag = "9")]
@@ -180,6 +191,265 @@ pub fn check_graph(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
                 return Err(refuse(format!("{label}: group = {} (must lie in 1..=4096)", a.i)));
             }
         }
+    }
+    bound_activations(&g).map_err(refuse)
+}
+
+/// A tensor's shape, batch extents taken as 1.
+type Shape = Vec<u64>;
+
+/// Propagates shapes through the graph (one observation: symbolic extents are 1) and
+/// refuses any intermediate tensor larger than [`MAX_ACTIVATION_ELEMENTS`]: a wide
+/// convolution or a broadcast against a big constant would otherwise allocate without
+/// bound inside the backend. Every allowed operator is covered; a shape it cannot work out
+/// (a reshape to a computed shape, say) is refused rather than guessed.
+fn bound_activations(g: &pb::GraphProto) -> Result<(), String> {
+    use std::collections::HashMap;
+    let mut shapes: HashMap<&str, Shape> = HashMap::new();
+    let mut values: HashMap<&str, Vec<i64>> = HashMap::new();
+    let ints = |t: &pb::TensorProto| -> Vec<i64> {
+        if t.data_type != 7 {
+            return Vec::new();
+        }
+        if t.raw_data.is_empty() { t.int64_data.clone() } else { t.raw_data.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect() }
+    };
+    for t in &g.initializer {
+        shapes.insert(&t.name, t.dims.iter().map(|&d| d.max(0) as u64).collect());
+        values.insert(&t.name, ints(t));
+    }
+    for v in &g.input {
+        if shapes.contains_key(v.name.as_str()) {
+            continue;
+        }
+        let dims = v.r#type.as_ref().and_then(|t| t.tensor_type.as_ref()).and_then(|t| t.shape.as_ref());
+        let Some(dims) = dims else { return Err(format!("input `{}` has no shape", v.name)) };
+        shapes.insert(&v.name, dims.dim.iter().map(|d| if d.dim_value > 0 { d.dim_value as u64 } else { 1 }).collect());
+    }
+    let volume = |s: &Shape| s.iter().try_fold(1u64, |a, &d| a.checked_mul(d));
+    for (k, n) in g.node.iter().enumerate() {
+        let label = format!("node {k} ({})", n.op_type);
+        let attr = |name: &str| n.attribute.iter().find(|a| a.name == name);
+        let int_attr = |name: &str, default: i64| attr(name).map_or(default, |a| a.i);
+        let input = |i: usize| -> Result<&Shape, String> {
+            let name = n.input.get(i).ok_or_else(|| format!("{label}: input {i} is missing"))?;
+            shapes.get(name.as_str()).ok_or_else(|| format!("{label}: input `{name}` is produced by nothing before it"))
+        };
+        let axis = |a: i64, rank: usize| -> Result<usize, String> {
+            let r = rank as i64;
+            let a = if a < 0 { a + r } else { a };
+            if (0..r.max(1)).contains(&a) { Ok(a as usize) } else { Err(format!("{label}: axis {a} for rank {rank}")) }
+        };
+        // Axes from the attribute (older opsets) or the second input (newer ones).
+        let axes_of = |k: usize| -> Option<Vec<i64>> {
+            attr("axes").map(|a| a.ints.clone()).or_else(|| n.input.get(k).filter(|s| !s.is_empty()).and_then(|s| values.get(s.as_str()).cloned()))
+        };
+        let out: Shape = match n.op_type.as_str() {
+            "Identity" | "Cast" | "Relu" | "Sigmoid" | "Tanh" | "LeakyRelu" | "Elu" | "Clip" | "Softmax" | "LogSoftmax" | "BatchNormalization" => input(0)?.clone(),
+            "Add" | "Sub" | "Mul" | "Div" | "Max" | "Min" => {
+                let mut out: Shape = Vec::new();
+                for i in 0..n.input.len() {
+                    let s = input(i)?;
+                    let rank = out.len().max(s.len());
+                    let mut b = vec![1u64; rank];
+                    for j in 0..rank {
+                        let x = if j + out.len() >= rank { out[j + out.len() - rank] } else { 1 };
+                        let y = if j + s.len() >= rank { s[j + s.len() - rank] } else { 1 };
+                        b[j] = if x == y || y == 1 { x } else if x == 1 { y } else { return Err(format!("{label}: shapes {out:?} and {s:?} do not broadcast")) };
+                    }
+                    out = b;
+                }
+                out
+            }
+            "Conv" | "MaxPool" | "AveragePool" => {
+                let x = input(0)?;
+                if x.len() < 3 {
+                    return Err(format!("{label}: input of rank {}", x.len()));
+                }
+                let spatial = x.len() - 2;
+                let (channels, kernel) = if n.op_type == "Conv" {
+                    let w = input(1)?;
+                    if w.len() != x.len() {
+                        return Err(format!("{label}: weights of rank {} for input of rank {}", w.len(), x.len()));
+                    }
+                    (w[0], w[2..].to_vec())
+                } else {
+                    (x[1], attr("kernel_shape").map(|a| a.ints.iter().map(|&v| v.max(1) as u64).collect()).unwrap_or_default())
+                };
+                if kernel.len() != spatial {
+                    return Err(format!("{label}: a kernel of {} extents for {spatial} spatial axes", kernel.len()));
+                }
+                // Each window attribute, when given, has one value per spatial axis (pads
+                // two): tract aborted on a `pads` of three values for two axes.
+                let list = |name: &str, default: u64, len: usize| -> Result<Vec<u64>, String> {
+                    match attr(name) {
+                        Some(a) if a.ints.len() == len => Ok(a.ints.iter().map(|&v| v.max(0) as u64).collect()),
+                        Some(a) => Err(format!("{label}: `{name}` has {} values for {spatial} spatial axes ({len} expected)", a.ints.len())),
+                        None => Ok(vec![default; len]),
+                    }
+                };
+                if let Some(k) = attr("kernel_shape").filter(|a| a.ints.len() != spatial) {
+                    return Err(format!("{label}: `kernel_shape` has {} values for {spatial} spatial axes", k.ints.len()));
+                }
+                let strides = list("strides", 1, spatial)?;
+                let dilations = list("dilations", 1, spatial)?;
+                let pads = list("pads", 0, 2 * spatial)?;
+                let auto_pad = attr("auto_pad").map(|a| String::from_utf8_lossy(&a.s).into_owned()).unwrap_or_default();
+                let ceil = int_attr("ceil_mode", 0) != 0;
+                let mut out = vec![x[0], channels];
+                for i in 0..spatial {
+                    let stride = strides[i].max(1);
+                    if auto_pad.starts_with("SAME") {
+                        out.push(x[2 + i].div_ceil(stride));
+                        continue;
+                    }
+                    let reach = dilations[i].max(1) * (kernel[i].max(1) - 1) + 1;
+                    let padded = x[2 + i] + if auto_pad == "VALID" { 0 } else { pads[i] + pads[i + spatial] };
+                    if padded < reach {
+                        return Err(format!("{label}: the window ({reach}) is larger than the padded input ({padded})"));
+                    }
+                    out.push(if ceil { (padded - reach).div_ceil(stride) } else { (padded - reach) / stride } + 1);
+                }
+                out
+            }
+            "GlobalAveragePool" => {
+                let x = input(0)?;
+                x.iter().enumerate().map(|(i, &d)| if i < 2 { d } else { 1 }).collect()
+            }
+            "Flatten" => {
+                let x = input(0)?;
+                let a = axis(int_attr("axis", 1), x.len() + 1)?;
+                vec![x[..a].iter().product(), x[a..].iter().product()]
+            }
+            "Reshape" => {
+                let x = input(0)?;
+                let total = volume(x).ok_or_else(|| format!("{label}: input too large"))?;
+                let want = n.input.get(1).and_then(|s| values.get(s.as_str())).filter(|v| !v.is_empty()).ok_or_else(|| format!("{label}: the target shape is not a constant"))?;
+                let mut out: Shape = Vec::new();
+                let mut infer = None;
+                for (i, &d) in want.iter().enumerate() {
+                    match d {
+                        -1 if infer.is_none() => {
+                            infer = Some(i);
+                            out.push(1);
+                        }
+                        0 if int_attr("allowzero", 0) == 0 => out.push(*x.get(i).ok_or_else(|| format!("{label}: 0 copies a missing axis"))?),
+                        d if d >= 0 => out.push(d as u64),
+                        _ => return Err(format!("{label}: target shape {want:?}")),
+                    }
+                }
+                let known = volume(&out).ok_or_else(|| format!("{label}: target shape {want:?} too large"))?;
+                if let Some(i) = infer {
+                    if known == 0 || total % known != 0 {
+                        return Err(format!("{label}: {total} elements do not reshape to {want:?}"));
+                    }
+                    out[i] = total / known;
+                } else if known != total {
+                    return Err(format!("{label}: {total} elements do not reshape to {want:?}"));
+                }
+                out
+            }
+            "Gemm" => {
+                let (a, b) = (input(0)?, input(1)?);
+                if a.len() != 2 || b.len() != 2 {
+                    return Err(format!("{label}: operands of rank {} and {}", a.len(), b.len()));
+                }
+                let m = if int_attr("transA", 0) != 0 { a[1] } else { a[0] };
+                let nn = if int_attr("transB", 0) != 0 { b[0] } else { b[1] };
+                vec![m, nn]
+            }
+            "MatMul" => {
+                let (a, b) = (input(0)?, input(1)?);
+                if a.is_empty() || b.is_empty() {
+                    return Err(format!("{label}: a scalar operand"));
+                }
+                let rows = if a.len() >= 2 { Some(a[a.len() - 2]) } else { None };
+                let cols = if b.len() >= 2 { Some(b[b.len() - 1]) } else { None };
+                let batch_a = &a[..a.len().saturating_sub(2)];
+                let batch_b = &b[..b.len().saturating_sub(2)];
+                let mut out: Shape = if batch_a.len() >= batch_b.len() { batch_a.to_vec() } else { batch_b.to_vec() };
+                let (la, lb, lo) = (batch_a.len(), batch_b.len(), out.len());
+                for j in 0..lo {
+                    let x = if j + la >= lo { batch_a[j + la - lo] } else { 1 };
+                    let y = if j + lb >= lo { batch_b[j + lb - lo] } else { 1 };
+                    out[j] = x.max(y);
+                }
+                out.extend(rows);
+                out.extend(cols);
+                out
+            }
+            "Transpose" => {
+                let x = input(0)?;
+                match attr("perm") {
+                    Some(p) if p.ints.len() == x.len() => p.ints.iter().map(|&i| axis(i, x.len()).map(|i| x[i])).collect::<Result<_, _>>()?,
+                    Some(p) => return Err(format!("{label}: perm {:?} for rank {}", p.ints, x.len())),
+                    None => x.iter().rev().copied().collect(),
+                }
+            }
+            "Squeeze" => {
+                let x = input(0)?;
+                match axes_of(1) {
+                    Some(ax) => {
+                        let ax: Vec<usize> = ax.iter().map(|&a| axis(a, x.len())).collect::<Result<_, _>>()?;
+                        x.iter().enumerate().filter(|(i, _)| !ax.contains(i)).map(|(_, &d)| d).collect()
+                    }
+                    None => x.iter().copied().filter(|&d| d != 1).collect(),
+                }
+            }
+            "Unsqueeze" => {
+                let x = input(0)?;
+                let ax = axes_of(1).ok_or_else(|| format!("{label}: axes are not a constant"))?;
+                let rank = x.len() + ax.len();
+                let ax: Vec<usize> = ax.iter().map(|&a| axis(a, rank)).collect::<Result<_, _>>()?;
+                let mut it = x.iter();
+                (0..rank).map(|i| if ax.contains(&i) { 1 } else { it.next().copied().unwrap_or(1) }).collect()
+            }
+            "Concat" => {
+                let first = input(0)?.clone();
+                let a = axis(int_attr("axis", 0), first.len())?;
+                let mut out = first;
+                for i in 1..n.input.len() {
+                    let s = input(i)?;
+                    if s.len() != out.len() {
+                        return Err(format!("{label}: inputs of rank {} and {}", out.len(), s.len()));
+                    }
+                    out[a] = out[a].saturating_add(s[a]);
+                }
+                out
+            }
+            "ReduceMax" | "ReduceMean" | "ReduceSum" | "ArgMax" => {
+                let x = input(0)?;
+                let keep = int_attr("keepdims", 1) != 0;
+                let ax: Vec<usize> = if n.op_type == "ArgMax" {
+                    vec![axis(int_attr("axis", 0), x.len())?]
+                } else {
+                    match axes_of(1) {
+                        Some(ax) if !ax.is_empty() => ax.iter().map(|&a| axis(a, x.len())).collect::<Result<_, _>>()?,
+                        _ => (0..x.len()).collect(),
+                    }
+                };
+                x.iter().enumerate().filter_map(|(i, &d)| if ax.contains(&i) { keep.then_some(1) } else { Some(d) }).collect()
+            }
+            "Constant" => {
+                let t = attr("value").and_then(|a| a.t.as_ref()).ok_or_else(|| format!("{label}: no tensor `value`"))?;
+                if let Some(o) = n.output.first() {
+                    values.insert(o, ints(t));
+                }
+                t.dims.iter().map(|&d| d.max(0) as u64).collect()
+            }
+            other => return Err(format!("{label}: no shape rule for {other}")),
+        };
+        match volume(&out) {
+            Some(v) if v <= MAX_ACTIVATION_ELEMENTS => {}
+            _ => return Err(format!("{label}: its output {out:?} would hold more than {MAX_ACTIVATION_ELEMENTS} elements per observation")),
+        }
+        for o in &n.output {
+            shapes.insert(o, out.clone());
+        }
+    }
+    // A graph output nothing produces (tract aborted on one the fuzzer made by renaming a
+    // node's output).
+    if let Some(o) = g.output.iter().find(|o| !shapes.contains_key(o.name.as_str())) {
+        return Err(format!("output `{}` is produced by no node", o.name));
     }
     Ok(())
 }

@@ -53,6 +53,7 @@ impl Recording {
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
         }
+        check_attachment_records(bytes).map_err(fmt)?;
         // A file that stops mid-record was cut off (a killed recorder): what precedes the
         // cut is read. Any other error is corruption and fails the read, which is what
         // the chunk CRCs are for: a flipped byte must not pass for an early end.
@@ -105,6 +106,42 @@ impl Recording {
 /// 1 MiB chunks, and a length field past this is damage, refused before anything is
 /// allocated for it (a flipped length once asked for 7 EB).
 const MAX_RECORD_BYTES: usize = 256 << 20;
+
+/// Walks the file's top-level records and checks each attachment record's layout before
+/// the mcap crate parses it: mcap 0.26 slices an attachment's body without checking that
+/// its header fits (a fuzzed name length made it panic, "slice index starts at 824 but
+/// ends at 820"). A record that runs past the end is left to the reader (a truncation).
+fn check_attachment_records(bytes: &[u8]) -> Result<(), String> {
+    const ATTACHMENT: u8 = 0x09;
+    const FOOTER: u8 = 0x02;
+    let u32_at = |b: &[u8], at: usize| b.get(at..at + 4).map(|s| u32::from_le_bytes(s.try_into().unwrap_or([0; 4])) as usize);
+    let u64_at = |b: &[u8], at: usize| b.get(at..at + 8).map(|s| u64::from_le_bytes(s.try_into().unwrap_or([0; 8])));
+    let mut at = mcap::MAGIC.len();
+    while let (Some(&op), Some(len)) = (bytes.get(at), u64_at(bytes, at + 1)) {
+        let start = at + 9;
+        let Some(end) = usize::try_from(len).ok().and_then(|l| start.checked_add(l)).filter(|&e| e <= bytes.len()) else { return Ok(()) };
+        if op == ATTACHMENT {
+            let body = &bytes[start..end];
+            let fits = (|| {
+                let mut p = 16; // log time, create time
+                for _ in 0..2 {
+                    let n = u32_at(body, p)?; // name, then media type
+                    p = p.checked_add(4)?.checked_add(n)?;
+                }
+                let data = usize::try_from(u64_at(body, p)?).ok()?;
+                p.checked_add(8)?.checked_add(data)?.checked_add(4).filter(|&e| e <= body.len())
+            })();
+            if fits.is_none() {
+                return Err(format!("corrupt: the attachment record at byte {at} does not hold its own header and data"));
+            }
+        }
+        if op == FOOTER {
+            return Ok(());
+        }
+        at = end;
+    }
+    Ok(())
+}
 
 /// Every message of the file in order, through the sans-io reader with each chunk's CRC
 /// checked before any of its messages is handed out and every record's length bounded.
@@ -244,6 +281,7 @@ impl IndexedRecording {
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
         }
+        check_attachment_records(&bytes).map_err(fmt)?;
         let summary = match mcap::Summary::read(&bytes) {
             Ok(Some(s)) if !s.chunk_indexes.is_empty() => s,
             _ => {

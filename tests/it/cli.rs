@@ -93,6 +93,26 @@ fn fuzz_targets_run_clean_on_their_corpus() {
 }
 
 #[test]
+fn fuzz_crash_inputs_stay_fixed() {
+    // Every input a fuzz run ever crashed on (tests/fuzz/crashes/TARGET): a panic in the
+    // mcap crate's attachment parsing, and two models that aborted the process in tract
+    // (a graph output no node produces; a `pads` of three values for two axes). Replayed
+    // through the backend too, so an abort fails this test.
+    for target in ["mcap", "onnx"] {
+        let dir = crate::repo(&format!("tests/fuzz/crashes/{target}"));
+        let mut files: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path().display().to_string()).collect();
+        files.sort();
+        assert!(!files.is_empty());
+        let mut args = vec!["fuzz", target, "--replay"];
+        args.extend(files.iter().map(|s| s.as_str()));
+        let o = bge(&args);
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success() && !out.contains("PANIC"), "{target}: {:?} {out}{}", o.status, String::from_utf8_lossy(&o.stderr));
+        assert_eq!(out.matches("rejected").count(), files.len(), "{out}");
+    }
+}
+
+#[test]
 fn random_play_keeps_every_invariant() {
     // Every shipped level, both control modes, with and without domain randomisation.
     let o = bge(&["soak", "--steps", "24000", "--jobs", "2"]);

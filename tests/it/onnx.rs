@@ -193,3 +193,25 @@ fn every_shipped_model_has_a_card_and_fits_its_level() {
     }
     assert!(n >= 3, "models/ ships the trained policies ({n} found)");
 }
+
+#[test]
+fn hostile_models_are_refused_before_the_backend_sees_them() {
+    // tests/fixtures/hostile (tools/make_fixtures.py --fuzz-seeds): graph-valid models of
+    // the kinds that panicked or aborted inside tract, each refused with its reason.
+    for (name, want) in [
+        ("tile", "operator Tile"),
+        ("gather", "operator Gather"),
+        ("huge_pads", "`pads`"),
+        ("broadcast", "would hold more than"),
+        ("wide_conv", "would hold more than"),
+        ("string_output", "element type 8"),
+        ("subgraph", "operator If"),
+    ] {
+        let path = crate::repo(&format!("tests/fixtures/hostile/{name}.onnx"));
+        let e = match bge::policy::OnnxPolicy::load(&path, bge::policy::Selection::Greedy) {
+            Ok(_) => panic!("{name}: loaded"),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.contains(&format!("{name}.onnx")) && e.contains("refused before loading") && e.contains(want), "{name}: {e}");
+    }
+}
