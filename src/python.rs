@@ -397,6 +397,16 @@ impl NativeVectorEnv {
         Ok(a)
     }
 
+    /// The expert's rollout score of each action for every environment's current state,
+    /// float32 `[num_envs, 4]` (higher is better; ties show which actions are equivalent).
+    fn expert_scores<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let n = self.vec.len();
+        let mut out = vec![0f32; n * 4];
+        let vec = &mut self.vec;
+        py.detach(|| vec.expert_scores(&mut out)).map_err(to_py_err)?;
+        numpy::ndarray::Array2::from_shape_vec((n, 4), out).map(|a| PyArray2::from_owned_array(py, a)).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+
     /// The info dict of each environment's last step or reset.
     fn infos<'py>(&self, py: Python<'py>) -> PyResult<Vec<Option<Bound<'py, PyDict>>>> {
         self.vec.infos().map(|i| i.map(|i| info_dict(py, i)).transpose()).collect()

@@ -236,6 +236,16 @@ impl VectorEnv {
         })
     }
 
+    /// The expert's rollout score of each action for every environment's current state
+    /// (`out` is `[N, 4]` row-major; see [`crate::policy::Expert::scores`]).
+    pub fn expert_scores(&mut self, out: &mut [f32]) -> Result<(), EnvError> {
+        let mut items: Vec<_> = self.slots.iter_mut().zip(out.chunks_exact_mut(4)).collect();
+        run_each(self.pool.as_ref(), self.threads, &mut items, |(slot, row)| {
+            row.copy_from_slice(&slot.expert.scores(&slot.env));
+            Ok(())
+        })
+    }
+
     /// The full 800 × 800 RGB frame of environment `i`.
     pub fn render(&mut self, i: usize) -> Option<Vec<u8>> {
         self.slots.get_mut(i).and_then(|s| s.env.render())

@@ -129,19 +129,8 @@ impl Expert {
         if self.horizon == 0 {
             return base;
         }
-        if self.scratch.as_ref().is_none_or(|e| e.config().clutter_items != c.clutter_items) {
-            let mut level = env.level().clone();
-            level.config.max_timesteps = 1_000_000;
-            level.config.randomise = true;
-            level.layout = None;
-            level.curriculum = None;
-            match Env::new(level) {
-                Ok(mut e) => {
-                    e.set_pixels(false);
-                    self.scratch = Some(e);
-                }
-                Err(_) => return base,
-            }
+        if self.action_scratch(env).is_none() {
+            return base;
         }
         // A new episode (or a jump back in time) forgets the states of the last one.
         let here = (env.episode_seed(), env.episode().steps);
@@ -157,6 +146,43 @@ impl Expert {
         }
         self.visited.push_back((key, action));
         action
+    }
+
+    /// The rollout score of each first action (the better of playing it once and holding
+    /// it for three steps, then the reactive controller, [`HORIZON`] steps in all), indexed
+    /// by [`Action::index`]: what a student can learn the expert's preferences from,
+    /// ties included, rather than its one choice. Higher is better; the loop memory is
+    /// neither read nor changed. All equal before the first reset.
+    pub fn scores(&mut self, env: &Env) -> [f32; 4] {
+        let mut out = [0.0; 4];
+        let Some(s) = snapshot(env.world()) else { return out };
+        if self.action_scratch(env).is_none() {
+            return out;
+        }
+        let friction = env.friction_coeff();
+        let horizon = self.horizon.max(1);
+        let Some(scratch) = self.scratch.as_mut() else { return out };
+        for a in Action::ALL {
+            out[a.index() as usize] = [1, 3].iter().map(|&r| rollout(scratch, &s, friction, a, r, horizon)).fold(f32::NEG_INFINITY, f32::max);
+        }
+        out
+    }
+
+    /// Makes the scratch environment for `env`'s level if there is none (or it was made for
+    /// another clutter count); `None` when it cannot be made.
+    fn action_scratch(&mut self, env: &Env) -> Option<()> {
+        let c = env.config();
+        if self.scratch.as_ref().is_none_or(|e| e.config().clutter_items != c.clutter_items) {
+            let mut level = env.level().clone();
+            level.config.max_timesteps = 1_000_000;
+            level.config.randomise = true;
+            level.layout = None;
+            level.curriculum = None;
+            let mut e = Env::new(level).ok()?;
+            e.set_pixels(false);
+            self.scratch = Some(e);
+        }
+        Some(())
     }
 
     /// The rollout choice from a snapshot: `base` unless another first action is clearly

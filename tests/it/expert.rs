@@ -163,3 +163,25 @@ fn restored_snapshots_continue_like_the_original() {
     }
     assert!(worst < 5.0, "the restored episode drifted {worst} px");
 }
+
+#[test]
+fn expert_scores_are_deterministic_and_rank_its_choice_near_the_top() {
+    // The scores a soft-target student would learn from: finite, the same for the same
+    // state, and (from a fresh expert, away from a quick success) the action the expert
+    // takes scores within the override margin of the best.
+    let mut env = env_for("levels/exp3.ron", &[]);
+    env.reset(Some(bge::util::episode_seed(0, 5))).unwrap();
+    for step in 0..12 {
+        let mut e = bge::policy::Expert::new();
+        let s1 = e.scores(&env);
+        let s2 = bge::policy::Expert::new().scores(&env);
+        assert_eq!(s1.map(f32::to_bits), s2.map(f32::to_bits), "step {step}");
+        assert!(s1.iter().all(|v| v.is_finite()), "step {step}: {s1:?}");
+        let best = s1.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let a = e.action(&env);
+        if best < 90_000.0 - 10_000.0 {
+            assert!(s1[a.index() as usize] >= best - 40.0 - 1e-3, "step {step}: took {a:?} with scores {s1:?}");
+        }
+        env.step(a.index() as i64).unwrap();
+    }
+}

@@ -108,3 +108,13 @@ def test_short_distillation_trains_exports_and_evaluates(tmp_path, algo):
     info = run_bge("model", "info", out / "model.onnx", "--level", "levels/exp2.ron")
     assert info.returncode == 0, info.stderr
     assert ("q_values" if algo == "dqn" else "logits") in info.stdout
+
+
+def test_vector_expert_scores():
+    from bge._bge import NativeVectorEnv
+    vec = NativeVectorEnv(3, "levels/exp3.ron", None, curriculum="final", threads=1)
+    vec.set_pixels(False)
+    vec.reset(0)
+    s = vec.expert_scores()
+    assert s.shape == (3, 4) and s.dtype == np.float32 and np.isfinite(s).all()
+    np.testing.assert_array_equal(s, vec.expert_scores())
