@@ -147,9 +147,11 @@ pub fn check_graph(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
     for t in &g.initializer {
         check_tensor(&t.name, t).map_err(&refuse)?;
     }
-    // Graph inputs are uint8 or float observations (initialisers may be listed as inputs
-    // too, in old exports); outputs are float (logits, Q-values, values) or int64 (actions).
-    let inputs = g.input.iter().map(|v| (v, &[1, 2, 3, 6, 7, 9, 10, 11][..]));
+    // Graph inputs are uint8 or float observations (initialisers, whose types were checked
+    // above, may be listed as inputs too, in old exports); outputs are float (logits,
+    // Q-values, values) or int64 (actions): tract panicked converting a type it lacks.
+    let stored: std::collections::HashSet<&str> = g.initializer.iter().map(|t| t.name.as_str()).collect();
+    let inputs = g.input.iter().filter(|v| !stored.contains(v.name.as_str())).map(|v| (v, &[1, 2][..]));
     for (v, allowed) in inputs.chain(g.output.iter().map(|v| (v, &[1, 7][..]))) {
         if let Some(t) = v.r#type.as_ref().and_then(|t| t.tensor_type.as_ref()) {
             if !allowed.contains(&t.elem_type) {
