@@ -397,6 +397,16 @@ impl NativeVectorEnv {
         Ok(a)
     }
 
+    /// Sets how many steps the expert's rollouts look ahead (0: its reactive controller
+    /// alone; default 32). At most 10,000.
+    fn set_expert_horizon(&mut self, horizon: usize) -> PyResult<()> {
+        if horizon > 10_000 {
+            return Err(PyValueError::new_err(format!("horizon must lie in 0..=10000, found {horizon}")));
+        }
+        self.vec.set_expert_horizon(horizon);
+        Ok(())
+    }
+
     /// The expert's rollout score of each action for every environment's current state,
     /// float32 `[num_envs, 4]` (higher is better; ties show which actions are equivalent).
     fn expert_scores<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {

@@ -236,6 +236,14 @@ impl VectorEnv {
         })
     }
 
+    /// Sets how far every environment's expert looks ahead (0: the reactive controller
+    /// alone; see [`crate::policy::Expert::horizon`]).
+    pub fn set_expert_horizon(&mut self, horizon: usize) {
+        for slot in &mut self.slots {
+            slot.expert.horizon = horizon;
+        }
+    }
+
     /// The expert's rollout score of each action for every environment's current state
     /// (`out` is `[N, 4]` row-major; see [`crate::policy::Expert::scores`]).
     pub fn expert_scores(&mut self, out: &mut [f32]) -> Result<(), EnvError> {

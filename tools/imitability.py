@@ -26,6 +26,7 @@ def main(argv=None) -> int:
     ap.add_argument("--noise", type=float, default=0.1, help="probability of a random executed action")
     ap.add_argument("--margin", type=float, default=40.0, help="near-optimal: within this of the best score")
     ap.add_argument("--epochs", type=int, default=20)
+    ap.add_argument("--horizon", type=int, default=None, help="the expert's rollout horizon (0: its reactive controller alone)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     import torch
@@ -35,6 +36,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     vec = NativeVectorEnv(a.envs, a.level, None, curriculum="final")
     vec.set_pixels(False)
+    if a.horizon is not None:
+        vec.set_expert_horizon(a.horizon)
     vec.reset(a.seed)
     rng = np.random.default_rng(a.seed)
     xs, ys, ss = [], [], []

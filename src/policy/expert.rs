@@ -149,7 +149,8 @@ impl Expert {
     }
 
     /// The rollout score of each first action (the better of playing it once and holding
-    /// it for three steps, then the reactive controller, [`HORIZON`] steps in all), indexed
+    /// it for three steps, then the reactive controller, [`HORIZON`] steps in all, whatever
+    /// [`Expert::horizon`] is), indexed
     /// by [`Action::index`]: what a student can learn the expert's preferences from,
     /// ties included, rather than its one choice. Higher is better; the loop memory is
     /// neither read nor changed. All equal before the first reset.
@@ -160,10 +161,10 @@ impl Expert {
             return out;
         }
         let friction = env.friction_coeff();
-        let horizon = self.horizon.max(1);
         let Some(scratch) = self.scratch.as_mut() else { return out };
+        // Always the default horizon, whatever this expert's own: one yardstick.
         for a in Action::ALL {
-            out[a.index() as usize] = [1, 3].iter().map(|&r| rollout(scratch, &s, friction, a, r, horizon)).fold(f32::NEG_INFINITY, f32::max);
+            out[a.index() as usize] = [1, 3].iter().map(|&r| rollout(scratch, &s, friction, a, r, HORIZON)).fold(f32::NEG_INFINITY, f32::max);
         }
         out
     }

@@ -118,3 +118,7 @@ def test_vector_expert_scores():
     s = vec.expert_scores()
     assert s.shape == (3, 4) and s.dtype == np.float32 and np.isfinite(s).all()
     np.testing.assert_array_equal(s, vec.expert_scores())
+    vec.set_expert_horizon(0)
+    assert vec.expert_actions().shape == (3,)
+    with pytest.raises(ValueError, match="horizon"):
+        vec.set_expert_horizon(10_001)
