@@ -70,8 +70,9 @@ pub struct FuzzArgs {
 const MAX_INPUT: usize = 4 << 20;
 
 /// Runs one input through a target; `Err` is a clean rejection, which is fine. Panics are
-/// what the fuzzer looks for.
-fn run_one(target: Target, bytes: &[u8], onnx_backend: bool, scratch: &Path) -> Result<(), String> {
+/// what the fuzzer looks for. `backend` is asked, for a model that passed the cheap checks,
+/// whether this one also goes through the backend.
+fn run_one(target: Target, bytes: &[u8], backend: &mut dyn FnMut(&[u8]) -> bool, scratch: &Path) -> Result<(), String> {
     let path = Path::new("fuzz-input");
     match target {
         Target::Level => {
@@ -106,9 +107,10 @@ fn run_one(target: Target, bytes: &[u8], onnx_backend: bool, scratch: &Path) -> 
             Ok(())
         }
         Target::Onnx => {
-            crate::policy::onnx::read_meta(path, bytes).map_err(|e| e.to_string())?;
-            crate::policy::onnx_check::check_graph(path, bytes).map_err(|e| e.to_string())?;
-            if onnx_backend {
+            let model = crate::policy::onnx_check::decode(path, bytes).map_err(|e| e.to_string())?;
+            crate::policy::onnx::meta_of(path, &model).map_err(|e| e.to_string())?;
+            crate::policy::onnx_check::check_model(path, &model).map_err(|e| e.to_string())?;
+            if backend(bytes) {
                 let file = scratch.join("model.onnx");
                 std::fs::write(&file, bytes).map_err(|e| e.to_string())?;
                 let mut p = crate::policy::OnnxPolicy::load(&file, crate::policy::Selection::Greedy).map_err(|e| e.to_string())?;
@@ -202,12 +204,14 @@ pub fn run(a: FuzzArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> anyhow::Result<ExitCode> {
-    let once = |bytes: &[u8], backend: bool| std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_one(a.target, bytes, backend, scratch)));
+    let once = |bytes: &[u8], backend: &mut dyn FnMut(&[u8]) -> bool| {
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_one(a.target, bytes, backend, scratch)))
+    };
     if !a.replay.is_empty() {
         let mut panics = 0;
         for f in &a.replay {
             let bytes = crate::util::read_bounded(f, MAX_INPUT as u64).with_context(|| format!("reading {}", f.display()))?;
-            match once(&bytes, true) {
+            match once(&bytes, &mut |_| true) {
                 Ok(Ok(())) => println!("{}: accepted", f.display()),
                 Ok(Err(e)) => println!("{}: rejected: {e}", f.display()),
                 Err(_) => {
@@ -225,10 +229,15 @@ fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> 
     let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
     let (mut accepted, mut backend_runs, mut panics, mut unnamed) = (0u64, 0u64, 0u64, 0u64);
     let mut passed_check = 0u64;
+    // A backend abort cannot be caught: the input it aborts on is kept on disk first.
+    let pending = crashes.join("pending-backend-input");
+    if a.target == Target::Onnx {
+        std::fs::create_dir_all(&crashes).with_context(|| format!("creating {}", crashes.display()))?;
+    }
     let t0 = Instant::now();
     // The corpus itself first, unmutated: every seed must run clean.
     for (f, bytes) in &corpus {
-        if once(bytes, true).is_err() {
+        if once(bytes, &mut |_| true).is_err() {
             bail!("{}: a corpus seed panics: {}", f.display(), last_panic.lock().unwrap_or_else(|p| p.into_inner()));
         }
     }
@@ -238,20 +247,23 @@ fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> 
             mutate(&mut rng, &mut data, &seeds);
         }
         // ONNX: the backend runs on a sample of the models that pass the cheap checks.
-        let backend = a.target == Target::Onnx && {
-            let pass = crate::policy::onnx_check::check_graph(Path::new("x"), &data).is_ok();
-            passed_check += pass as u64;
-            pass && passed_check % a.backend_every == 0
-        };
-        backend_runs += backend as u64;
-        // A backend abort cannot be caught: the input it aborts on is kept on disk first.
-        let pending = crashes.join("pending-backend-input");
-        if backend {
-            std::fs::create_dir_all(&crashes).with_context(|| format!("creating {}", crashes.display()))?;
-            std::fs::write(&pending, &data).with_context(|| format!("writing {}", pending.display()))?;
+        let (mut backend, mut pending_error) = (false, None);
+        let result = once(&data, &mut |model| {
+            passed_check += 1;
+            if passed_check % a.backend_every != 0 {
+                return false;
+            }
+            match std::fs::write(&pending, model) {
+                Ok(()) => backend = true,
+                Err(e) => pending_error = Some(e),
+            }
+            backend
+        });
+        if let Some(e) = pending_error {
+            return Err(e).with_context(|| format!("writing {}", pending.display()));
         }
-        let result = once(&data, backend);
         if backend {
+            backend_runs += 1;
             let _ = std::fs::remove_file(&pending);
         }
         match result {

@@ -213,37 +213,15 @@ pub struct ObsMeta {
     pub act_repeat: u32,
 }
 
-mod proto {
-    //! The two messages of onnx.proto that the metadata check reads; prost skips the rest.
-    #[derive(Clone, PartialEq, prost::Message)]
-    pub struct ModelProto {
-        #[prost(int64, tag = "1")]
-        pub ir_version: i64,
-        #[prost(message, repeated, tag = "14")]
-        pub metadata_props: Vec<StringStringEntryProto>,
-    }
-    #[derive(Clone, PartialEq, prost::Message)]
-    pub struct StringStringEntryProto {
-        #[prost(string, tag = "1")]
-        pub key: String,
-        #[prost(string, tag = "2")]
-        pub value: String,
-    }
-}
-
 /// Reads the metadata properties straight from the model's protobuf (tract's ort
 /// backend does not expose them), which also tells a non-ONNX file early.
 pub fn read_meta(path: &Path, bytes: &[u8]) -> Result<ModelMeta, PolicyError> {
-    use prost::Message;
-    let not = |message: String| PolicyError::NotOnnx { path: path.to_owned(), message };
-    if bytes.is_empty() {
-        return Err(not("the file is empty".into()));
-    }
-    let m = proto::ModelProto::decode(bytes).map_err(|e| not(format!("protobuf: {e}; is the file truncated?")))?;
-    if m.ir_version <= 0 {
-        return Err(not("no ONNX IR version".into()));
-    }
-    let all: Vec<(String, String)> = m.metadata_props.into_iter().map(|p| (p.key, p.value)).collect();
+    meta_of(path, &super::onnx_check::decode(path, bytes)?)
+}
+
+/// The `bge.*` metadata of a decoded model.
+pub(crate) fn meta_of(path: &Path, m: &super::onnx_check::pb::ModelProto) -> Result<ModelMeta, PolicyError> {
+    let all: Vec<(String, String)> = m.metadata_props.iter().map(|p| (p.key.clone(), p.value.clone())).collect();
     let get = |k: &str| all.iter().find(|(key, _)| key == k).map(|(_, v)| v.clone());
     let obs = match get("bge.obs") {
         Some(text) => Some(serde_json::from_str::<ObsMeta>(&text).map_err(|e| PolicyError::BadOutput {
@@ -312,8 +290,10 @@ impl OnnxPolicy {
     /// Loads a model and checks its input and outputs against the contract.
     pub fn load(path: &Path, selection: Selection) -> Result<OnnxPolicy, PolicyError> {
         let bytes = crate::util::read_bounded(path, crate::limits::MAX_MODEL_BYTES).map_err(|e| PolicyError::Io { path: path.to_owned(), message: e.to_string() })?;
-        let meta = read_meta(path, &bytes)?;
-        super::onnx_check::check_graph(path, &bytes)?;
+        // One decode of the protobuf serves the metadata and the pre-backend check.
+        let model = super::onnx_check::decode(path, &bytes)?;
+        let meta = meta_of(path, &model)?;
+        super::onnx_check::check_model(path, &model)?;
         let backend = backend()?.name.clone();
         let be = |message: String| PolicyError::Backend { path: path.to_owned(), backend: backend.clone(), message };
         let session = Session::builder(environment()?)

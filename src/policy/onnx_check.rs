@@ -34,12 +34,24 @@ pub const MAX_WINDOW: i64 = 32;
 /// bool, float16, double.
 const ALLOWED_TYPES: &[i32] = &[1, 2, 3, 6, 7, 9, 10, 11];
 
-mod pb {
-    //! The parts of onnx.proto the check reads; prost skips the rest.
+pub(crate) mod pb {
+    //! The parts of onnx.proto that BGE reads (the metadata, and what the check needs);
+    //! prost skips the rest.
     #[derive(Clone, PartialEq, prost::Message)]
     pub struct ModelProto {
+        #[prost(int64, tag = "1")]
+        pub ir_version: i64,
         #[prost(message, optional, tag = "7")]
         pub graph: Option<GraphProto>,
+        #[prost(message, repeated, tag = "14")]
+        pub metadata_props: Vec<StringStringEntryProto>,
+    }
+    #[derive(Clone, PartialEq, prost::Message)]
+    pub struct StringStringEntryProto {
+        #[prost(string, tag = "1")]
+        pub key: String,
+        #[prost(string, tag = "2")]
+        pub value: String,
     }
     #[derive(Clone, PartialEq, prost::Message)]
     pub struct GraphProto {
@@ -134,13 +146,31 @@ mod pb {
     }
 }
 
-/// Checks a model's graph against what a policy needs (see the module doc); the error
-/// names the node or tensor and the problem.
-pub fn check_graph(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
+/// Decodes a model file's protobuf; a file that is not ONNX (or is truncated) is an error.
+pub fn decode(path: &Path, bytes: &[u8]) -> Result<pb::ModelProto, PolicyError> {
     use prost::Message;
+    let not = |message: String| PolicyError::NotOnnx { path: path.to_owned(), message };
+    if bytes.is_empty() {
+        return Err(not("the file is empty".into()));
+    }
+    let m = pb::ModelProto::decode(bytes).map_err(|e| not(format!("protobuf: {e}; is the file truncated?")))?;
+    if m.ir_version <= 0 {
+        return Err(not("no ONNX IR version".into()));
+    }
+    Ok(m)
+}
+
+/// Checks a model file's graph against what a policy needs: [`decode`], then
+/// [`check_model`].
+pub fn check_graph(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
+    check_model(path, &decode(path, bytes)?)
+}
+
+/// Checks a decoded model's graph against what a policy needs (see the module doc); the
+/// error names the node or tensor and the problem.
+pub fn check_model(path: &Path, m: &pb::ModelProto) -> Result<(), PolicyError> {
     let refuse = |problem: String| PolicyError::Refused { path: path.to_owned(), problem };
-    let m = pb::ModelProto::decode(bytes).map_err(|e| PolicyError::NotOnnx { path: path.to_owned(), message: format!("protobuf: {e}") })?;
-    let g = m.graph.ok_or_else(|| refuse("the model has no graph".into()))?;
+    let g = m.graph.as_ref().ok_or_else(|| refuse("the model has no graph".into()))?;
     if g.node.len() > MAX_NODES {
         return Err(refuse(format!("{} nodes, more than the limit of {MAX_NODES}", g.node.len())));
     }
@@ -194,7 +224,7 @@ pub fn check_graph(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
             }
         }
     }
-    bound_activations(&g).map_err(refuse)
+    bound_activations(g).map_err(refuse)
 }
 
 /// A tensor's shape, batch extents taken as 1.
