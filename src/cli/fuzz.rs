@@ -87,13 +87,10 @@ fn run_one(target: Target, bytes: &[u8], backend: &mut dyn FnMut(&[u8]) -> bool,
             Ok(())
         }
         Target::Set => {
-            let text = String::from_utf8_lossy(bytes);
-            let mut level = crate::level::Level::parse(include_str!("../../levels/exp3.ron"), Path::new("exp3.ron")).map_err(|e| e.to_string())?;
-            for line in text.lines() {
-                let (k, v) = crate::config::parse_override(line).map_err(|e| e.to_string())?;
-                level.config.set(&k, &v).map_err(|e| e.to_string())?;
-            }
-            level.validate().map_err(|e| e.to_string())
+            // The CLI's own path for `--set` (each line one override).
+            let sets: Vec<String> = String::from_utf8_lossy(bytes).lines().map(str::to_owned).collect();
+            let level = crate::level::Level::parse(include_str!("../../levels/exp3.ron"), Path::new("exp3.ron")).map_err(|e| e.to_string())?;
+            super::apply_overrides(level, Path::new("exp3.ron"), &sets).map(|_| ()).map_err(|e| format!("{e:#}"))
         }
         Target::Mcap => {
             let rec = crate::record::read::Recording::from_bytes(path, bytes).map_err(|e| e.to_string())?;

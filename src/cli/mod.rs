@@ -119,7 +119,11 @@ use crate::config as bge_config;
 
 /// Loads a level and applies overrides, naming the file in any error.
 pub(crate) fn load_level(path: &std::path::Path, sets: &[String]) -> anyhow::Result<crate::level::Level> {
-    let mut level = crate::level::Level::load(path)?;
+    apply_overrides(crate::level::Level::load(path)?, path, sets)
+}
+
+/// Applies `--set` overrides to a level loaded from `path`, naming the override at fault.
+pub(crate) fn apply_overrides(mut level: crate::level::Level, path: &std::path::Path, sets: &[String]) -> anyhow::Result<crate::level::Level> {
     // The file was valid as loaded: an error now is the overrides' (each one's own, or
     // the combination's), and says so.
     for (text, (k, v)) in sets.iter().zip(overrides(sets)?) {

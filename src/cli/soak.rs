@@ -4,7 +4,7 @@
 //! goes on (SPEC §1: leaving the world ends it). A development tool, like `bge fuzz`.
 
 use crate::env::Env;
-use anyhow::{Context, bail};
+use anyhow::bail;
 use clap::Args;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -76,19 +76,13 @@ pub fn run(a: SoakArgs) -> anyhow::Result<ExitCode> {
         for control in ["momentum", "direct"] {
             for domain in [false, true] {
                 let mut l = base.clone();
-                let set = |l: &mut crate::level::Level, kv: &str| -> anyhow::Result<()> {
-                    let (k, v) = crate::config::parse_override(kv)?;
-                    l.config.set(&k, &v).with_context(|| format!("{}: {kv}", path.display()))?;
-                    Ok(())
-                };
-                set(&mut l, &format!("gripper_control={control}"))?;
+                let mut sets = vec![format!("gripper_control={control}")];
                 if domain {
                     // Domain randomisation needs random layouts (a fixed layout excludes it).
                     l.layout = None;
-                    set(&mut l, "randomise=true")?;
-                    set(&mut l, "randomise_domain=true")?;
+                    sets.extend(["randomise=true".to_string(), "randomise_domain=true".to_string()]);
                 }
-                l.validate().with_context(|| format!("{} under {control}, randomise_domain={domain}", path.display()))?;
+                let l = super::apply_overrides(l, path, &sets)?;
                 configs.push((format!("{} {control}{}", base.name, if domain { " +domain" } else { "" }), l));
             }
         }

@@ -296,15 +296,9 @@ impl IndexedRecording {
             }
         };
         // One checked pass over every chunk (CRCs, record lengths) before any is read
-        // through the index, which trusts them.
-        each_streamed_message(path, &bytes, |_, _| Ok(()))?;
+        // through the index, which trusts them; it also gathers the episode headers.
         let mut acc = Accumulator::default();
-        each_message(path, &bytes, &summary, |_| true, |m| {
-            if m.channel.topic == "/bge/episode" {
-                acc.add(path, &m.channel.topic, &m.data)?;
-            }
-            Ok(())
-        })?;
+        each_streamed_message(path, &bytes, |topic, data| if topic == "/bge/episode" { acc.add(path, topic, data) } else { Ok(()) })?;
         if acc.headers.is_empty() {
             return Err(fmt("no /bge/episode messages: not a BGE recording".into()));
         }
