@@ -175,6 +175,8 @@ pub fn evaluate_with(
     let results = Mutex::new(Vec::with_capacity(opts.episodes));
     let first_error: Mutex<Option<EvalError>> = Mutex::new(None);
     let jobs = opts.jobs.min(opts.episodes);
+    // No more environments per worker than it can have episodes for.
+    let opts = &EvalOptions { jobs, batch: opts.batch.min(opts.episodes.div_ceil(jobs)), ..opts.clone() };
     std::thread::scope(|s| {
         for _ in 0..jobs {
             s.spawn(|| {
@@ -219,10 +221,8 @@ fn worker(
         slot.episode = Some((i, seed));
         Ok(())
     };
-    // No more environments than this worker can have episodes for.
-    let batch = opts.batch.min(opts.episodes.div_ceil(opts.jobs.min(opts.episodes)));
-    let mut slots = Vec::with_capacity(batch);
-    for _ in 0..batch {
+    let mut slots = Vec::with_capacity(opts.batch);
+    for _ in 0..opts.batch {
         let mut slot = Slot { env: Env::new(level.clone())?, rng: action_rng(0), episode: None };
         if sinks.recorder.is_some() {
             slot.env.set_recording(&policy_name, sha.clone());

@@ -129,9 +129,6 @@ impl Expert {
         if self.horizon == 0 {
             return base;
         }
-        if self.action_scratch(env).is_none() {
-            return base;
-        }
         // A new episode (or a jump back in time) forgets the states of the last one.
         let here = (env.episode_seed(), env.episode().steps);
         if self.episode.is_none_or(|(seed, step)| seed != here.0 || step >= here.1) {
@@ -140,7 +137,9 @@ impl Expert {
         self.episode = Some(here);
         let key = Key::of(&s);
         let tabu: Vec<Action> = self.visited.iter().filter(|(k, _)| k.matches(&key)).map(|(_, a)| *a).collect();
-        let action = self.choose(env, &s, base, &tabu);
+        let horizon = self.horizon;
+        let Some(scratch) = self.scratch_for(env) else { return base };
+        let action = choose(scratch, env.friction_coeff(), &s, base, &tabu, horizon);
         if self.visited.len() == LOOP_MEMORY {
             self.visited.pop_front();
         }
@@ -157,11 +156,8 @@ impl Expert {
     pub fn scores(&mut self, env: &Env) -> [f32; 4] {
         let mut out = [0.0; 4];
         let Some(s) = snapshot(env.world()) else { return out };
-        if self.action_scratch(env).is_none() {
-            return out;
-        }
         let friction = env.friction_coeff();
-        let Some(scratch) = self.scratch.as_mut() else { return out };
+        let Some(scratch) = self.scratch_for(env) else { return out };
         // Always the default horizon, whatever this expert's own: one yardstick.
         for a in Action::ALL {
             out[a.index() as usize] = [1, 3].iter().map(|&r| rollout(scratch, &s, friction, a, r, HORIZON)).fold(f32::NEG_INFINITY, f32::max);
@@ -169,9 +165,9 @@ impl Expert {
         out
     }
 
-    /// Makes the scratch environment for `env`'s level if there is none (or it was made for
+    /// The scratch environment for `env`'s level, made if there is none (or it was made for
     /// another clutter count); `None` when it cannot be made.
-    fn action_scratch(&mut self, env: &Env) -> Option<()> {
+    fn scratch_for(&mut self, env: &Env) -> Option<&mut Env> {
         let c = env.config();
         if self.scratch.as_ref().is_none_or(|e| e.config().clutter_items != c.clutter_items) {
             let mut level = env.level().clone();
@@ -183,41 +179,39 @@ impl Expert {
             e.set_pixels(false);
             self.scratch = Some(e);
         }
-        Some(())
+        self.scratch.as_mut()
     }
+}
 
-    /// The rollout choice from a snapshot: `base` unless another first action is clearly
-    /// better; at a state the episode returned to, the best action not in `tabu`, looking
-    /// further ahead.
-    fn choose(&mut self, env: &Env, s: &Snapshot, base: Action, tabu: &[Action]) -> Action {
-        let Some(scratch) = self.scratch.as_mut() else { return base };
-        let friction = env.friction_coeff();
-        let looping = !tabu.is_empty();
-        let horizon = if looping { self.horizon * LOOP_HORIZON_FACTOR } else { self.horizon };
-        let allowed = |a: Action| !looping || !tabu.contains(&a) || tabu.len() >= Action::ALL.len();
-        let base_score = rollout(scratch, s, friction, base, 1, horizon);
-        if !looping && base_score >= SUCCESS_SCORE - 10_000.0 {
-            return base; // the reactive plan already succeeds
+/// The rollout choice from a snapshot: `base` unless another first action is clearly
+/// better; at a state the episode returned to, the best action not in `tabu`, looking
+/// further ahead.
+fn choose(scratch: &mut Env, friction: f32, s: &Snapshot, base: Action, tabu: &[Action], horizon: usize) -> Action {
+    let looping = !tabu.is_empty();
+    let horizon = if looping { horizon * LOOP_HORIZON_FACTOR } else { horizon };
+    let allowed = |a: Action| !looping || !tabu.contains(&a) || tabu.len() >= Action::ALL.len();
+    let base_score = rollout(scratch, s, friction, base, 1, horizon);
+    if !looping && base_score >= SUCCESS_SCORE - 10_000.0 {
+        return base; // the reactive plan already succeeds
+    }
+    // Another first action replaces the reactive one only when its rollout is clearly
+    // better: near-equal scores would make the choice dither from step to step.
+    let mut best = if allowed(base) { (base_score + if looping { 0.0 } else { OVERRIDE_MARGIN }, base) } else { (f32::NEG_INFINITY, base) };
+    for first in Action::ALL {
+        if !allowed(first) {
+            continue;
         }
-        // Another first action replaces the reactive one only when its rollout is clearly
-        // better: near-equal scores would make the choice dither from step to step.
-        let mut best = if allowed(base) { (base_score + if looping { 0.0 } else { OVERRIDE_MARGIN }, base) } else { (f32::NEG_INFINITY, base) };
-        for first in Action::ALL {
-            if !allowed(first) {
+        for repeat in [1, 3] {
+            if first == base && repeat == 1 {
                 continue;
             }
-            for repeat in [1, 3] {
-                if first == base && repeat == 1 {
-                    continue;
-                }
-                let score = rollout(scratch, s, friction, first, repeat, horizon);
-                if score > best.0 {
-                    best = (score, first);
-                }
+            let score = rollout(scratch, s, friction, first, repeat, horizon);
+            if score > best.0 {
+                best = (score, first);
             }
         }
-        best.1
     }
+    best.1
 }
 
 const SUCCESS_SCORE: f32 = 100_000.0;
