@@ -2,7 +2,13 @@
 
 ``GripperEnv`` is one environment; ``VectorEnv`` steps many in Rust threads; ``bge.sb3``
 has a Stable-Baselines3 ``VecEnv`` over the same native vector. After ``import bge``,
-``gymnasium.make("BGE-v0", level="levels/exp3.ron", **overrides)`` works too.
+``gymnasium.make("BGE-v0", level="exp3", **overrides)`` works too, and
+``gymnasium.make_vec("BGE-v0", num_envs=8, level="exp3")`` returns the native ``VectorEnv``
+(not Python copies). A level is a RON file path or the name of a shipped level
+(``default``, ``exp1`` … ``exp6``; ``bge.LEVELS_DIR``). The registered
+``max_episode_steps`` is SPEC §7's ``max_timesteps`` default, 300 (``gym.make`` adds
+Gymnasium's ``TimeLimit`` at it; pass ``max_episode_steps=N`` for a level with a longer
+``max_timesteps``).
 
 Description
     A top-down gripper pushes a goal object onto a target among clutter (SPEC §1).
@@ -19,12 +25,14 @@ Observation Space
 Rewards
     ``reward_func``: sparse, sparse_step, shaped_naive, shaped_budget, shaped_complex (SPEC §5).
 Starting State
-    Drawn per episode from the reset seed, or the level's fixed layout (SPEC §2).
+    Drawn per episode from the reset seed, or the level's fixed layout (SPEC §2). An unseeded
+    first reset draws its seed from the OS's entropy (distinct per vector sub-environment);
+    ``reset(options=...)`` is refused with ``ValueError`` (set parameters at construction).
 Episode End
     Termination: success (goal on target; ``info["is_success"]``) or failure (a body's
     centre left the world; ``info["left_world"]``). Truncation: ``max_timesteps`` steps.
 Arguments
-    ``level`` (path to a RON level), ``obs_type`` (above), ``render_mode`` (None or "rgb_array": the 800 × 800
+    ``level`` (path to a RON level or a shipped level's name), ``obs_type`` (above), ``render_mode`` (None or "rgb_array": the 800 × 800
     frame), ``curriculum`` ("progress" grows with successes, "final" is the last stage),
     and every SPEC §7 key as a keyword argument (``max_timesteps=100``, ``grayscale=False``…).
     A bad key or value raises ``ValueError``; a missing level ``FileNotFoundError``.
@@ -35,6 +43,7 @@ Version History
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -43,9 +52,56 @@ from gymnasium.vector import AutoresetMode
 
 from ._bge import NativeEnv, NativeVectorEnv, Recording, __version__, episode_seed
 
-__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "__version__", "episode_seed", "OBS_TYPES"]
+__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "__version__", "episode_seed", "OBS_TYPES",
+           "LEVELS_DIR", "resolve_level"]
 
 OBS_TYPES = ("pixels", "state", "both")
+
+#: The levels shipped with the package (a copy of the repository's ``levels/``).
+LEVELS_DIR = Path(__file__).resolve().parent / "levels"
+
+#: SPEC §7's default ``max_timesteps``: the registered ``max_episode_steps``.
+DEFAULT_MAX_STEPS = 300
+
+
+def resolve_level(level: str | os.PathLike) -> str:
+    """A level file: ``level`` itself if it is a file, else a shipped level by name
+    (``"exp3"`` or ``"exp3.ron"``). Raises ``FileNotFoundError`` naming what was tried."""
+    p = Path(level)
+    if p.is_file():
+        return os.fspath(p)
+    name = p.name if p.suffix == ".ron" else f"{p.name}.ron"
+    if p.parent == Path(".") or os.fspath(p.parent) == "levels":
+        cand = LEVELS_DIR / name
+        if cand.is_file():
+            return os.fspath(cand)
+    shipped = sorted(q.stem for q in LEVELS_DIR.glob("*.ron")) if LEVELS_DIR.is_dir() else []
+    raise FileNotFoundError(f"{os.fspath(level)}: no such level file, and not a shipped level name "
+                            f"(shipped: {', '.join(shipped) or 'none'})")
+
+
+def _entropy_seed() -> int:
+    """A fresh 63-bit seed from the OS's entropy (Gymnasium's convention for unseeded resets)."""
+    return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def _check_options(options):
+    if options:
+        raise ValueError(f"reset(options=...) is not supported by BGE (found keys {sorted(options)}); "
+                         "set parameters when making the environment")
+
+
+def _fps(config) -> float:
+    return 50.0 / float(config["agent_act_repeat"])
+
+
+def _steps_override(overrides: dict, max_episode_steps) -> dict:
+    """Gymnasium's ``max_episode_steps`` is BGE's ``max_timesteps`` (one parameter)."""
+    if max_episode_steps is None:
+        return overrides
+    if "max_timesteps" in overrides and int(overrides["max_timesteps"]) != int(max_episode_steps):
+        raise ValueError(f"max_episode_steps={max_episode_steps} and max_timesteps={overrides['max_timesteps']} disagree")
+    return dict(overrides, max_timesteps=int(max_episode_steps))
 
 
 def _spaces(obs_type: str, obs_shape, state_len: int):
@@ -65,18 +121,19 @@ class GripperEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5}
 
-    def __init__(self, level: str | os.PathLike = "levels/default.ron", render_mode: str | None = None,
+    def __init__(self, level: str | os.PathLike = "default", render_mode: str | None = None,
                  curriculum: str = "progress", obs_type: str = "pixels", **overrides):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', found {render_mode!r}")
         self.observation_space = None
-        self._env = NativeEnv(os.fspath(level), overrides, curriculum)
+        self._env = NativeEnv(resolve_level(level), overrides, curriculum)
+        self._seeded = False
         self.obs_type = obs_type
         self.observation_space = _spaces(obs_type, self._env.obs_shape, self._env.state_len)
         self._env.set_pixels(obs_type != "state")
         self.render_mode = render_mode
         self.config = self._env.config()
-        self.metadata = dict(self.metadata, render_fps=50.0 / self.config["agent_act_repeat"])
+        self.metadata = dict(self.metadata, render_fps=_fps(self.config))
         self.action_space = spaces.Discrete(4)
 
     def _obs(self, pixels):
@@ -87,7 +144,13 @@ class GripperEnv(gym.Env):
         return {"pixels": pixels, "state": self._env.state()}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """``seed`` draws the episode's layout; without one, the first reset draws a seed
+        from the OS's entropy and later ones continue that episode stream."""
+        _check_options(options)
         super().reset(seed=seed)
+        if seed is None and not self._seeded:
+            seed = _entropy_seed()
+        self._seeded = True
         obs, info = self._env.reset(seed)
         return self._obs(obs), info
 
@@ -121,15 +184,20 @@ class VectorEnv(gym.vector.VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int, level: str | os.PathLike = "levels/default.ron", *, threads: int | None = None,
+    def __init__(self, num_envs: int, level: str | os.PathLike = "default", *, threads: int | None = None,
                  curriculum: str = "progress", copy: bool = True, render_mode: str | None = None,
-                 obs_type: str = "pixels", **overrides):
-        self._native = NativeVectorEnv(num_envs, os.fspath(level), overrides, curriculum, threads, "next_step")
+                 obs_type: str = "pixels", max_episode_steps: int | None = None, **overrides):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', found {render_mode!r}")
+        overrides = _steps_override(overrides, max_episode_steps)
+        self._native = NativeVectorEnv(num_envs, resolve_level(level), overrides, curriculum, threads, "next_step")
         self.num_envs = num_envs
         self.copy = copy
         self.render_mode = render_mode
         self.obs_type = obs_type
+        self._seeded = False
         self.config = self._native.config()
+        self.metadata = dict(self.metadata, render_fps=_fps(self.config))
         self.single_observation_space = _spaces(obs_type, self._native.obs_shape, self._native.state_len)
         self._native.set_pixels(obs_type != "state")
         self.single_action_space = spaces.Discrete(4)
@@ -160,6 +228,13 @@ class VectorEnv(gym.vector.VectorEnv):
         return {"pixels": self._out(self._obs), "state": state}
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        """``seed``: one int (environment i gets seed + i) or one per environment. Without
+        one, the first reset draws a distinct seed per environment from the OS's entropy;
+        later ones continue each environment's episode stream."""
+        _check_options(options)
+        if seed is None and not self._seeded:
+            seed = [_entropy_seed() for _ in range(self.num_envs)]
+        self._seeded = True
         self._native.reset(seed)
         return self._observation(), self._infos()
 
@@ -182,4 +257,5 @@ class VectorEnv(gym.vector.VectorEnv):
         pass
 
 
-gym.register(id="BGE-v0", entry_point="bge:GripperEnv")
+gym.register(id="BGE-v0", entry_point="bge:GripperEnv", vector_entry_point="bge:VectorEnv",
+             max_episode_steps=DEFAULT_MAX_STEPS)

@@ -3,6 +3,10 @@
 All environments step in Rust threads; SB3's immediate autoreset is done in Rust too, with
 the final observation in ``infos[i]["terminal_observation"]`` and ``is_success`` set at the
 end of every episode (SB3's ``EvalCallback`` and ``Monitor`` read it).
+
+``obs_type="state"`` observes the documented float32 state vector instead of the pixels
+(the raster is skipped, so training runs at physics speed): the privileged teacher that
+``tools/distill.py --teacher`` distils into a pixel student.
 """
 
 from __future__ import annotations
@@ -13,19 +17,69 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from . import _entropy_seed, _fps, resolve_level
 from ._bge import NativeVectorEnv
 
 
+class SubEnv:
+    """What ``get_attr``/``set_attr``/``env_method`` reach for environment ``index``: a view
+    of one native sub-environment (its attributes read through to the vector; attributes
+    you set are kept here, per environment)."""
+
+    def __init__(self, vec: "BgeVecEnv", index: int):
+        self._vec = vec
+        self.index = index
+
+    @property
+    def render_mode(self):
+        return self._vec._render_mode
+
+    @property
+    def metadata(self):
+        return {"render_modes": ["rgb_array"], "render_fps": _fps(self._vec.config)}
+
+    @property
+    def config(self):
+        return self._vec.config
+
+    @property
+    def obs_type(self):
+        return self._vec.obs_type
+
+    def render(self):
+        """The 800 × 800 RGB frame (None unless render_mode is "rgb_array")."""
+        return self._vec._native.render(self.index) if self.render_mode == "rgb_array" else None
+
+    def expert_action(self) -> int:
+        """The privileged expert's action for this environment's current state."""
+        return int(self._vec._native.expert_actions()[self.index])
+
+
 class BgeVecEnv(VecEnv):
-    def __init__(self, num_envs: int, level: str | os.PathLike = "levels/default.ron", *, seed: int | None = None,
-                 threads: int | None = None, curriculum: str = "progress", **overrides):
-        self._native = NativeVectorEnv(num_envs, os.fspath(level), overrides, curriculum, threads, "same_step")
+    def __init__(self, num_envs: int, level: str | os.PathLike = "default", *, seed: int | None = None,
+                 threads: int | None = None, curriculum: str = "progress", obs_type: str = "pixels",
+                 render_mode: str | None = None, **overrides):
+        if obs_type not in ("pixels", "state"):
+            raise ValueError(f"obs_type must be 'pixels' or 'state', not {obs_type!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', found {render_mode!r}")
+        self._render_mode = render_mode
+        self._native = NativeVectorEnv(num_envs, resolve_level(level), overrides, curriculum, threads, "same_step")
+        self._subs = [SubEnv(self, i) for i in range(num_envs)]
+        self._seeded = False
         self.config = self._native.config()
-        obs_space = spaces.Box(0, 255, self._native.obs_shape, np.uint8)
+        self.obs_type = obs_type
+        if obs_type == "state":
+            self._native.set_pixels(False)
+            obs_space = spaces.Box(-np.inf, np.inf, (self._native.state_len,), np.float32)
+        else:
+            obs_space = spaces.Box(0, 255, self._native.obs_shape, np.uint8)
         super().__init__(num_envs, obs_space, spaces.Discrete(4))
         self._obs, self._rewards, self._terminated, self._truncated, self._final = self._native.buffers()
+        if obs_type == "state":
+            self._obs = self._native.states()  # rewritten in place by every states() call
+            self._final = self._native.final_states()
         self._actions = None
-        self.render_mode = None
         if seed is not None:
             self.seed(seed)
 
@@ -33,8 +87,12 @@ class BgeVecEnv(VecEnv):
         seeds = list(getattr(self, "_seeds", [None] * self.num_envs))
         if any(s is not None for s in seeds):
             self._native.reset([None if s is None else int(s) for s in seeds])
+        elif not self._seeded:  # unseeded: a distinct seed per environment from the OS's entropy
+            self._native.reset([_entropy_seed() for _ in range(self.num_envs)])
         else:
             self._native.reset(None)
+        self._seeded = True
+        self._refresh_state()
         if hasattr(self, "_reset_seeds"):
             self._reset_seeds()
         if hasattr(self, "_reset_options"):
@@ -46,9 +104,12 @@ class BgeVecEnv(VecEnv):
 
     def step_wait(self):
         self._native.step(self._actions)
+        self._refresh_state()
         dones = self._terminated | self._truncated
         infos = [{} for _ in range(self.num_envs)]
         if dones.any():
+            if self.obs_type == "state":
+                self._native.final_states()
             finals = self._native.final_infos()
             for i in np.flatnonzero(dones):
                 fi = finals[i]
@@ -62,25 +123,34 @@ class BgeVecEnv(VecEnv):
                         info["curriculum"] = fi["curriculum"]
         return self._obs.copy(), self._rewards.copy(), dones, infos
 
+    def _refresh_state(self):
+        if self.obs_type == "state":
+            self._native.states()
+
     def close(self):
         pass
 
     def get_attr(self, attr_name, indices=None):
-        n = len(self._get_indices(indices))
-        if attr_name == "render_mode":
-            return [None] * n
-        if attr_name == "config":
-            return [self.config] * n
-        raise AttributeError(f"BgeVecEnv environments have no attribute {attr_name!r}")
+        return [getattr(self._subs[i], attr_name) for i in self._get_indices(indices)]
 
     def set_attr(self, attr_name, value, indices=None):
-        raise AttributeError(f"BgeVecEnv environments cannot set {attr_name!r}")
+        for i in self._get_indices(indices):
+            try:
+                setattr(self._subs[i], attr_name, value)
+            except AttributeError as e:
+                raise AttributeError(f"BgeVecEnv environment {i}: {attr_name!r} is read-only ({e})") from None
 
     def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        raise AttributeError(f"BgeVecEnv environments have no method {method_name!r}")
+        out = []
+        for i in self._get_indices(indices):
+            method = getattr(self._subs[i], method_name, None)
+            if not callable(method):
+                raise AttributeError(f"BgeVecEnv environments have no method {method_name!r}")
+            out.append(method(*method_args, **method_kwargs))
+        return out
 
     def env_is_wrapped(self, wrapper_class, indices=None):
         return [False] * len(self._get_indices(indices))
 
     def get_images(self):
-        return [self._native.render(i) for i in range(self.num_envs)]
+        return [sub.render() for sub in self._subs]
