@@ -240,6 +240,7 @@ struct NativeVectorEnv {
     terminated: Py<PyArray1<bool>>,
     truncated: Py<PyArray1<bool>>,
     states: Py<PyArray2<f32>>,
+    final_states: Py<PyArray2<f32>>,
     expert: Py<PyArray1<i64>>,
     actions: Vec<i64>,
 }
@@ -279,6 +280,7 @@ impl NativeVectorEnv {
             terminated: PyArray1::zeros(py, num_envs, false).unbind(),
             truncated: PyArray1::zeros(py, num_envs, false).unbind(),
             states: PyArray2::zeros(py, [num_envs, state_len], false).unbind(),
+            final_states: PyArray2::zeros(py, [num_envs, state_len], false).unbind(),
             expert: PyArray1::zeros(py, num_envs, false).unbind(),
             actions: vec![0; num_envs],
         })
@@ -380,6 +382,20 @@ impl NativeVectorEnv {
             let mut rw = a.readwrite();
             let out = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
             self.vec.write_states(out);
+        }
+        Ok(a.clone())
+    }
+
+    /// With same_step autoreset: the state vector each episode that ended in the last step
+    /// ended on (what `states()` shows for it is already the next episode's), written into a
+    /// preallocated `[num_envs, D]` float32 buffer and returned (the same array every call;
+    /// rows of environments whose episode did not end keep their old values).
+    fn final_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let a = self.final_states.bind(py);
+        {
+            let mut rw = a.readwrite();
+            let out = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+            self.vec.write_final_states(out);
         }
         Ok(a.clone())
     }

@@ -39,6 +39,8 @@ struct Slot {
     was_reset: bool,
     /// With SameStep: the info of the step that ended the episode.
     final_info: Option<Info>,
+    /// With SameStep: the state vector the episode ended on (valid while `final_info` is).
+    final_state: Vec<f32>,
     /// The expert that labels this env's states (its scratch physics is made on first use).
     expert: crate::policy::Expert,
 }
@@ -61,7 +63,8 @@ impl VectorEnv {
         for _ in 0..n {
             let mut env = Env::new(level.clone())?;
             env.set_curriculum_mode(curriculum);
-            slots.push(Slot { env, pending_reset: false, info: None, was_reset: false, final_info: None, expert: crate::policy::Expert::new() });
+            let final_state = vec![0.0; env.state_len()];
+            slots.push(Slot { env, pending_reset: false, info: None, was_reset: false, final_info: None, final_state, expert: crate::policy::Expert::new() });
         }
         let threads = threads.clamp(1, n.max(1));
         let pool = if threads > 1 {
@@ -177,6 +180,7 @@ impl VectorEnv {
                     }
                     Autoreset::SameStep => {
                         fo.copy_from_slice(slot.env.observation());
+                        slot.env.write_state(&mut slot.final_state);
                         slot.final_info = Some(res.info);
                         let info = slot.env.reset(None)?;
                         o.copy_from_slice(slot.env.observation());
@@ -223,6 +227,18 @@ impl VectorEnv {
         let d = self.state_len();
         for (s, row) in self.slots.iter().zip(out.chunks_exact_mut(d.max(1))) {
             s.env.write_state(row);
+        }
+    }
+
+    /// With SameStep: the state vector each environment's episode ended on in the last step,
+    /// into `out` (`[n, D]`); rows of environments whose episode did not end are left as
+    /// they are.
+    pub fn write_final_states(&self, out: &mut [f32]) {
+        let d = self.state_len();
+        for (s, row) in self.slots.iter().zip(out.chunks_exact_mut(d.max(1))) {
+            if s.final_info.is_some() {
+                row.copy_from_slice(&s.final_state);
+            }
         }
     }
 

@@ -1,13 +1,16 @@
 #!/usr/bin/env python3
-"""Distil BGE's privileged expert into a pixel policy: behaviour cloning, then DAgger.
+"""Distil a privileged teacher into a pixel policy: behaviour cloning, then DAgger.
 
     python tools/distill.py --level levels/exp3.ron --out runs/exp3-distill
+        [--teacher expert|STATE_MODEL.zip]
         [--algo ppo|dqn] [--rounds 4] [--bc-steps 60000] [--dagger-steps 40000]
         [--epochs 3] [--n-envs 16] [--batch-size 256] [--lr 3e-4] [--bf16]
         [--shift 4] [--noise 0.1] [--beta 0.5] [--curriculum final|progress]
         [--demos FILE.mcap ...] [--eval-episodes 50] [--torch-threads 2] [--set k=v ...]
 
-Round 0 collects `--bc-steps` labelled steps with the expert driving (each action replaced
+The teacher is the engine's expert (one action per state) or a policy over the state
+vector trained with `tools/train.py --obs state` (its action distribution is the soft
+target). Round 0 collects `--bc-steps` labelled steps with the teacher driving (each action replaced
 by a random one with probability `--noise`, DART-style, while the label stays the
 expert's), optionally plus recorded expert episodes (`--demos`, from `bge eval --policy
 expert --record`). Each later round lets the student drive (the expert's own action with
@@ -64,6 +67,8 @@ class FrameData:
         self.frames = np.zeros((max_frames, *frame_shape), np.uint8)
         self.idx = np.zeros((max_samples, history), np.int64)
         self.labels = np.zeros(max_samples, np.int64)
+        # The teacher's action distribution (one-hot for the expert's single choice).
+        self.probs = np.zeros((max_samples, 4), np.float16)
         self.n_frames = 0
         self.n = 0
         self.history = history
@@ -77,12 +82,13 @@ class FrameData:
         self.n_frames += k
         return ids
 
-    def add_samples(self, idx: np.ndarray, labels: np.ndarray) -> None:
+    def add_samples(self, idx: np.ndarray, labels: np.ndarray, probs: np.ndarray | None = None) -> None:
         k = len(labels)
         if self.n + k > len(self.labels):
             raise DistillError(f"the sample store is full ({len(self.labels)} samples): raise --max-samples")
         self.idx[self.n:self.n + k] = idx
         self.labels[self.n:self.n + k] = labels
+        self.probs[self.n:self.n + k] = np.eye(4, dtype=np.float16)[labels] if probs is None else probs
         self.n += k
 
     def batch(self, rows: np.ndarray) -> np.ndarray:
@@ -91,7 +97,54 @@ class FrameData:
         return f.reshape(len(rows), -1, *f.shape[-2:])
 
     def nbytes(self) -> int:
-        return self.frames[:self.n_frames].nbytes + self.idx[:self.n].nbytes
+        return self.frames[:self.n_frames].nbytes + self.idx[:self.n].nbytes + self.probs[:self.n].nbytes
+
+
+# --------------------------------------------------------------------------- teachers
+
+class ExpertTeacher:
+    """The engine's privileged expert (`VectorEnv.expert_actions()`): one action per state."""
+
+    name = "expert"
+
+    def label(self, vec) -> tuple[np.ndarray, None]:
+        return vec.expert_actions().copy(), None
+
+
+class StateTeacher:
+    """A policy over the privileged state vector (`tools/train.py --obs state`, SB3 PPO/A2C
+    MlpPolicy): its action distribution for every environment's `vec.states()`. A network
+    teacher is smooth in the state, so a pixel student can imitate it far more closely than
+    the rollout expert, whose near-tied choices look random from the pixels."""
+
+    def __init__(self, path: Path, state_len: int):
+        import stable_baselines3 as sb3
+
+        if not path.is_file():
+            raise DistillError(f"--teacher {path}: no such file")
+        model = None
+        for cls in (sb3.PPO, sb3.A2C):
+            try:
+                model = cls.load(str(path), device="cpu")
+                break
+            except Exception:  # noqa: BLE001 - try the next algorithm
+                continue
+        if model is None:
+            raise DistillError(f"--teacher {path}: not an SB3 PPO or A2C model")
+        shape = tuple(model.observation_space.shape)
+        if shape != (state_len,):
+            raise DistillError(f"--teacher {path}: observes {shape}, not this level's state vector ({state_len},)")
+        self.policy = model.policy
+        self.policy.set_training_mode(False)
+        self.name = str(path)
+
+    def label(self, vec) -> tuple[np.ndarray, np.ndarray]:
+        import torch
+
+        with torch.no_grad():
+            obs = torch.from_numpy(np.asarray(vec.states(), dtype=np.float32))
+            probs = self.policy.get_distribution(obs).distribution.probs.numpy()
+        return probs.argmax(1), probs.astype(np.float16)
 
 
 def load_demos(path: Path, data: FrameData, channels: int) -> int:
@@ -177,10 +230,12 @@ def train_round(algo, model, data: FrameData, epochs: float, batch_size: int, bf
         obs = torch.from_numpy(data.batch(rows)).float()
         obs = random_shift(obs, shift).contiguous(memory_format=torch.channels_last)
         labels = torch.from_numpy(data.labels[rows])
+        targets = torch.from_numpy(data.probs[rows].astype(np.float32))
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             logits = student_logits(algo, policy, obs)
         logits = logits.float()
-        loss = F.cross_entropy(logits, labels)
+        # Cross-entropy against the teacher's distribution (one-hot for the expert).
+        loss = -(targets * F.log_softmax(logits, 1)).sum(1).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
@@ -205,7 +260,7 @@ def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
 # --------------------------------------------------------------------------- collection
 
 def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: float, beta: float, bf16: bool,
-            rng, seed: int, channels: int) -> dict:
+            rng, seed: int, channels: int, teacher=None) -> dict:
     """Steps the vector env `steps` env-steps; every live state becomes a sample labelled
     with the expert's action. `drive`: "expert" or "student" (expert w.p. beta)."""
     n = vec.num_envs
@@ -220,10 +275,10 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
     t_expert = t_student = 0.0
     for _ in range(max(1, steps // n)):
         t = time.time()
-        labels = vec.expert_actions().copy()
+        labels, probs = (teacher or ExpertTeacher()).label(vec)
         t_expert += time.time() - t
         live = ~pending
-        data.add_samples(stacks[live], labels[live])
+        data.add_samples(stacks[live], labels[live], None if probs is None else probs[live])
         if drive == "expert":
             actions = labels.copy()
         else:
@@ -297,6 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--level", required=True, help="level file or name in levels/")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
     ap.add_argument("--algo", choices=("ppo", "dqn"), default="ppo", help="the student's contract (default ppo)")
+    ap.add_argument("--teacher", default="expert",
+                    help="who labels: expert (the engine's privileged controller, default) or a state "
+                         "policy MODEL.zip from tools/train.py --obs state (soft targets)")
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning (default 4)")
     ap.add_argument("--bc-steps", type=int, default=60000, help="expert-driven labelled steps (default 60,000)")
     ap.add_argument("--dagger-steps", type=int, default=40000, help="student-driven labelled steps per round")
@@ -363,6 +421,8 @@ def run(a) -> int:
     log(f"{level_name}: {a.algo} student, {steps_total} labelled steps planned, "
         f"frame store {data.frames.nbytes / 2**30:.2f} GiB")
 
+    teacher = ExpertTeacher() if a.teacher == "expert" else StateTeacher(Path(a.teacher), vec.state_len)
+    log(f"teacher: {teacher.name}")
     model, _env = make_student(a.algo, level, overrides, a.lr, a.seed)
     rows = []
     for path in a.demos:
@@ -371,11 +431,12 @@ def run(a) -> int:
     for r in range(a.rounds + 1):
         t_round = time.time()
         if r == 0:
-            c = collect(vec, data, a.bc_steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, a.seed, channels)
+            c = collect(vec, data, a.bc_steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, a.seed, channels,
+                        teacher)
         else:
             beta = a.beta ** r
             c = collect(vec, data, a.dagger_steps, "student", model, a.algo, a.noise * 0.5, beta, bf16, rng,
-                        a.seed + 7919 * r, channels)
+                        a.seed + 7919 * r, channels, teacher)
         tr = train_round(a.algo, model, data, a.epochs, a.batch_size, bf16, a.shift, rng)
         succ = None
         if a.eval_episodes > 0:
@@ -418,6 +479,7 @@ def run(a) -> int:
     hp = {k: getattr(a, k) for k in ("rounds", "bc_steps", "dagger_steps", "epochs", "n_envs", "batch_size", "lr",
                                      "shift", "noise", "beta", "curriculum")}
     hp["bf16"] = bf16
+    hp["teacher"] = teacher.name
     _train.write_json(out / "config.json", {
         "level": level_name, "level_file": os.path.relpath(level, REPO) if Path(level).is_absolute() else str(level),
         "algo": a.algo, "policy": "CnnPolicy",

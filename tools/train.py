@@ -184,10 +184,15 @@ def bge_vec_env_class(bge):
     return getattr(sb3, "BgeVecEnv", None)
 
 
-def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict):
+def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict, obs_type: str = "pixels"):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
     cls = bge_vec_env_class(bge)
+    if obs_type != "pixels":
+        if cls is None:
+            raise TrainError("--obs state needs bge.sb3.BgeVecEnv")
+        venv = cls(n_envs, str(level), seed=seed, curriculum="progress", obs_type=obs_type, **overrides)
+        return VecMonitor(venv), f"{cls.__module__}.{cls.__name__}(obs_type={obs_type!r})"
     if cls is not None:
         venv = cls(n_envs, str(level), seed=seed, curriculum="progress", **overrides)
         kind = f"{cls.__module__}.{cls.__name__}"
@@ -254,7 +259,7 @@ def env_config(env, level: Path, overrides: dict, obs_shape) -> tuple[dict, dict
             "transpose": bool(cfg["transpose"]), "act_repeat": int(cfg["agent_act_repeat"])}
     c = int(obs_shape[0])
     per = 1 if meta["grayscale"] else 3
-    if meta["history_len"] * per != c:
+    if len(obs_shape) == 3 and meta["history_len"] * per != c:
         log(f"warning: config says history {meta['history_len']} x {per} channels but the "
             f"observation has C={c}; using history_len {c // per}")
         meta["history_len"] = c // per
@@ -318,7 +323,17 @@ def nature_trunk_class():
     return _TRUNK
 
 
-def default_policy_kwargs(algo: str, arch: str) -> dict:
+#: The state teacher's network (--obs state): separate actor and critic MLPs.
+STATE_NET = [256, 256]
+
+
+def default_policy_kwargs(algo: str, arch: str, obs_type: str = "pixels") -> dict:
+    if obs_type != "pixels":
+        from torch import nn
+
+        if algo == "dqn":
+            return dict(net_arch=STATE_NET, activation_fn=nn.ReLU)
+        return dict(net_arch=dict(pi=STATE_NET, vf=STATE_NET), activation_fn=nn.ReLU)
     if algo == "dqn" or arch == "sb3":
         return {}  # DQN CnnPolicy is already NatureCNN (FC 512) -> 4 Q-values
     from torch import nn
@@ -327,7 +342,11 @@ def default_policy_kwargs(algo: str, arch: str) -> dict:
                 net_arch=dict(pi=[512], vf=[512]), activation_fn=nn.ReLU)
 
 
-def describe_arch(algo: str, arch: str) -> str:
+def describe_arch(algo: str, arch: str, obs_type: str = "pixels") -> str:
+    if obs_type != "pixels":
+        mlp = " -> ".join(str(n) for n in STATE_NET)
+        head = "4 Q-values" if algo == "dqn" else "actor 4 logits; critic MLP " + mlp + " -> 1"
+        return f"state vector -> MLP {mlp} (ReLU) -> {head} (SB3 MlpPolicy)"
     if algo == "dqn":
         return "NatureCNN (3 convs, FC 512) -> 4 Q-values (SB3 DQN CnnPolicy)"
     if arch == "sb3":
@@ -341,7 +360,8 @@ class Evaluator:
     """N greedy episodes on separate bge.GripperEnv(curriculum="final"); episode i reset
     with episode_seed(seed, i). A few envs step together so the policy sees a batch."""
 
-    def __init__(self, bge, level: Path, overrides: dict, episodes: int, seed: int, n_envs: int):
+    def __init__(self, bge, level: Path, overrides: dict, episodes: int, seed: int, n_envs: int,
+                 obs_type: str = "pixels"):
         self.episodes, self.seed = episodes, seed
         native = getattr(bge, "episode_seed", None)
         if callable(native):  # the binding's own episode_seed, if it has one, must agree
@@ -352,7 +372,8 @@ class Evaluator:
             if same is False:
                 log("warning: bge.episode_seed differs from this script's; evaluation episodes "
                     "will not match `bge eval`")
-        self.envs = [bge.GripperEnv(level=str(level), curriculum="final", **overrides)
+        kw = {} if obs_type == "pixels" else {"obs_type": obs_type}
+        self.envs = [bge.GripperEnv(level=str(level), curriculum="final", **kw, **overrides)
                      for _ in range(max(1, min(n_envs, episodes)))]
 
     def run(self, model) -> dict:
@@ -594,6 +615,9 @@ a saved replay buffer (--save-buffer) refills it for learning_starts steps befor
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in OUT")
     ap.add_argument("--init-from", type=Path, metavar="MODEL.zip",
                     help="start from this SB3 model's network weights (e.g. a tools/distill.py student)")
+    ap.add_argument("--obs", choices=("pixels", "state"), default=None,
+                    help="observation: pixels (default; an engine policy, exported to ONNX) or the "
+                         "privileged state vector (a teacher for tools/distill.py --teacher; MlpPolicy)")
     ap.add_argument("--no-export", action="store_true", help="do not export best.onnx")
     ap.add_argument("--torch-threads", type=int, help="torch.set_num_threads (default: torch's)")
     ap.add_argument("--verbose", type=int, default=1, help="SB3 verbosity: 0 quiet, 1 tables (default)")
@@ -618,6 +642,8 @@ def resolve_config(a) -> tuple[dict, Path]:
             v = getattr(a, flag)
             if v is not None and v != cfg[key]:
                 raise TrainError(f"--resume: --{flag.replace('_', '-')} {v} differs from the run's {cfg[key]}")
+        if a.obs is not None and a.obs != cfg.get("obs_type", "pixels"):
+            raise TrainError(f"--resume: --obs {a.obs} differs from the run's {cfg.get('obs_type', 'pixels')}")
         if a.level and resolve_level(a.level).resolve() != Path(cfg["level_file"]).resolve():
             raise TrainError(f"--resume: --level {a.level} differs from the run's {cfg['level_file']}")
         if env_set and env_set != cfg["env_overrides"]:
@@ -634,6 +660,7 @@ def resolve_config(a) -> tuple[dict, Path]:
     seed = 0 if a.seed is None else a.seed
     n_envs = a.n_envs or (1 if algo == "dqn" else 8)
     arch = a.arch or "spec"
+    obs_type = a.obs or "pixels"
     hp = dict(SPEC_HP[algo])
     notes = []
     if algo == "dqn":
@@ -647,7 +674,8 @@ def resolve_config(a) -> tuple[dict, Path]:
     cfg = {
         "level": level.stem, "level_file": str(level), "algo": algo, "seed": seed, "n_envs": n_envs,
         "timesteps": a.timesteps if a.timesteps is not None else 1_000_000,
-        "policy": "CnnPolicy", "arch": arch, "network": describe_arch(algo, arch),
+        "policy": "CnnPolicy" if obs_type == "pixels" else "MlpPolicy", "obs_type": obs_type,
+        "arch": arch, "network": describe_arch(algo, arch, obs_type),
         "hyperparameters": hp, "hp_overrides": user_hp, "spec_hyperparameters": SPEC_HP[algo],
         "notes": notes, "env_overrides": env_set,
     }
@@ -732,7 +760,8 @@ def train(a) -> int:
         torch.set_num_threads(a.torch_threads)
     bge = load_bge()
     cls = sb3_class(algo)
-    venv, env_kind = make_train_env(bge, cfg["n_envs"], level, cfg["seed"], cfg["env_overrides"])
+    obs_type = cfg.get("obs_type", "pixels")
+    venv, env_kind = make_train_env(bge, cfg["n_envs"], level, cfg["seed"], cfg["env_overrides"], obs_type)
     obs_meta, full_cfg, cfg_src = env_config(venv.venv, level, cfg["env_overrides"], venv.observation_space.shape)
     log(f"training env {env_kind}, observation {tuple(venv.observation_space.shape)} "
         f"{venv.observation_space.dtype}; export settings {obs_meta} (from {cfg_src})")
@@ -779,8 +808,8 @@ def train(a) -> int:
                 log(f"resume: no saved replay buffer; refilling it with {refill:,} random steps "
                     f"(learning_starts {model.learning_starts:,})")
     else:
-        model = cls("CnnPolicy", venv, seed=cfg["seed"], device=a.device, verbose=a.verbose,
-                    policy_kwargs={**default_policy_kwargs(algo, cfg["arch"]),
+        model = cls(cfg["policy"], venv, seed=cfg["seed"], device=a.device, verbose=a.verbose,
+                    policy_kwargs={**default_policy_kwargs(algo, cfg["arch"], obs_type),
                                    **cfg["hyperparameters"].get("policy_kwargs", {})},
                     **{k: v for k, v in cfg["hyperparameters"].items() if k != "policy_kwargs"})
         if getattr(a, "init_from", None):
@@ -814,7 +843,8 @@ def train(a) -> int:
 
     evaluator = None
     if a.eval_every > 0:
-        evaluator = Evaluator(bge, level, cfg["env_overrides"], a.eval_episodes, a.eval_seed, a.eval_envs)
+        evaluator = Evaluator(bge, level, cfg["env_overrides"], a.eval_episodes, a.eval_seed, a.eval_envs,
+                              cfg.get("obs_type", "pixels"))
     run = Run(out, cfg, obs_meta, level.stem, save_buffer, a.keep_checkpoints, wall_offset, best)
     if a.resume:
         run.last_ckpt_t = int(model.num_timesteps)
@@ -857,7 +887,10 @@ def train(a) -> int:
         run.save_model(model, out / "final.zip")
         if not (out / "best.zip").is_file():
             run.save_model(model, out / "best.zip")  # no evaluation ran: best = final
-        if not a.no_export:
+        if obs_type != "pixels":
+            log("a state policy is a privileged teacher (tools/distill.py --teacher), not an engine "
+                "policy: no ONNX export")
+        elif not a.no_export:
             try:
                 export = export_best(out, algo, obs_meta, level.stem)
             except KeyboardInterrupt:
