@@ -184,6 +184,26 @@ def bge_vec_env_class(bge):
     return getattr(sb3, "BgeVecEnv", None)
 
 
+def scale_rewards(venv, scale: float):
+    """The training env with every reward multiplied by `scale` (evaluation reports the
+    level's own rewards). SPEC §5's shaped rewards reach ±100, so PPO's value loss dwarfs
+    the policy loss under one max_grad_norm; a fixed scale (stateless, unlike SB3's
+    VecNormalize, so a resumed run needs nothing more) keeps them comparable."""
+    if scale == 1.0:
+        return venv
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class ScaledReward(VecEnvWrapper):
+        def reset(self):
+            return self.venv.reset()
+
+        def step_wait(self):
+            obs, rew, done, infos = self.venv.step_wait()
+            return obs, rew * scale, done, infos
+
+    return ScaledReward(venv)
+
+
 def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict, obs_type: str = "pixels"):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
@@ -618,6 +638,8 @@ a saved replay buffer (--save-buffer) refills it for learning_starts steps befor
     ap.add_argument("--obs", choices=("pixels", "state"), default=None,
                     help="observation: pixels (default; an engine policy, exported to ONNX) or the "
                          "privileged state vector (a teacher for tools/distill.py --teacher; MlpPolicy)")
+    ap.add_argument("--reward-scale", type=float, default=1.0,
+                    help="multiply training rewards by this (evaluation reports the level's own; default 1)")
     ap.add_argument("--no-export", action="store_true", help="do not export best.onnx")
     ap.add_argument("--torch-threads", type=int, help="torch.set_num_threads (default: torch's)")
     ap.add_argument("--verbose", type=int, default=1, help="SB3 verbosity: 0 quiet, 1 tables (default)")
@@ -656,6 +678,8 @@ def resolve_config(a) -> tuple[dict, Path]:
         cfg["resume_hp"] = user_hp
         return cfg, out
     algo = a.algo or "ppo"
+    if not (math.isfinite(a.reward_scale) and a.reward_scale > 0):
+        raise TrainError(f"--reward-scale {a.reward_scale} must be a positive number")
     level = resolve_level(a.level or str(REPO / "levels" / "default.ron"))
     seed = 0 if a.seed is None else a.seed
     n_envs = a.n_envs or (1 if algo == "dqn" else 8)
@@ -677,7 +701,7 @@ def resolve_config(a) -> tuple[dict, Path]:
         "policy": "CnnPolicy" if obs_type == "pixels" else "MlpPolicy", "obs_type": obs_type,
         "arch": arch, "network": describe_arch(algo, arch, obs_type),
         "hyperparameters": hp, "hp_overrides": user_hp, "spec_hyperparameters": SPEC_HP[algo],
-        "notes": notes, "env_overrides": env_set,
+        "notes": notes, "env_overrides": env_set, "reward_scale": a.reward_scale,
     }
     return cfg, out
 
@@ -763,6 +787,7 @@ def train(a) -> int:
     obs_type = cfg.get("obs_type", "pixels")
     venv, env_kind = make_train_env(bge, cfg["n_envs"], level, cfg["seed"], cfg["env_overrides"], obs_type)
     obs_meta, full_cfg, cfg_src = env_config(venv.venv, level, cfg["env_overrides"], venv.observation_space.shape)
+    venv = scale_rewards(venv, float(cfg.get("reward_scale", 1.0)))
     log(f"training env {env_kind}, observation {tuple(venv.observation_space.shape)} "
         f"{venv.observation_space.dtype}; export settings {obs_meta} (from {cfg_src})")
     out.mkdir(parents=True, exist_ok=True)

@@ -122,3 +122,34 @@ def test_vector_expert_scores():
     assert vec.expert_actions().shape == (3,)
     with pytest.raises(ValueError, match="horizon"):
         vec.set_expert_horizon(10_001)
+
+
+def test_state_teacher_trains_and_distils_into_a_pixel_student(tmp_path):
+    """tools/train.py --obs state makes a teacher over the state vector (no ONNX: it is no
+    engine policy); tools/distill.py --teacher distils its action distribution into a pixel
+    student that bge eval runs."""
+    teacher = tmp_path / "teacher"
+    cmd = [sys.executable, "tools/train.py", "--obs", "state", "--level", "levels/exp2.ron", "--timesteps", "512",
+           "--n-envs", "2", "--hp", "n_steps=128", "--hp", "n_epochs=1", "--eval-every", "256",
+           "--eval-episodes", "2", "--checkpoint-every", "0", "--reward-scale", "0.01", "--device", "cpu",
+           "--torch-threads", "1", "--out", str(teacher)]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    cfg = json.loads((teacher / "config.json").read_text())
+    assert cfg["policy"] == "MlpPolicy" and cfg["obs_type"] == "state" and cfg["reward_scale"] == 0.01
+    assert (teacher / "best.zip").exists() and not (teacher / "best.onnx").exists()
+    out = tmp_path / "student"
+    cmd = [sys.executable, "tools/distill.py", "--level", "levels/exp2.ron", "--out", str(out),
+           "--teacher", str(teacher / "best.zip"), "--rounds", "1", "--bc-steps", "128", "--dagger-steps", "64",
+           "--epochs", "1", "--n-envs", "4", "--batch-size", "32", "--eval-episodes", "1", "--final-episodes", "2",
+           "--torch-threads", "1"]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert json.loads((out / "config.json").read_text())["hyperparameters"]["teacher"] == str(teacher / "best.zip")
+    ev = json.loads((out / "eval.json").read_text())
+    assert [a["name"] for a in ev["agents"]] == ["model", "expert", "random"]
+    # A teacher that observes something else is refused, naming the file.
+    r = subprocess.run([sys.executable, "tools/distill.py", "--level", "levels/exp3.ron", "--out", str(tmp_path / "x"),
+                        "--teacher", str(teacher / "best.zip"), "--rounds", "0", "--bc-steps", "8"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and "not this level's state vector" in r.stderr, r.stderr
