@@ -2,7 +2,7 @@
 //!
 //! A Bevy ECS simulator for reinforcement-learning research on 2-D physics-based object
 //! manipulation in clutter: a top-down gripper pushes a goal object onto a target among
-//! clutter. The behaviour is specified in `SPEC.md`; this crate is headless by default.
+//! clutter. The behaviour is specified in `docs/spec.md` (cited as "SPEC §N"); this crate is headless by default.
 //!
 //! | feature | what it adds |
 //! |---|---|
