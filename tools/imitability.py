@@ -28,6 +28,8 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--horizon", type=int, default=None, help="the expert's rollout horizon (0: its reactive controller alone)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--closed-loop", type=int, default=200, metavar="EPISODES",
+                    help="then let each MLP drive this many episodes and report its outcomes (0: skip)")
     a = ap.parse_args(argv)
     import torch
     from bge._bge import NativeVectorEnv
@@ -56,7 +58,8 @@ def main(argv=None) -> int:
     print(f"{len(y)} states in {collect_s:.0f} s; label shares F/B/L/R {np.round(np.bincount(y, minlength=4) / len(y), 3)}; "
           f"near-optimal actions per state {near.sum(1).mean():.2f}; the expert's own label near-optimal {near[np.arange(len(y)), y].mean():.3f}")
     xt = torch.tensor(x)
-    xt = (xt - xt.mean(0)) / (xt.std(0) + 1e-3)
+    xt_stats = (xt.mean(0), xt.std(0) + 1e-3)
+    xt = (xt - xt_stats[0]) / xt_stats[1]
     yt, nt = torch.tensor(y), torch.tensor(near)
     cut = int(len(y) * 0.8)
     for mode in ("hard", "near-optimal set"):
@@ -82,7 +85,34 @@ def main(argv=None) -> int:
         acc = (pick == yt[cut:]).float().mean().item()
         ok = nt[cut:][torch.arange(len(pick)), pick].float().mean().item()
         print(f"state MLP ({mode} targets): held-out label accuracy {acc:.3f}, near-optimal choice {ok:.3f}")
+        if a.closed_loop > 0:
+            mean, std = xt_stats
+            res = drive(a.level, a.envs, a.closed_loop, a.seed + 1000, lambda s: net((torch.tensor(s) - mean) / std).argmax(1).numpy())
+            print(f"state MLP ({mode} targets) driving {a.closed_loop} episodes: success {res['success'] / a.closed_loop:.2f}, "
+                  f"failure {res['failure'] / a.closed_loop:.2f}, truncation {res['truncated'] / a.closed_loop:.2f}")
     return 0
+
+
+def drive(level: str, envs: int, episodes: int, seed: int, policy) -> dict:
+    """Outcome counts of `episodes` state-only episodes driven by `policy(states) -> actions`."""
+    import torch
+    from bge._bge import NativeVectorEnv
+
+    vec = NativeVectorEnv(envs, level, None, "final", None, "same_step")
+    vec.set_pixels(False)
+    vec.reset(seed)
+    _obs, _rew, term, trunc, _ = vec.buffers()
+    res = {"success": 0, "failure": 0, "truncated": 0}
+    while sum(res.values()) < episodes:
+        with torch.no_grad():
+            actions = policy(np.asarray(vec.states(), dtype=np.float32))
+        vec.step(np.asarray(actions, dtype=np.int64))
+        if (term | trunc).any():
+            finals = vec.final_infos()
+            for i in np.flatnonzero(term | trunc):
+                ok = bool(finals[i] and finals[i]["is_success"])
+                res["success" if ok else ("failure" if term[i] else "truncated")] += 1
+    return res
 
 
 if __name__ == "__main__":

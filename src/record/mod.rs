@@ -6,22 +6,63 @@
 //! | `/bge/episode` | `bge.Episode` (JSON) | episode: level, seed, config, policy and its sha256, bodies, outcome |
 //! | `/bge/step` | `bge.Step` (JSON) | agent step: action, reward, return, flags, distances |
 //! | `/bge/state` | `bge.State` (JSON) | agent step: every body's pose and velocity |
-//! | `/bge/obs` | `foxglove.RawImage` (JSON) | agent step: the newest observation frame (mono8 / rgb8) |
-//! | `/bge/scene` | `foxglove.SceneUpdate` (JSON) | agent step: the table from above, for Foxglove / Lichtblick's 3-D panel |
+//! | `/bge/obs` | `foxglove.RawImage` (protobuf) | agent step: the newest observation frame (mono8 / rgb8), frame `agent` |
+//! | `/bge/scene` | `foxglove.SceneUpdate` (protobuf) | agent step: the table from above, for Foxglove / Lichtblick's 3-D panel |
+//! | `/tf` | `foxglove.FrameTransforms` (protobuf) | agent step: `world → gripper` (its pose) and `gripper → agent` |
 //!
 //! The level's RON text is an attachment. Step 0 of an episode is the state after the
-//! reset's no-ops (its action is null).
+//! reset's no-ops (it has no action). Optional fields are left out when they have no value.
+//! Recordings of the first format (before 0.2: `/bge/obs` and `/bge/scene` as JSON, no
+//! `/tf`) still read; see [`read`]. `assets/foxglove-layout.json` opens a recording in
+//! Foxglove or Lichtblick with the scene, the observation and the reward plot arranged.
 
 pub mod read;
-mod schemas;
+pub mod schemas;
 
 use crate::config::EnvConfig;
 use crate::env::BodyState;
 use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette};
 use serde::{Deserialize, Serialize};
+use foxglove::messages::{FrameTransforms, RawImage, SceneUpdate};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+
+/// `left_world` in a message: the body's name as text (`gripper`, `goal`, `clutter N`),
+/// one JSON type whatever the body; the first format's `{"clutter": N}` still reads.
+mod left_world_text {
+    use crate::sim::LeftWorld;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Option<LeftWorld>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(w) => s.collect_str(w),
+            None => s.serialize_none(),
+        }
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Either {
+        Text(String),
+        Old(LeftWorld),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<LeftWorld>, D::Error> {
+        use serde::de::Error;
+        Ok(match Option::<Either>::deserialize(d)? {
+            None => None,
+            Some(Either::Old(w)) => Some(w),
+            Some(Either::Text(t)) => Some(match t.as_str() {
+                "gripper" => LeftWorld::Gripper,
+                "goal" => LeftWorld::Goal,
+                other => LeftWorld::Clutter(
+                    other.strip_prefix("clutter ").and_then(|n| n.parse().ok()).ok_or_else(|| D::Error::custom(format!("left_world {other:?} names no body")))?,
+                ),
+            }),
+        })
+    }
+}
 
 /// A recording could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -67,6 +108,7 @@ pub struct EpisodeMsg {
     /// Index in the recording.
     pub episode: u64,
     /// The seed the episode was reset with (None: reset without one, not reproducible).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
     /// The level's name.
     pub level: String,
@@ -75,18 +117,22 @@ pub struct EpisodeMsg {
     /// The config in force (the level's after overrides).
     pub config: EnvConfig,
     /// The curriculum's state at the reset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curriculum: Option<CurriculumState>,
     /// `random`, a model path, or `keyboard`.
     pub policy: String,
     /// sha256 of the model file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub policy_sha256: Option<String>,
     /// Log time of step 0, ns.
     pub start_time_ns: u64,
     /// Agent steps.
     pub steps: u32,
     /// How it ended (None when the recording stopped mid-episode).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outcome: Option<Outcome>,
     /// Which body left, for a failure.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "left_world_text")]
     pub left_world: Option<LeftWorld>,
     /// The episode's return.
     pub episode_return: f32,
@@ -106,6 +152,7 @@ pub struct StepMsg {
     /// Step number (0 = after the reset).
     pub step: u32,
     /// The action taken to reach this step (None for step 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action: Option<u8>,
     /// The step's reward.
     pub reward: f32,
@@ -120,6 +167,7 @@ pub struct StepMsg {
     /// A body left the world.
     pub failure: bool,
     /// Which body.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "left_world_text")]
     pub left_world: Option<LeftWorld>,
     /// Distances, px.
     pub d_gg: f32,
@@ -164,14 +212,16 @@ pub struct RecordedEpisode {
 
 const NS_PER_FRAME: u64 = 20_000_000;
 
-/// One step serialised, but for the timestamps, which the writer adds.
+/// One step serialised, but for the viewer messages' timestamps, which the writer sets
+/// (it alone knows the step's place in time) before encoding them.
 #[derive(Debug, Clone)]
 pub struct EncodedStep {
     frames: u64,
     step: Vec<u8>,
     state: Vec<u8>,
-    obs_tail: String,
-    scene_tail: String,
+    obs: RawImage,
+    scene: SceneUpdate,
+    tf: FrameTransforms,
 }
 
 /// An episode serialised (in the worker that ran it, in parallel with the others), but for
@@ -199,8 +249,9 @@ impl RecordedEpisode {
                     frames: s.step.frames,
                     step: serde_json::to_vec(&s.step).unwrap_or_default(),
                     state: serde_json::to_vec(&s.state).unwrap_or_default(),
-                    obs_tail: schemas::raw_image_tail(&s.frame, channels),
-                    scene_tail: schemas::scene_update_tail(&header, &s.state),
+                    obs: schemas::raw_image(&s.frame, channels),
+                    scene: schemas::scene_update(&header, &s.state),
+                    tf: schemas::frame_transforms(&s.state),
                 }
             })
             .collect();
@@ -214,6 +265,7 @@ struct Channels {
     state: u16,
     obs: u16,
     scene: u16,
+    tf: u16,
 }
 
 /// An MCAP file being written. Call [`Recorder::finish`]: the mcap writer's `Drop`
@@ -244,16 +296,21 @@ impl Recorder {
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
         let no_meta = BTreeMap::new();
-        let chan = |w: &mut mcap::Writer<_>, schema: &str, topic: &str, text: &str| -> Result<u16, RecordError> {
+        let json = |w: &mut mcap::Writer<_>, schema: &str, topic: &str, text: String| -> Result<u16, RecordError> {
             let sid = w.add_schema(schema, "jsonschema", text.as_bytes()).map_err(mcap_err)?;
             w.add_channel(sid, topic, "json", &no_meta).map_err(mcap_err)
         };
+        let proto = |w: &mut mcap::Writer<_>, schema: foxglove::Schema, topic: &str| -> Result<u16, RecordError> {
+            let sid = w.add_schema(&schema.name, &schema.encoding, &schema.data).map_err(mcap_err)?;
+            w.add_channel(sid, topic, "protobuf", &no_meta).map_err(mcap_err)
+        };
         let ch = Channels {
-            episode: chan(&mut w, "bge.Episode", "/bge/episode", schemas::EPISODE)?,
-            step: chan(&mut w, "bge.Step", "/bge/step", schemas::STEP)?,
-            state: chan(&mut w, "bge.State", "/bge/state", schemas::STATE)?,
-            obs: chan(&mut w, "foxglove.RawImage", "/bge/obs", schemas::RAW_IMAGE)?,
-            scene: chan(&mut w, "foxglove.SceneUpdate", "/bge/scene", schemas::SCENE_UPDATE)?,
+            episode: json(&mut w, "bge.Episode", "/bge/episode", schemas::episode_schema())?,
+            step: json(&mut w, "bge.Step", "/bge/step", schemas::step_schema())?,
+            state: json(&mut w, "bge.State", "/bge/state", schemas::state_schema())?,
+            obs: proto(&mut w, schemas::foxglove_schema::<RawImage>(), "/bge/obs")?,
+            scene: proto(&mut w, schemas::foxglove_schema::<SceneUpdate>(), "/bge/scene")?,
+            tf: proto(&mut w, schemas::foxglove_schema::<FrameTransforms>(), "/tf")?,
         };
         Ok(Recorder {
             path: path.to_owned(),
@@ -295,12 +352,6 @@ impl Recorder {
         Ok(())
     }
 
-    /// Writes one episode now, after the ones before it.
-    pub fn write_episode(&mut self, ep: RecordedEpisode) -> Result<(), RecordError> {
-        let index = self.episodes;
-        self.write_encoded(ep.encode(index))
-    }
-
     fn write_encoded(&mut self, mut ep: EncodedEpisode) -> Result<(), RecordError> {
         let path = self.path.clone();
         let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.clone(), message: e.to_string() };
@@ -327,18 +378,15 @@ impl Recorder {
         };
         put(w, self.ch.episode, t0, &serde_json::to_vec(&ep.header).unwrap_or_default())?;
         let mut last_t = t0;
-        let mut buf = String::new();
-        for s in &ep.steps {
+        for s in &mut ep.steps {
             let t = t0 + s.frames * NS_PER_FRAME;
             last_t = t;
             put(w, self.ch.step, t, &s.step)?;
             put(w, self.ch.state, t, &s.state)?;
-            buf.clear();
-            schemas::with_timestamp(&mut buf, t, &s.obs_tail);
-            put(w, self.ch.obs, t, buf.as_bytes())?;
-            buf.clear();
-            schemas::with_timestamp(&mut buf, t, &s.scene_tail);
-            put(w, self.ch.scene, t, buf.as_bytes())?;
+            schemas::stamp(t, &mut s.obs, &mut s.scene, &mut s.tf);
+            put(w, self.ch.tf, t, &schemas::encode(&s.tf))?;
+            put(w, self.ch.obs, t, &schemas::encode(&s.obs))?;
+            put(w, self.ch.scene, t, &schemas::encode(&s.scene))?;
         }
         self.sequence = seq;
         // The next episode starts after this one's last frame and the next reset's no-ops.

@@ -33,8 +33,9 @@ pub struct Recording {
     pub truncated: bool,
 }
 
+/// `/bge/obs` as the first format wrote it: `foxglove.RawImage` in JSON, data in base64.
 #[derive(serde::Deserialize)]
-struct RawImageMsg {
+struct JsonRawImage {
     data: String,
 }
 
@@ -74,7 +75,7 @@ impl Recording {
         // Messages (in chunks) through the message stream, which decompresses them and
         // checks each chunk's CRC.
         let mut acc = Accumulator::default();
-        truncated |= each_streamed_message(path, bytes, |topic, data| acc.add(path, topic, data))?;
+        truncated |= each_streamed_message(path, bytes, |topic, encoding, data| acc.add(path, topic, encoding, data))?;
         let Accumulator { headers, mut steps, mut states, mut frames, .. } = acc;
         if headers.is_empty() {
             return Err(fmt(if truncated {
@@ -146,7 +147,7 @@ fn check_attachment_records(bytes: &[u8]) -> Result<(), String> {
 /// Every message of the file in order, through the sans-io reader with each chunk's CRC
 /// checked before any of its messages is handed out and every record's length bounded.
 /// Returns whether the file stops early; damage is an error.
-fn each_streamed_message(path: &Path, bytes: &[u8], mut f: impl FnMut(&str, &[u8]) -> Result<(), RecordError>) -> Result<bool, RecordError> {
+fn each_streamed_message(path: &Path, bytes: &[u8], mut f: impl FnMut(&str, &str, &[u8]) -> Result<(), RecordError>) -> Result<bool, RecordError> {
     use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
     let options = LinearReaderOptions::default().with_prevalidate_chunk_crcs(true).with_record_length_limit(MAX_RECORD_BYTES);
     let mut reader = MessageReader::new_with_options(options);
@@ -160,7 +161,7 @@ fn each_streamed_message(path: &Path, bytes: &[u8], mut f: impl FnMut(&str, &[u8
                 rest = &rest[k..];
             }
             Ok(MessageReadEvent::Message(m)) => {
-                f(&m.channel.topic, &m.data)?;
+                f(&m.channel.topic, &m.channel.message_encoding, &m.data)?;
                 n += 1;
             }
             Err(e) if is_cut_off(&e) => return Ok(true),
@@ -191,7 +192,7 @@ struct Accumulator {
 }
 
 impl Accumulator {
-    fn add(&mut self, path: &Path, topic: &str, data: &[u8]) -> Result<(), RecordError> {
+    fn add(&mut self, path: &Path, topic: &str, encoding: &str, data: &[u8]) -> Result<(), RecordError> {
         let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
         let bad = |what: &str, e: serde_json::Error| fmt(format!("a {what} message does not decode: {e}"));
         match topic {
@@ -209,10 +210,20 @@ impl Accumulator {
                 self.states.entry(s.episode).or_default().push(s);
             }
             "/bge/obs" => {
-                let img: RawImageMsg = serde_json::from_slice(data).map_err(|e| bad("foxglove.RawImage", e))?;
-                let bytes = base64::engine::general_purpose::STANDARD
-                    .decode(img.data.as_bytes())
-                    .map_err(|e| fmt(format!("an observation's data is not base64: {e}")))?;
+                let bytes = match encoding {
+                    "protobuf" => {
+                        use prost::Message;
+                        let img = foxglove::messages::RawImage::decode(data).map_err(|e| fmt(format!("a foxglove.RawImage message does not decode: {e}")))?;
+                        img.data.to_vec()
+                    }
+                    "json" => {
+                        let img: JsonRawImage = serde_json::from_slice(data).map_err(|e| bad("foxglove.RawImage", e))?;
+                        base64::engine::general_purpose::STANDARD
+                            .decode(img.data.as_bytes())
+                            .map_err(|e| fmt(format!("an observation's data is not base64: {e}")))?
+                    }
+                    other => return Err(fmt(format!("/bge/obs has message encoding {other:?}; BGE writes protobuf (and JSON before 0.2)"))),
+                };
                 self.frames.entry(self.current_obs_episode).or_default().push(bytes);
             }
             _ => {}
@@ -298,7 +309,7 @@ impl IndexedRecording {
         // One checked pass over every chunk (CRCs, record lengths) before any is read
         // through the index, which trusts them; it also gathers the episode headers.
         let mut acc = Accumulator::default();
-        each_streamed_message(path, &bytes, |topic, data| if topic == "/bge/episode" { acc.add(path, topic, data) } else { Ok(()) })?;
+        each_streamed_message(path, &bytes, |topic, encoding, data| if topic == "/bge/episode" { acc.add(path, topic, encoding, data) } else { Ok(()) })?;
         if acc.headers.is_empty() {
             return Err(fmt("no /bge/episode messages: not a BGE recording".into()));
         }
@@ -333,7 +344,7 @@ impl IndexedRecording {
                 let overlaps = |c: &mcap::records::ChunkIndex| c.message_start_time < t1 && c.message_end_time >= t0;
                 each_message(&self.path, bytes, summary, overlaps, |m| {
                     if (t0..t1).contains(&m.log_time) && m.channel.topic != "/bge/episode" {
-                        acc.add(&self.path, &m.channel.topic, &m.data)?;
+                        acc.add(&self.path, &m.channel.topic, &m.channel.message_encoding, &m.data)?;
                     }
                     Ok(())
                 })?;

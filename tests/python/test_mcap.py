@@ -1,19 +1,77 @@
-"""The Python `mcap` reader (PyPI) opens a BGE recording and decodes every channel."""
+"""A recording as the viewers people use read it: the Python `mcap` reader with
+`mcap-protobuf-support` decodes every channel; the protobuf channels parse with the official
+Foxglove schemas (`foxglove-schemas-protobuf`); the JSON channels' embedded schemas pass a
+reader as strict as Lichtblick's and every message validates against them (`jsonschema`)."""
 
-import base64
 import json
+import pathlib
 
+import jsonschema
+import pytest
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf import descriptor_pb2
+from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
-from conftest import run_bge
+from conftest import ROOT, run_bge
+
+OFFICIAL = {"foxglove.RawImage": RawImage, "foxglove.SceneUpdate": SceneUpdate, "foxglove.FrameTransforms": FrameTransforms}
 
 
-def test_python_mcap_reader_decodes_every_channel(tmp_path):
-    path = tmp_path / "eval.mcap"
+class JsonDecoderFactory(McapDecoderFactory):
+    """The `json` message encoding (the mcap package ships decoders for the binary ones)."""
+
+    def decoder_for(self, message_encoding, schema):
+        return json.loads if message_encoding == "json" else None
+
+
+def lichtblick_strict(schema: dict, where: str = "$") -> None:
+    """What Lichtblick's JSON-schema reader needs to turn a schema into message fields:
+    one string `type` per node (no unions, no empty schemas), `properties` on every
+    object, `items` on every array."""
+    t = schema.get("type")
+    assert isinstance(t, str), f"{where}: type must be one string, found {t!r}"
+    assert t in ("object", "array", "string", "number", "integer", "boolean"), f"{where}: type {t!r}"
+    if t == "object":
+        props = schema.get("properties")
+        assert isinstance(props, dict) and props, f"{where}: an object without properties"
+        for k, v in props.items():
+            lichtblick_strict(v, f"{where}.{k}")
+    if t == "array":
+        assert isinstance(schema.get("items"), dict), f"{where}: an array without items"
+        lichtblick_strict(schema["items"], f"{where}[]")
+
+
+def message_fields(fds_bytes: bytes, full_name: str) -> dict:
+    """{field name: (number, type)} of message `full_name` in a FileDescriptorSet."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(fds_bytes)
+    package, _, name = full_name.rpartition(".")
+    for f in fds.file:
+        if f.package == package:
+            for m in f.message_type:
+                if m.name == name:
+                    return {x.name: (x.number, x.type) for x in m.field}
+    raise AssertionError(f"{full_name} is not in the embedded schema")
+
+
+def official_fields(cls) -> dict:
+    return {f.name: (f.number, f.type) for f in cls.DESCRIPTOR.fields}
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "eval.mcap"
     r = run_bge("eval", "levels/exp3.ron", "--episodes", "3", "--record", path, "--no-baseline")
     assert r.returncode == 0, r.stderr
-    with open(path, "rb") as f:
-        reader = make_reader(f)
+    return path
+
+
+def test_every_channel_decodes_and_validates(recording):
+    with open(recording, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
         summary = reader.get_summary()
         topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
         assert topics == {
@@ -22,30 +80,92 @@ def test_python_mcap_reader_decodes_every_channel(tmp_path):
             "/bge/state": "bge.State",
             "/bge/obs": "foxglove.RawImage",
             "/bge/scene": "foxglove.SceneUpdate",
+            "/tf": "foxglove.FrameTransforms",
         }
-        for schema in summary.schemas.values():
-            assert schema.encoding == "jsonschema"
-            json.loads(schema.data)
+        validators = {}
+        for c in summary.channels.values():
+            schema = summary.schemas[c.schema_id]
+            if schema.name.startswith("bge."):
+                assert schema.encoding == "jsonschema" and c.message_encoding == "json"
+                s = json.loads(schema.data)
+                lichtblick_strict(s, schema.name)
+                jsonschema.Draft7Validator.check_schema(s)
+                validators[c.topic] = jsonschema.Draft7Validator(s)
+            else:
+                assert schema.encoding == "protobuf" and c.message_encoding == "protobuf"
+                # The embedded schema is Foxglove's: the same fields, numbers and types.
+                assert message_fields(schema.data, schema.name) == official_fields(OFFICIAL[schema.name])
         counts = {t: 0 for t in topics}
         last_time = -1
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
-            assert channel.message_encoding == "json"
-            msg = json.loads(message.data)
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
             counts[channel.topic] += 1
             assert message.log_time >= last_time
             last_time = message.log_time
+            sec, nsec = divmod(message.log_time, 1_000_000_000)
+            if channel.topic in validators:
+                validators[channel.topic].validate(decoded)
+                continue
+            official = OFFICIAL[schema.name].FromString(message.data)  # parses with the official schema
+            assert official == decoded or official.SerializeToString() == decoded.SerializeToString()
             if channel.topic == "/bge/obs":
-                assert msg["encoding"] == "mono8" and msg["width"] == 84 and msg["step"] == 84
-                assert len(base64.b64decode(msg["data"])) == 84 * 84
+                assert official.encoding == "mono8" and official.width == 84 and official.step == 84
+                assert len(official.data) == 84 * 84 and official.frame_id == "agent"
+                assert (official.timestamp.seconds, official.timestamp.nanos) == (sec, nsec)
             elif channel.topic == "/bge/scene":
-                cubes = msg["entities"][0]["cubes"]
-                assert len(cubes) == 1 + 3 + 1 + 3  # table, gripper parts, goal, clutter
-            elif channel.topic == "/bge/episode":
-                assert msg["policy"] == "random" and msg["seed"] is not None and msg["outcome"]
-            elif channel.topic == "/bge/state":
-                assert [b["name"] for b in msg["bodies"]][:2] == ["gripper", "goal"]
+                (entity,) = official.entities
+                assert len(entity.cubes) == 1 + 3 + 1 + 3  # table, gripper parts, goal, clutter
+                assert len(entity.cylinders) == 1 and entity.frame_id == "world"
+                assert (entity.timestamp.seconds, entity.timestamp.nanos) == (sec, nsec)
+            elif channel.topic == "/tf":
+                pairs = [(t.parent_frame_id, t.child_frame_id) for t in official.transforms]
+                assert pairs == [("world", "gripper"), ("gripper", "agent")]
+                assert all((t.timestamp.seconds, t.timestamp.nanos) == (sec, nsec) for t in official.transforms)
         assert counts["/bge/episode"] == 3
-        assert counts["/bge/step"] == counts["/bge/state"] == counts["/bge/obs"] == counts["/bge/scene"] > 3
+        n = counts["/bge/step"]
+        assert n > 3 and all(counts[t] == n for t in ("/bge/state", "/bge/obs", "/bge/scene", "/tf"))
         attachments = list(reader.iter_attachments())
         assert len(attachments) == 1 and attachments[0].media_type == "text/x-ron"
         assert b"exp3" in attachments[0].data
+
+
+def test_the_gripper_transform_is_its_recorded_pose(recording):
+    with open(recording, "rb") as f:
+        reader = make_reader(f)
+        states, tfs = {}, {}
+        for _schema, channel, message in reader.iter_messages(topics=["/bge/state", "/tf"]):
+            if channel.topic == "/bge/state":
+                states[message.log_time] = json.loads(message.data)
+            else:
+                tfs[message.log_time] = FrameTransforms.FromString(message.data)
+    assert states.keys() == tfs.keys()
+    for t, st in list(states.items())[:20]:
+        x, y, _a = st["bodies"][0]["pose"]
+        tr = tfs[t].transforms[0].translation
+        assert tr.x == pytest.approx(x * 0.01, abs=1e-6) and tr.y == pytest.approx(y * 0.01, abs=1e-6)
+
+
+def test_the_layout_file_names_channels_a_recording_has(recording):
+    layout = json.loads((ROOT / "assets" / "foxglove-layout.json").read_text())
+    panels = layout["configById"]
+    image = next(v for k, v in panels.items() if k.startswith("Image!"))
+    assert image["imageMode"]["imageTopic"] == "/bge/obs"
+    three_d = next(v for k, v in panels.items() if k.startswith("3D!"))
+    assert three_d["followTf"] == "gripper" and "/bge/scene" in three_d["topics"]
+    plot = next(v for k, v in panels.items() if k.startswith("Plot!"))
+    assert any(p["value"].startswith("/bge/step.reward") for p in plot["paths"])
+    # Every panel the layout tree places is configured.
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+    assert sorted(leaves(layout["layout"])) == sorted(panels)
+
+
+def test_a_first_format_recording_still_reads(tmp_path):
+    old = ROOT / "tests" / "fixtures" / "recording_v1.mcap"
+    with open(old, "rb") as f:
+        encodings = {c.message_encoding for c in make_reader(f).get_summary().channels.values()}
+    assert encodings == {"json"}  # the first format: every channel JSON
+    r = run_bge("verify", old)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = run_bge("render", old, "--out", tmp_path / "old.gif")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "old.gif").stat().st_size > 0
