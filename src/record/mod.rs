@@ -249,9 +249,9 @@ impl RecordedEpisode {
                     frames: s.step.frames,
                     step: serde_json::to_vec(&s.step).unwrap_or_default(),
                     state: serde_json::to_vec(&s.state).unwrap_or_default(),
-                    obs: schemas::raw_image(&s.frame, channels),
                     scene: schemas::scene_update(&header, &s.state),
                     tf: schemas::frame_transforms(&s.state),
+                    obs: schemas::raw_image(s.frame, channels),
                 }
             })
             .collect();
@@ -290,6 +290,7 @@ impl Recorder {
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(1)
+            .compression_threads(0)
             .chunk_size(Some(1 << 20))
             .profile("")
             .library(concat!("bge ", env!("CARGO_PKG_VERSION")))
@@ -378,15 +379,19 @@ impl Recorder {
         };
         put(w, self.ch.episode, t0, &serde_json::to_vec(&ep.header).unwrap_or_default())?;
         let mut last_t = t0;
+        let mut buf = Vec::new();
         for s in &mut ep.steps {
             let t = t0 + s.frames * NS_PER_FRAME;
             last_t = t;
             put(w, self.ch.step, t, &s.step)?;
             put(w, self.ch.state, t, &s.state)?;
             schemas::stamp(t, &mut s.obs, &mut s.scene, &mut s.tf);
-            put(w, self.ch.tf, t, &schemas::encode(&s.tf))?;
-            put(w, self.ch.obs, t, &schemas::encode(&s.obs))?;
-            put(w, self.ch.scene, t, &schemas::encode(&s.scene))?;
+            schemas::encode_into(&s.tf, &mut buf);
+            put(w, self.ch.tf, t, &buf)?;
+            schemas::encode_into(&s.obs, &mut buf);
+            put(w, self.ch.obs, t, &buf)?;
+            schemas::encode_into(&s.scene, &mut buf);
+            put(w, self.ch.scene, t, &buf)?;
         }
         self.sequence = seq;
         // The next episode starts after this one's last frame and the next reset's no-ops.

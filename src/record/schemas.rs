@@ -122,10 +122,17 @@ pub fn foxglove_schema<T: Encode>() -> foxglove::Schema {
 
 /// The protobuf bytes of a Foxglove message.
 pub fn encode<T: Encode>(msg: &T) -> Vec<u8> {
-    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
-    // Encoding into a growable Vec cannot run out of room.
-    let _ = msg.encode(&mut buf);
+    let mut buf = Vec::new();
+    encode_into(msg, &mut buf);
     buf
+}
+
+/// [`encode`] into `buf`, replacing what it held (its allocation is reused).
+pub fn encode_into<T: Encode>(msg: &T, buf: &mut Vec<u8>) {
+    buf.clear();
+    buf.reserve(msg.encoded_len().unwrap_or(256));
+    // Encoding into a growable Vec cannot run out of room.
+    let _ = msg.encode(buf);
 }
 
 /// A log time (ns) as a Foxglove timestamp.
@@ -135,7 +142,7 @@ pub fn timestamp(t_ns: u64) -> Timestamp {
 
 /// The newest observation frame (interleaved 84 × 84 × channels) as a `foxglove.RawImage`
 /// in the agent's frame; the writer sets the timestamp.
-pub fn raw_image(frame: &[u8], channels: usize) -> RawImage {
+pub fn raw_image(frame: Vec<u8>, channels: usize) -> RawImage {
     RawImage {
         timestamp: None,
         frame_id: AGENT_FRAME.into(),
@@ -143,7 +150,7 @@ pub fn raw_image(frame: &[u8], channels: usize) -> RawImage {
         height: 84,
         encoding: if channels == 1 { "mono8" } else { "rgb8" }.into(),
         step: (84 * channels) as u32,
-        data: frame.to_vec().into(),
+        data: frame.into(),
     }
 }
 
@@ -265,7 +272,7 @@ mod tests {
     #[test]
     fn viewer_messages_round_trip_through_protobuf() {
         use prost::Message;
-        let mut img = raw_image(&[1, 2, 3], 3);
+        let mut img = raw_image(vec![1, 2, 3], 3);
         let mut scene = SceneUpdate::default();
         let mut tf = frame_transforms(&sample_state());
         stamp(1_500_000_000, &mut img, &mut scene, &mut tf);
