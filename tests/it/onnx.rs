@@ -53,9 +53,15 @@ fn tract_matches_python_onnxruntime_within_1e_5() {
 
 #[test]
 fn onnx_runtime_matches_python_onnxruntime_within_1e_5() {
-    let Some(lib) = std::env::var_os("BGE_ORT_DYLIB") else {
-        eprintln!("skipped: BGE_ORT_DYLIB is not set (tools/test.sh sets it to the onnxruntime wheel's library)");
-        return;
+    // The real ONNX Runtime: $BGE_ORT_DYLIB (tools/test.sh sets it), else the onnxruntime
+    // wheel in the venv tools/venv.sh makes. Without either the test fails, naming both,
+    // unless BGE_SKIP_ORT=1 says to skip it on purpose.
+    let Some(lib) = std::env::var_os("BGE_ORT_DYLIB").map(std::path::PathBuf::from).or_else(venv_onnxruntime) else {
+        if std::env::var_os("BGE_SKIP_ORT").is_some_and(|v| v == "1") {
+            eprintln!("skipped: BGE_SKIP_ORT=1");
+            return;
+        }
+        panic!("no ONNX Runtime library: set BGE_ORT_DYLIB to the onnxruntime wheel's capi/libonnxruntime.so.* (bash tools/test.sh does), or BGE_SKIP_ORT=1 to skip this test");
     };
     for m in MODELS {
         let o = Command::new(env!("CARGO_BIN_EXE_bge"))
@@ -214,4 +220,21 @@ fn hostile_models_are_refused_before_the_backend_sees_them() {
         };
         assert!(e.contains(&format!("{name}.onnx")) && e.contains("refused before loading") && e.contains(want), "{name}: {e}");
     }
+}
+
+/// The onnxruntime wheel's library in the venv of tools/venv.sh ($BGE_CACHE/venv-py, by
+/// default ~/.cache/bge/venv-py), if there is one.
+fn venv_onnxruntime() -> Option<std::path::PathBuf> {
+    let cache = std::env::var_os("BGE_CACHE").map(std::path::PathBuf::from).or_else(|| std::env::var_os("HOME").map(|h| std::path::Path::new(&h).join(".cache/bge")))?;
+    let lib = cache.join("venv-py/lib");
+    for py in std::fs::read_dir(&lib).ok()?.flatten() {
+        let capi = py.path().join("site-packages/onnxruntime/capi");
+        let Ok(entries) = std::fs::read_dir(&capi) else { continue };
+        let mut found: Vec<_> = entries.flatten().map(|e| e.path()).filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("libonnxruntime.so."))).collect();
+        found.sort();
+        if let Some(p) = found.pop() {
+            return Some(p);
+        }
+    }
+    None
 }

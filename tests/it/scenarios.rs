@@ -161,6 +161,31 @@ fn curriculum_grows_with_successes_and_reports_in_info() {
 }
 
 #[test]
+fn curriculum_radius_and_clutter_follow_the_successes() {
+    // The expert drives exp6 in its training mode: every success grows the radius by 15 px
+    // and every 10th adds a clutter item; a failure or truncation changes nothing.
+    let mut env = env_for("levels/exp6.ron", &[]);
+    let mut expert = bge::policy::Expert::new();
+    let mut wins = 0u32;
+    for ep in 0..12u64 {
+        let info = env.reset(Some(100 + ep)).unwrap();
+        let c = info.curriculum.expect("exp6 has a curriculum");
+        assert_eq!(c.successes, wins, "episode {ep}");
+        assert_eq!(c.radius, 150.0 + 15.0 * wins as f32, "episode {ep}");
+        assert_eq!(c.clutter, wins / 10, "episode {ep}");
+        assert_eq!(info.clutter_items, wins / 10, "episode {ep}: the spawned clutter is the stage's");
+        loop {
+            let r = env.step(expert.action(&env).index() as i64).unwrap();
+            if r.terminated || r.truncated {
+                wins += r.info.is_success as u32;
+                break;
+            }
+        }
+    }
+    assert!(wins >= 10, "the expert should win most of these early stages, won {wins} of 12");
+}
+
+#[test]
 fn domain_randomisation_varies_the_episode() {
     let mut env = env_for("levels/exp4.ron", &[]);
     let mut frictions = Vec::new();
