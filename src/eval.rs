@@ -31,11 +31,13 @@ pub struct EvalOptions {
     pub curriculum_final: bool,
     /// Added to every episode's index in the recording (several agents in one file).
     pub record_offset: u64,
+    /// Check a model's `bge.level` against the level's name (false: `--any-level`).
+    pub check_level: bool,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true, record_offset: 0 }
+        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true, record_offset: 0, check_level: true }
     }
 }
 
@@ -170,7 +172,7 @@ pub fn evaluate_with(
     EnvError::check_count("the number of jobs", opts.jobs as u64, MAX_JOBS)?;
     EnvError::check_count("the batch size", opts.batch as u64, MAX_BATCH)?;
     // Load once up front so a bad model fails before any thread starts.
-    let (_, warnings) = policy.load(&level.config, &level.name)?;
+    let (_, warnings) = policy.load(&level.config, opts.check_level.then_some(level.name.as_str()))?;
     let next = AtomicUsize::new(0);
     let results = Mutex::new(Vec::with_capacity(opts.episodes));
     let first_error: Mutex<Option<EvalError>> = Mutex::new(None);
@@ -204,7 +206,7 @@ fn worker(
     on_done: &(dyn Fn(&EpisodeResult) + Sync),
     sinks: EvalSinks<'_>,
 ) -> Result<(), EvalError> {
-    let (policy, _) = spec.load(&level.config, &level.name)?;
+    let (policy, _) = spec.load(&level.config, opts.check_level.then_some(level.name.as_str()))?;
     let (policy_name, sha) = spec.identity()?;
     let mode = if opts.curriculum_final { CurriculumMode::Final } else { CurriculumMode::Progress };
     let take = |slot: &mut Slot| -> Result<(), EvalError> {

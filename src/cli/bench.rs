@@ -213,7 +213,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
             lvl.name = String::new(); // measure any level, whatever the model's bge.level
             let mut episodes = jobs * b;
             let stepped: anyhow::Result<f64> = loop {
-                let opts = crate::eval::EvalOptions { episodes, seed: 11, jobs, batch: b, curriculum_final: true, record_offset: 0 };
+                let opts = crate::eval::EvalOptions { episodes, seed: 11, jobs, batch: b, curriculum_final: true, record_offset: 0, check_level: true };
                 let t = Instant::now();
                 let (results, _) = crate::eval::evaluate(&lvl, &spec, &opts, &|_| {})?;
                 let secs = t.elapsed().as_secs_f64();

@@ -106,7 +106,7 @@ pub fn table(names: &[String], metrics: &[Metrics]) -> String {
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
-    let mut level = super::load_level(&a.level, &a.set)?;
+    let level = super::load_level(&a.level, &a.set)?;
     let selection = match (a.sample, a.epsilon) {
         (true, Some(_)) => anyhow::bail!("--sample and --epsilon exclude each other"),
         (true, None) => Selection::Sample,
@@ -125,7 +125,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: 1, curriculum_final: !a.curriculum_start, record_offset: 0 };
+    let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: 1, curriculum_final: !a.curriculum_start, record_offset: 0, check_level: !a.any_level };
     let recorder = match &a.record {
         Some(p) => {
             let r = crate::record::Recorder::create(p)?;
@@ -137,7 +137,6 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         None => None,
     };
     let sinks = crate::eval::EvalSinks { recorder: recorder.as_ref(), stop: recorder.as_ref().map(|_| &STOP) };
-    let check_name = if a.any_level { String::new() } else { level.name.clone() };
     let bar = ProgressBar::new((a.episodes * specs.len()) as u64);
     bar.set_style(
         ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} episodes ({per_sec}, eta {eta})")
@@ -149,9 +148,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         bar.set_message(spec.label());
         opts.record_offset = (k * a.episodes) as u64;
         opts.batch = a.batch.unwrap_or(if matches!(spec, PolicySpec::Onnx { .. }) { 8 } else { 1 });
-        let name = std::mem::replace(&mut level.name, check_name.clone());
         let res = crate::eval::evaluate_with(&level, spec, &opts, &|_r| bar.inc(1), sinks);
-        level.name = name;
         let (results, warnings) = res.with_context(|| format!("evaluating {}", spec.label()))?;
         for w in warnings {
             bar.suspend(|| eprintln!("warning: {w}"));

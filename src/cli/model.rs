@@ -61,7 +61,7 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<ExitCode> {
             }
             if let Some(l) = level {
                 let lvl = crate::level::Level::load(&l)?;
-                for w in p.check(&lvl.config, &lvl.name)? {
+                for w in p.check(&lvl.config, Some(&lvl.name))? {
                     eprintln!("warning: {w}");
                 }
                 println!("  fits {}", l.display());

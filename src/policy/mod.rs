@@ -86,9 +86,10 @@ impl PolicySpec {
         }
     }
 
-    /// Loads the policy and checks it against the level before the first step. Returns
+    /// Loads the policy and checks it against the level before the first step
+    /// (`level_name` None: against the config only, not the model's `bge.level`). Returns
     /// the policy and any warnings (a model without metadata).
-    pub fn load(&self, config: &EnvConfig, level_name: &str) -> Result<(Box<dyn Policy>, Vec<String>), PolicyError> {
+    pub fn load(&self, config: &EnvConfig, level_name: Option<&str>) -> Result<(Box<dyn Policy>, Vec<String>), PolicyError> {
         match self {
             PolicySpec::Random => Ok((Box::new(RandomPolicy), Vec::new())),
             PolicySpec::Expert => Ok((Box::new(ExpertPolicy::default()), Vec::new())),

@@ -365,9 +365,9 @@ impl OnnxPolicy {
     }
 
     /// Checks the model against the level before the first step. A model without `bge.*`
-    /// metadata is accepted when its input shape fits, with a warning. `level_name` empty
+    /// metadata is accepted when its input shape fits, with a warning. `level_name` None
     /// skips the `bge.level` check.
-    pub fn check(&self, config: &EnvConfig, level_name: &str) -> Result<Vec<String>, PolicyError> {
+    pub fn check(&self, config: &EnvConfig, level_name: Option<&str>) -> Result<Vec<String>, PolicyError> {
         let mismatch = |what: &str, model: String, level: String| PolicyError::Mismatch { path: self.path.clone(), what: what.into(), model, level };
         let want = config.obs_channels();
         if self.channels != want {
@@ -408,11 +408,10 @@ impl OnnxPolicy {
                 return Err(mismatch("bge.algo vs outputs", format!("{algo} with a `{}` output", self.output.name()), "—".into()));
             }
         }
-        if let Some(l) = &self.meta.level
-            && !level_name.is_empty()
-            && l != level_name
+        if let (Some(l), Some(want)) = (&self.meta.level, level_name)
+            && l != want
         {
-            return Err(mismatch("bge.level (pass --any-level to evaluate it on another level)", l.clone(), level_name.to_owned()));
+            return Err(mismatch("bge.level (pass --any-level to evaluate it on another level)", l.clone(), want.to_owned()));
         }
         Ok(warnings)
     }

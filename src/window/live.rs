@@ -56,7 +56,7 @@ impl Live {
 
     /// Loads a policy and checks it against a level (warnings go to stderr).
     pub fn load_agent(spec: &PolicySpec, level: &Level) -> anyhow::Result<(Box<dyn Policy>, String)> {
-        let (p, warnings) = spec.load(&level.config, &level.name)?;
+        let (p, warnings) = spec.load(&level.config, Some(&level.name))?;
         for w in warnings {
             eprintln!("warning: {w}");
         }

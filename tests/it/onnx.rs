@@ -96,25 +96,25 @@ fn cfg(sets: &[&str]) -> EnvConfig {
 #[test]
 fn metadata_is_checked_against_the_level() {
     let p = OnnxPolicy::load(&fixture("ppo_gray.onnx"), Selection::Greedy).unwrap();
-    assert!(p.check(&cfg(&[]), "exp3").unwrap().is_empty());
-    let e = p.check(&cfg(&[]), "exp2").unwrap_err().to_string();
+    assert!(p.check(&cfg(&[]), Some("exp3")).unwrap().is_empty());
+    let e = p.check(&cfg(&[]), Some("exp2")).unwrap_err().to_string();
     assert!(e.contains("exp3") && e.contains("exp2"), "{e}");
-    let e = p.check(&cfg(&["transpose=false"]), "exp3").unwrap_err().to_string();
+    let e = p.check(&cfg(&["transpose=false"]), Some("exp3")).unwrap_err().to_string();
     assert!(e.contains("transpose") && e.contains("the model says true") && e.contains("the level says false"), "{e}");
-    let e = p.check(&cfg(&["agent_act_repeat=2"]), "exp3").unwrap_err().to_string();
+    let e = p.check(&cfg(&["agent_act_repeat=2"]), Some("exp3")).unwrap_err().to_string();
     assert!(e.contains("agent_act_repeat"), "{e}");
-    let e = p.check(&cfg(&["grayscale=false"]), "exp3").unwrap_err().to_string();
+    let e = p.check(&cfg(&["grayscale=false"]), Some("exp3")).unwrap_err().to_string();
     assert!(e.contains("12"), "{e}");
     let rgb = OnnxPolicy::load(&fixture("ppo_rgb.onnx"), Selection::Greedy).unwrap();
-    assert!(rgb.check(&cfg(&["grayscale=false"]), "").unwrap().is_empty());
-    let e = rgb.check(&cfg(&["grayscale=false", "agent_history_len=4", "transpose=false"]), "").unwrap_err().to_string();
+    assert!(rgb.check(&cfg(&["grayscale=false"]), None).unwrap().is_empty());
+    let e = rgb.check(&cfg(&["grayscale=false", "agent_history_len=4", "transpose=false"]), None).unwrap_err().to_string();
     assert!(e.contains("transpose"), "{e}");
     // No metadata: accepted with a warning when the shape fits.
     let bare = OnnxPolicy::load(&fixture("ppo_nometa.onnx"), Selection::Greedy).unwrap();
-    let w = bare.check(&cfg(&["transpose=false"]), "exp3").unwrap();
+    let w = bare.check(&cfg(&["transpose=false"]), Some("exp3")).unwrap();
     assert_eq!(w.len(), 1);
     assert!(w[0].contains("no bge.obs metadata"), "{w:?}");
-    assert!(bare.check(&cfg(&["agent_history_len=3"]), "exp3").is_err());
+    assert!(bare.check(&cfg(&["agent_history_len=3"]), Some("exp3")).is_err());
 }
 
 #[test]

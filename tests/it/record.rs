@@ -105,6 +105,29 @@ fn bge(args: &[&str]) -> std::process::Output {
 }
 
 #[test]
+fn any_level_records_the_level_it_ran() {
+    // A model made for exp2, evaluated on exp1 with --any-level: the recording names exp1
+    // (the model check is skipped, the level is not renamed) and verifies.
+    let dir = crate::scratch("record-any-level");
+    let path = dir.join("any.mcap");
+    let p = path.to_str().unwrap();
+    let o = bge(&["eval", "levels/exp1.ron", "--policy", "models/exp2_distilled.onnx", "--any-level", "--episodes", "2", "--jobs", "1", "--no-baseline", "--record", p]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = bge::record::read::Recording::open(&path).unwrap();
+    assert_eq!(rec.episodes.len(), 2);
+    for ep in &rec.episodes {
+        assert_eq!(ep.header.level, "exp1");
+        assert!(ep.header.level_attachment.starts_with("level/exp1-"), "{}", ep.header.level_attachment);
+    }
+    let o = bge(&["verify", p]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    // Without --any-level the same model is refused, naming both levels.
+    let o = bge(&["eval", "levels/exp1.ron", "--policy", "models/exp2_distilled.onnx", "--episodes", "1", "--no-baseline"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("exp2") && err.contains("exp1"), "{err}");
+}
+
+#[test]
 fn verify_passes_on_a_fresh_recording_and_catches_a_doctored_one() {
     let dir = crate::scratch("record-verify");
     let path = dir.join("eval.mcap");
