@@ -497,7 +497,7 @@ mod tests {
         let e = parse("(name: \"x\", config: (randomise: false, clutter_items: 2), layout: (gripper: (x: 100, y: 100), goal: (x: 300, y: 300), target: (x: 500, y: 500)))")
             .unwrap_err()
             .to_string();
-        assert!(e.contains("2"), "{e}");
+        assert!(e.contains("the layout has 0 clutter items but `clutter_items` is 2"), "{e}");
     }
 
     #[test]
