@@ -31,7 +31,6 @@ import argparse
 import ast
 import csv
 import importlib
-import importlib.util
 import inspect
 import json
 import math
@@ -51,7 +50,6 @@ ALGOS = ("ppo", "a2c", "dqn")
 EVAL_COLUMNS = ("timesteps", "wall_seconds", "mean_reward", "std_reward", "mean_length",
                 "success_rate", "efficiency")
 CKPT_RE = re.compile(r"^model_(\d+)_steps\.zip$")
-FAKE_ENV_VAR = "BGE_TRAIN_FAKE"
 
 # SPEC §10 (Stable-Baselines3 names). Values not listed are SB3's defaults.
 SPEC_HP = {
@@ -156,32 +154,13 @@ def resolve_level(s: str) -> Path:
 
 
 def load_bge():
-    """The `bge` module, or the fake named by $BGE_TRAIN_FAKE (a testing hook)."""
-    fake = os.environ.get(FAKE_ENV_VAR)
-    if fake:
-        spec = importlib.util.spec_from_file_location("bge", fake)
-        if spec is None or spec.loader is None:
-            raise TrainError(f"{FAKE_ENV_VAR}={fake}: cannot load")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules["bge"] = mod
-        spec.loader.exec_module(mod)
-        log(f"using the fake bge module {fake} ({FAKE_ENV_VAR})")
-        return mod
+    """The `bge` module (the Python binding)."""
     try:
         import bge  # noqa: PLC0415
+        import bge.sb3  # noqa: F401, PLC0415
     except ImportError as e:
         raise TrainError(f"cannot import bge ({e}); install the Python binding into this venv") from e
     return bge
-
-
-def bge_vec_env_class(bge):
-    sb3 = getattr(bge, "sb3", None)
-    if sb3 is None:
-        try:
-            sb3 = importlib.import_module("bge.sb3")
-        except ImportError:
-            return None
-    return getattr(sb3, "BgeVecEnv", None)
 
 
 def scale_rewards(venv, scale: float):
@@ -205,27 +184,11 @@ def scale_rewards(venv, scale: float):
 
 
 def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict, obs_type: str = "pixels"):
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+    from stable_baselines3.common.vec_env import VecMonitor
 
-    cls = bge_vec_env_class(bge)
-    if obs_type != "pixels":
-        if cls is None:
-            raise TrainError("--obs state needs bge.sb3.BgeVecEnv")
-        venv = cls(n_envs, str(level), seed=seed, curriculum="progress", obs_type=obs_type, **overrides)
-        return VecMonitor(venv), f"{cls.__module__}.{cls.__name__}(obs_type={obs_type!r})"
-    if cls is not None:
-        venv = cls(n_envs, str(level), seed=seed, curriculum="progress", **overrides)
-        kind = f"{cls.__module__}.{cls.__name__}"
-    else:
-        log("bge.sb3.BgeVecEnv not available: falling back to DummyVecEnv(bge.GripperEnv)")
-
-        def factory():
-            return bge.GripperEnv(level=str(level), curriculum="progress", **overrides)
-
-        venv = DummyVecEnv([factory] * n_envs)
-        venv.seed(seed)
-        kind = "DummyVecEnv(bge.GripperEnv)"
-    return VecMonitor(venv), kind
+    cls = bge.sb3.BgeVecEnv
+    venv = cls(n_envs, str(level), seed=seed, curriculum="progress", obs_type=obs_type, **overrides)
+    return VecMonitor(venv), f"{cls.__module__}.{cls.__name__}(obs_type={obs_type!r})"
 
 
 def _config_dict(obj):
@@ -294,8 +257,6 @@ def versions(bge) -> dict:
         except Exception:  # noqa: BLE001
             v[name] = None
     v["bge"] = getattr(bge, "__version__", None)
-    if os.environ.get(FAKE_ENV_VAR):
-        v["bge_fake"] = os.environ[FAKE_ENV_VAR]
     try:
         commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
                                 text=True, timeout=10).stdout.strip()
@@ -600,10 +561,6 @@ def build_parser() -> argparse.ArgumentParser:
         description="\n\n".join(doc[:3]),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="\n\n".join(doc[3:]) + f"""
-
-Testing hook: {FAKE_ENV_VAR}=/path/to/fake_bge.py makes the script load that file as the
-`bge` module (it must provide GripperEnv and sb3.BgeVecEnv with the binding's signatures),
-so the training pipeline can be exercised without the Rust binding.
 
 Notes: --resume continues from the newest OUT/checkpoints/model_<T>_steps.zip up to
 --timesteps total steps; it keeps the run's saved config (config.json) and appends to
