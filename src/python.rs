@@ -12,6 +12,19 @@ use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValue
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
 
+/// Writes a preallocated numpy buffer in place through `f` and returns it: the binding's
+/// "same array every call" outputs.
+fn fill_in_place<'py, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    a: Bound<'py, numpy::PyArray<T, D>>,
+    f: impl FnOnce(&mut [T]) -> PyResult<()>,
+) -> PyResult<Bound<'py, numpy::PyArray<T, D>>> {
+    {
+        let mut rw = a.readwrite();
+        f(rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?)?;
+    }
+    Ok(a)
+}
+
 fn to_py_err(e: EnvError) -> PyErr {
     match e {
         EnvError::Level(LevelError::Io { path, error }) if error.kind() == std::io::ErrorKind::NotFound => {
@@ -377,13 +390,10 @@ impl NativeVectorEnv {
     /// Writes every environment's state vector into the preallocated `[num_envs, D]`
     /// float32 buffer and returns it (the same array every call).
     fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let a = self.states.bind(py);
-        {
-            let mut rw = a.readwrite();
-            let out = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        fill_in_place(self.states.bind(py).clone(), |out| {
             self.vec.write_states(out);
-        }
-        Ok(a.clone())
+            Ok(())
+        })
     }
 
     /// With same_step autoreset: the state vector each episode that ended in the last step
@@ -391,26 +401,23 @@ impl NativeVectorEnv {
     /// preallocated `[num_envs, D]` float32 buffer and returned (the same array every call;
     /// rows of environments whose episode did not end keep their old values).
     fn final_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let a = self.final_states.bind(py);
-        {
-            let mut rw = a.readwrite();
-            let out = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        fill_in_place(self.final_states.bind(py).clone(), |out| {
             self.vec.write_final_states(out);
-        }
-        Ok(a.clone())
+            Ok(())
+        })
+    }
+
+    /// The privileged expert's action for environment `i`'s current state alone.
+    fn expert_action(&mut self, py: Python<'_>, i: usize) -> PyResult<i64> {
+        let vec = &mut self.vec;
+        py.detach(|| vec.expert_action(i)).ok_or_else(|| PyValueError::new_err(format!("no environment {i}")))
     }
 
     /// The privileged expert's action for every environment's current state, written into
     /// a preallocated int64 buffer and returned (the same array every call).
     fn expert_actions<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
-        let a = self.expert.bind(py).clone();
-        {
-            let mut rw = a.readwrite();
-            let out = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-            let vec = &mut self.vec;
-            py.detach(|| vec.expert_actions(out)).map_err(to_py_err)?;
-        }
-        Ok(a)
+        let vec = &mut self.vec;
+        fill_in_place(self.expert.bind(py).clone(), |out| py.detach(|| vec.expert_actions(out)).map_err(to_py_err))
     }
 
     /// Sets how many steps the expert's rollouts look ahead (0: its reactive controller

@@ -252,6 +252,13 @@ impl VectorEnv {
         })
     }
 
+    /// The privileged expert's action for environment `i` alone (the others' experts and
+    /// their loop memories are not touched); `None` when there is no environment `i`.
+    pub fn expert_action(&mut self, i: usize) -> Option<i64> {
+        let slot = self.slots.get_mut(i)?;
+        Some(slot.expert.action(&slot.env).index() as i64)
+    }
+
     /// Sets how far every environment's expert looks ahead (0: the reactive controller
     /// alone; see [`crate::policy::Expert::horizon`]).
     pub fn set_expert_horizon(&mut self, horizon: usize) {

@@ -8,17 +8,17 @@
         [--shift 4] [--noise 0.1] [--beta 0.5] [--curriculum final|progress]
         [--demos FILE.mcap ...] [--eval-episodes 50] [--torch-threads 2] [--set k=v ...]
 
-The teacher is the engine's expert (one action per state) or a policy over the state
-vector trained with `tools/train.py --obs state` (its action distribution is the soft
-target). Round 0 collects `--bc-steps` labelled steps with the teacher driving (each action replaced
-by a random one with probability `--noise`, DART-style, while the label stays the
-expert's), optionally plus recorded expert episodes (`--demos`, from `bge eval --policy
-expert --record`). Each later round lets the student drive (the expert's own action with
-probability beta**round) for `--dagger-steps` steps, labels every visited state with the
-expert's action (`VectorEnv.expert_actions()`), adds them to the data and trains on all
-of it (DAgger). The student is SB3's network for the algorithm (PPO: the SPEC §10 actor-
+The teacher is the engine's expert (one action per state, `VectorEnv.expert_actions()`)
+or a policy over the state vector trained with `tools/train.py --obs state` (its action
+distribution is the soft target). Round 0 collects `--bc-steps` labelled steps with the
+teacher driving (each action replaced by a random one with probability `--noise`,
+DART-style, while the label stays the teacher's), optionally plus recorded expert episodes
+(`--demos`, from `bge eval --policy expert --record`). Each later round lets the student
+drive (the teacher's own action with probability beta**round) for `--dagger-steps` steps,
+labels every visited state with the teacher, adds them to the data and trains on all of
+it (DAgger). The student is SB3's network for the algorithm (PPO: the SPEC §10 actor-
 critic CnnPolicy that tools/train.py builds; DQN: the CnnPolicy Q-network), trained with
-cross-entropy on the expert's action; random shifts of up to `--shift` px augment the
+cross-entropy on the teacher's distribution; random shifts of up to `--shift` px augment the
 frames (DrQ); float32 in channels-last layout (bf16 autocast with --bf16).
 
 The data keeps every frame once and each sample as the indices of its stacked frames, so
@@ -260,9 +260,9 @@ def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
 # --------------------------------------------------------------------------- collection
 
 def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: float, beta: float, bf16: bool,
-            rng, seed: int, channels: int, teacher=None) -> dict:
+            rng, seed: int, channels: int, teacher) -> dict:
     """Steps the vector env `steps` env-steps; every live state becomes a sample labelled
-    with the expert's action. `drive`: "expert" or "student" (expert w.p. beta)."""
+    by `teacher`. `drive`: "expert" (the teacher) or "student" (the teacher w.p. beta)."""
     n = vec.num_envs
     obs, _rew, term, trunc, _ = vec.buffers()
     vec.reset(seed)
@@ -275,7 +275,7 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
     t_expert = t_student = 0.0
     for _ in range(max(1, steps // n)):
         t = time.time()
-        labels, probs = (teacher or ExpertTeacher()).label(vec)
+        labels, probs = teacher.label(vec)
         t_expert += time.time() - t
         live = ~pending
         data.add_samples(stacks[live], labels[live], None if probs is None else probs[live])

@@ -52,7 +52,7 @@ class SubEnv:
 
     def expert_action(self) -> int:
         """The privileged expert's action for this environment's current state."""
-        return int(self._vec._native.expert_actions()[self.index])
+        return self._vec._native.expert_action(self.index)
 
 
 class BgeVecEnv(VecEnv):

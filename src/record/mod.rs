@@ -53,13 +53,7 @@ mod left_world_text {
         Ok(match Option::<Either>::deserialize(d)? {
             None => None,
             Some(Either::Old(w)) => Some(w),
-            Some(Either::Text(t)) => Some(match t.as_str() {
-                "gripper" => LeftWorld::Gripper,
-                "goal" => LeftWorld::Goal,
-                other => LeftWorld::Clutter(
-                    other.strip_prefix("clutter ").and_then(|n| n.parse().ok()).ok_or_else(|| D::Error::custom(format!("left_world {other:?} names no body")))?,
-                ),
-            }),
+            Some(Either::Text(t)) => Some(t.parse().map_err(|e| D::Error::custom(format!("left_world {e}")))?),
         })
     }
 }

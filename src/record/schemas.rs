@@ -120,14 +120,8 @@ pub fn foxglove_schema<T: Encode>() -> foxglove::Schema {
     T::get_schema().expect("every foxglove message type carries its schema")
 }
 
-/// The protobuf bytes of a Foxglove message.
-pub fn encode<T: Encode>(msg: &T) -> Vec<u8> {
-    let mut buf = Vec::new();
-    encode_into(msg, &mut buf);
-    buf
-}
-
-/// [`encode`] into `buf`, replacing what it held (its allocation is reused).
+/// The protobuf bytes of a Foxglove message into `buf`, replacing what it held (its
+/// allocation is reused from message to message).
 pub fn encode_into<T: Encode>(msg: &T, buf: &mut Vec<u8>) {
     buf.clear();
     buf.reserve(msg.encoded_len().unwrap_or(256));
@@ -270,13 +264,34 @@ mod tests {
     }
 
     #[test]
+    fn left_world_is_text_and_the_first_format_still_reads() {
+        let mut step = sample_step();
+        step.left_world = Some(LeftWorld::Clutter(2));
+        let v = serde_json::to_value(&step).unwrap();
+        assert_eq!(v["left_world"], "clutter 2");
+        assert_eq!(serde_json::from_value::<StepMsg>(v.clone()).unwrap(), step);
+        let mut old = v;
+        old["left_world"] = json!({ "clutter": 2 });
+        assert_eq!(serde_json::from_value::<StepMsg>(old.clone()).unwrap().left_world, Some(LeftWorld::Clutter(2)));
+        old["left_world"] = json!("table");
+        assert!(serde_json::from_value::<StepMsg>(old).unwrap_err().to_string().contains("\"table\" names no body"));
+        step.left_world = None;
+        step.action = None;
+        let v = serde_json::to_value(&step).unwrap();
+        assert!(v.get("left_world").is_none() && v.get("action").is_none(), "absent optional fields are left out: {v}");
+        assert_eq!(serde_json::from_value::<StepMsg>(v).unwrap(), step);
+    }
+
+    #[test]
     fn viewer_messages_round_trip_through_protobuf() {
         use prost::Message;
         let mut img = raw_image(vec![1, 2, 3], 3);
         let mut scene = SceneUpdate::default();
         let mut tf = frame_transforms(&sample_state());
         stamp(1_500_000_000, &mut img, &mut scene, &mut tf);
-        let back = RawImage::decode(encode(&img).as_slice()).unwrap();
+        let mut buf = Vec::new();
+        encode_into(&img, &mut buf);
+        let back = RawImage::decode(buf.as_slice()).unwrap();
         assert_eq!(back.encoding, "rgb8");
         assert_eq!(&back.data[..], &[1, 2, 3]);
         assert_eq!(back.timestamp, Some(Timestamp::new(1, 500_000_000)));

@@ -251,6 +251,19 @@ impl std::fmt::Display for LeftWorld {
     }
 }
 
+impl std::str::FromStr for LeftWorld {
+    type Err = String;
+
+    /// The body [`Display`](std::fmt::Display) names: `gripper`, `goal` or `clutter N`.
+    fn from_str(s: &str) -> Result<LeftWorld, String> {
+        match s {
+            "gripper" => Ok(LeftWorld::Gripper),
+            "goal" => Ok(LeftWorld::Goal),
+            other => other.strip_prefix("clutter ").and_then(|n| n.parse().ok()).map(LeftWorld::Clutter).ok_or_else(|| format!("{other:?} names no body")),
+        }
+    }
+}
+
 /// The outcome check's verdict after the latest physics frame.
 #[derive(Resource, Debug, Default, Clone, Copy, PartialEq)]
 pub struct FrameOutcome {

@@ -95,6 +95,8 @@ def test_sb3_adapter_attributes_methods_and_video(tmp_path):
         v.env_method("fly")
     v.reset()
     assert v.env_method("expert_action") == [int(a) for a in v._native.expert_actions()]
+    with pytest.raises(ValueError, match="no environment 2"):
+        v._native.expert_action(2)
     frames = v.env_method("render", indices=[0])
     assert frames[0].shape == (800, 800, 3)
     rec = VecVideoRecorder(v, str(tmp_path), record_video_trigger=lambda step: step == 0, video_length=3)
