@@ -1,4 +1,7 @@
-//! The parameter table of SPEC §7: [`EnvConfig`], its defaults and its validation.
+//! The parameter table of SPEC §7, declared once in [`params!`]: the [`EnvConfig`] struct,
+//! its defaults, the typed overrides ([`EnvConfig::set`]), the ranges and their validation,
+//! the `key = value` pairs of reports, the Python config dict, the editor's rows and the
+//! docs' table ([`params_markdown`]) all derive from that one declaration ([`PARAMS`]).
 //!
 //! Every key keeps the name the environment's users already know. A value out of its
 //! sensible range is rejected with a [`ConfigError`] naming the key; nothing is clamped.
@@ -22,30 +25,40 @@ pub enum RewardFunc {
     ShapedComplex,
 }
 
-impl RewardFunc {
-    /// All variants, in the order of SPEC §5.
-    pub const ALL: [RewardFunc; 5] = [
+/// A parameter whose values are a fixed set of names (an enum of the table).
+pub trait Named: Copy + Sized + 'static {
+    /// Every variant, in the table's order.
+    const ALL: &'static [Self];
+    /// Each variant's name as written in a level or on the command line, in the order of `ALL`.
+    const NAMES: &'static [&'static str];
+    /// What a value of this kind is called in messages ("a reward function").
+    const WHAT: &'static str;
+    /// The position of `self` in [`Named::ALL`].
+    fn position(self) -> usize;
+
+    /// The name as written in a level or on the command line.
+    fn name(self) -> &'static str {
+        Self::NAMES[self.position()]
+    }
+
+    /// Parses a name as written in a level.
+    fn from_name(s: &str) -> Option<Self> {
+        Self::NAMES.iter().position(|n| *n == s).map(|i| Self::ALL[i])
+    }
+}
+
+impl Named for RewardFunc {
+    const ALL: &'static [Self] = &[
         RewardFunc::Sparse,
         RewardFunc::SparseStep,
         RewardFunc::ShapedNaive,
         RewardFunc::ShapedBudget,
         RewardFunc::ShapedComplex,
     ];
-
-    /// The key's value as written in a level or on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            RewardFunc::Sparse => "sparse",
-            RewardFunc::SparseStep => "sparse_step",
-            RewardFunc::ShapedNaive => "shaped_naive",
-            RewardFunc::ShapedBudget => "shaped_budget",
-            RewardFunc::ShapedComplex => "shaped_complex",
-        }
-    }
-
-    /// Parses a name as written in a level.
-    pub fn from_name(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|r| r.name() == s)
+    const NAMES: &'static [&'static str] = &["sparse", "sparse_step", "shaped_naive", "shaped_budget", "shaped_complex"];
+    const WHAT: &'static str = "reward function";
+    fn position(self) -> usize {
+        self as usize
     }
 }
 
@@ -59,24 +72,12 @@ pub enum GripperControl {
     Direct,
 }
 
-impl GripperControl {
-    /// Every mode.
-    pub const ALL: [GripperControl; 2] = [GripperControl::Momentum, GripperControl::Direct];
-
-    /// The key's value as written in a level or on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            GripperControl::Momentum => "momentum",
-            GripperControl::Direct => "direct",
-        }
-    }
-    /// Parses a name as written in a level.
-    pub fn from_name(s: &str) -> Option<Self> {
-        match s {
-            "momentum" => Some(Self::Momentum),
-            "direct" => Some(Self::Direct),
-            _ => None,
-        }
+impl Named for GripperControl {
+    const ALL: &'static [Self] = &[GripperControl::Momentum, GripperControl::Direct];
+    const NAMES: &'static [&'static str] = &["momentum", "direct"];
+    const WHAT: &'static str = "control mode";
+    fn position(self) -> usize {
+        self as usize
     }
 }
 
@@ -84,86 +85,274 @@ impl GripperControl {
 /// the spawn area of SPEC §2 with the 5 px gap.
 pub const MAX_CLUTTER_ITEMS: u32 = 25;
 
-/// The environment's parameters (SPEC §7). Field names are the keys of a level's `config`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct EnvConfig {
-    /// Seeds every random draw.
-    pub seed: u64,
-    /// Gray (one channel) observation frames instead of RGB.
-    pub grayscale: bool,
-    /// Agent-centric view (true) or the fixed world frame (false).
-    pub transpose: bool,
-    /// Still physics frames at reset.
-    pub noops: u32,
-    /// Random spawns each episode.
-    pub randomise: bool,
-    /// Full domain randomisation (SPEC §6).
-    pub randomise_domain: bool,
-    /// Stacked frames in an observation.
-    pub agent_history_len: u32,
-    /// Physics frames per agent step.
-    pub agent_act_repeat: u32,
-    /// Gripper speed, px/s.
-    pub agent_speed: f32,
-    /// Gripper turn rate, rad/s.
-    pub agent_ang_speed: f32,
-    /// Clutter count.
-    pub clutter_items: u32,
-    /// Mass of every clutter item and of the goal object.
-    pub clutter_mass: f32,
-    /// The reward function.
-    pub reward_func: RewardFunc,
-    /// Agent steps before truncation.
-    pub max_timesteps: u32,
-    /// Ground friction coefficient.
-    pub friction_coeff: f32,
-    /// How actions drive the gripper.
-    pub gripper_control: GripperControl,
+/// The values one parameter takes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Kind {
+    /// `true` or `false`.
+    Bool,
+    /// An integer in `lo..=hi`; `over` says why a value above `hi` is refused (the range
+    /// alone when `None`).
+    Int { lo: u64, hi: u64, over: Option<&'static str> },
+    /// A finite number above `lo` (or from `lo` when `lo_open` is false) up to `hi`, in `unit`.
+    Float { lo: f32, lo_open: bool, hi: f32, unit: &'static str },
+    /// One of these names.
+    Choice(&'static [&'static str]),
 }
 
-impl Default for EnvConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            grayscale: true,
-            transpose: true,
-            noops: 50,
-            randomise: true,
-            randomise_domain: false,
-            agent_history_len: 4,
-            agent_act_repeat: 4,
-            agent_speed: 300.0,
-            agent_ang_speed: 4.91,
-            clutter_items: 10,
-            clutter_mass: 1.0,
-            reward_func: RewardFunc::ShapedBudget,
-            max_timesteps: 300,
-            friction_coeff: 0.2,
-            gripper_control: GripperControl::Momentum,
+impl Kind {
+    /// The type's name in the docs' table.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            Kind::Bool => "bool",
+            Kind::Int { .. } => "int",
+            Kind::Float { .. } => "float",
+            Kind::Choice(_) => "enum",
+        }
+    }
+
+    /// The range as a phrase, for messages, the editor and the docs.
+    pub fn range(&self) -> String {
+        match *self {
+            Kind::Bool => "true or false".into(),
+            Kind::Int { lo, hi: u64::MAX, .. } => format!("an integer ≥ {lo}"),
+            Kind::Int { lo, hi, .. } => format!("{lo}..={hi}"),
+            Kind::Float { lo, lo_open, hi, unit } => {
+                let unit = if unit.is_empty() { String::new() } else { format!(" {unit}") };
+                format!("{lo} {} x ≤ {hi}{unit}", if lo_open { "<" } else { "≤" })
+            }
+            Kind::Choice(names) => names.join(", "),
         }
     }
 }
 
-/// The keys of [`EnvConfig`], in the order of SPEC §7.
-pub const KEYS: [&str; 16] = [
-    "seed",
-    "grayscale",
-    "transpose",
-    "noops",
-    "randomise",
-    "randomise_domain",
-    "agent_history_len",
-    "agent_act_repeat",
-    "agent_speed",
-    "agent_ang_speed",
-    "clutter_items",
-    "clutter_mass",
-    "reward_func",
-    "max_timesteps",
-    "friction_coeff",
-    "gripper_control",
-];
+/// One row of the parameter table.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Param {
+    /// The key, as written in a level's `config`, an override or the Python dict.
+    pub name: &'static str,
+    /// Its values.
+    pub kind: Kind,
+    /// What it means, one line (the struct field's doc).
+    pub doc: &'static str,
+}
+
+/// A type a parameter can have: how it reads an override's [`Value`], shows itself as
+/// one, and checks itself against its row's [`Kind`].
+pub trait ParamType: Sized {
+    /// The typed value of an override, or what is wrong with it.
+    fn from_value(key: &str, kind: &Kind, v: &Value) -> Result<Self, ConfigError>;
+    /// The value, typed.
+    fn to_value(&self) -> Value;
+    /// Whether the value lies in its row's range.
+    fn check(&self, key: &str, kind: &Kind) -> Result<(), ConfigError>;
+}
+
+fn out_of_range(key: &str, x: impl fmt::Display, kind: &Kind) -> ConfigError {
+    ConfigError::new(key, format!("{x} is out of range ({})", kind.range()))
+}
+
+impl ParamType for bool {
+    fn from_value(key: &str, _: &Kind, v: &Value) -> Result<Self, ConfigError> {
+        match v {
+            Value::Bool(b) => Ok(*b),
+            other => Err(ConfigError::new(key, format!("expected true or false, found {other}"))),
+        }
+    }
+    fn to_value(&self) -> Value {
+        Value::Bool(*self)
+    }
+    fn check(&self, _: &str, _: &Kind) -> Result<(), ConfigError> {
+        Ok(())
+    }
+}
+
+macro_rules! unsigned_param {
+    ($t:ty) => {
+        impl ParamType for $t {
+            fn from_value(key: &str, _: &Kind, v: &Value) -> Result<Self, ConfigError> {
+                match v {
+                    Value::Int(i) => <$t>::try_from(*i).map_err(|_| {
+                        ConfigError::new(key, if *i < 0 { format!("must be a non-negative integer, found {i}") } else { format!("{i} is too large") })
+                    }),
+                    other => Err(ConfigError::new(key, format!("expected a non-negative integer, found {other}"))),
+                }
+            }
+            fn to_value(&self) -> Value {
+                Value::Int(*self as i128)
+            }
+            fn check(&self, key: &str, kind: &Kind) -> Result<(), ConfigError> {
+                match *kind {
+                    Kind::Int { lo, hi, over } => {
+                        let x = *self as u64;
+                        if x > hi && let Some(why) = over {
+                            Err(ConfigError::new(key, format!("{x} {why} (at most {hi})")))
+                        } else if x < lo || x > hi {
+                            Err(out_of_range(key, x, kind))
+                        } else {
+                            Ok(())
+                        }
+                    }
+                    _ => Ok(()),
+                }
+            }
+        }
+    };
+}
+unsigned_param!(u32);
+unsigned_param!(u64);
+
+impl ParamType for f32 {
+    fn from_value(key: &str, _: &Kind, v: &Value) -> Result<Self, ConfigError> {
+        match v {
+            Value::Int(i) => Ok(*i as f32),
+            Value::Float(x) => Ok(*x as f32),
+            other => Err(ConfigError::new(key, format!("expected a number, found {other}"))),
+        }
+    }
+    fn to_value(&self) -> Value {
+        // The shortest decimal that reads back as this f32, so 4.91 shows (and reaches
+        // Python) as 4.91 rather than 4.909999847.
+        Value::Float(self.to_string().parse().unwrap_or(*self as f64))
+    }
+    fn check(&self, key: &str, kind: &Kind) -> Result<(), ConfigError> {
+        match *kind {
+            Kind::Float { lo, lo_open, hi, .. } => {
+                let x = *self;
+                let ok = x.is_finite() && (if lo_open { x > lo } else { x >= lo }) && x <= hi;
+                if ok { Ok(()) } else { Err(out_of_range(key, x, kind)) }
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+impl<T: Named> ParamType for T {
+    fn from_value(key: &str, _: &Kind, v: &Value) -> Result<Self, ConfigError> {
+        let name = match v {
+            Value::Str(s) => s.as_str(),
+            other => return Err(ConfigError::new(key, format!("expected a {} name, found {other}", T::WHAT))),
+        };
+        T::from_name(name)
+            .ok_or_else(|| ConfigError::new(key, format!("unknown {} `{name}` (expected one of {})", T::WHAT, T::NAMES.join(", "))))
+    }
+    fn to_value(&self) -> Value {
+        Value::Str(self.name().to_owned())
+    }
+    fn check(&self, _: &str, _: &Kind) -> Result<(), ConfigError> {
+        Ok(())
+    }
+}
+
+/// Declares the parameter table once: each row's doc, key, type, default and [`Kind`].
+/// It makes [`EnvConfig`] (serde, `deny_unknown_fields`, every key defaulted), its
+/// `Default`, [`PARAMS`], [`KEYS`] and the by-name access ([`EnvConfig::get`],
+/// [`EnvConfig::set`], [`EnvConfig::validate`]).
+macro_rules! params {
+    ($( $(#[doc = $doc:literal])+ $name:ident : $ty:ty = $default:expr, $kind:expr; )+) => {
+        /// The environment's parameters (SPEC §7). Field names are the keys of a level's
+        /// `config`; the table is [`PARAMS`].
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+        #[serde(default, deny_unknown_fields)]
+        pub struct EnvConfig {
+            $( $(#[doc = $doc])+ pub $name: $ty, )+
+        }
+
+        impl Default for EnvConfig {
+            fn default() -> Self {
+                Self { $( $name: $default, )+ }
+            }
+        }
+
+        /// The parameter table, in the order of SPEC §7.
+        pub const PARAMS: &[Param] = &[ $( Param { name: stringify!($name), kind: $kind, doc: concat!($($doc),+) }, )+ ];
+
+        /// The keys of [`EnvConfig`], in the order of SPEC §7.
+        pub const KEYS: &[&str] = &[ $( stringify!($name), )+ ];
+
+        impl EnvConfig {
+            /// One key's value, typed; `None` for an unknown key.
+            pub fn get(&self, key: &str) -> Option<Value> {
+                match key {
+                    $( stringify!($name) => Some(ParamType::to_value(&self.$name)), )+
+                    _ => None,
+                }
+            }
+
+            /// Sets one key from a typed value; then the caller validates the whole config.
+            pub fn set(&mut self, key: &str, value: &Value) -> Result<(), ConfigError> {
+                match key {
+                    $( stringify!($name) => { self.$name = <$ty as ParamType>::from_value(key, &$kind, value)?; Ok(()) } )+
+                    _ => Err(ConfigError::new(key, format!("unknown key (the keys are: {})", KEYS.join(", ")))),
+                }
+            }
+
+            /// Checks every key against its range (SPEC §7). The first problem found is returned.
+            pub fn validate(&self) -> Result<(), ConfigError> {
+                $( ParamType::check(&self.$name, stringify!($name), &$kind)?; )+
+                Ok(())
+            }
+        }
+    };
+}
+
+params! {
+    /// Seeds every random draw.
+    seed: u64 = 0, Kind::Int { lo: 0, hi: u64::MAX, over: None };
+    /// Gray (one channel) observation frames instead of RGB.
+    grayscale: bool = true, Kind::Bool;
+    /// Agent-centric view (true) or the fixed world frame (false).
+    transpose: bool = true, Kind::Bool;
+    /// Still physics frames at reset.
+    noops: u32 = 50, Kind::Int { lo: 0, hi: 10_000, over: None };
+    /// A new layout each episode.
+    randomise: bool = true, Kind::Bool;
+    /// Full domain randomisation (SPEC §6).
+    randomise_domain: bool = false, Kind::Bool;
+    /// Stacked frames in an observation.
+    agent_history_len: u32 = 4, Kind::Int { lo: 1, hi: 16, over: None };
+    /// Physics frames per agent step.
+    agent_act_repeat: u32 = 4, Kind::Int { lo: 1, hi: 100, over: None };
+    /// Gripper speed.
+    agent_speed: f32 = 300.0, Kind::Float { lo: 0.0, lo_open: true, hi: 5000.0, unit: "px/s" };
+    /// Gripper turn rate.
+    agent_ang_speed: f32 = 4.91, Kind::Float { lo: 0.0, lo_open: true, hi: 100.0, unit: "rad/s" };
+    /// Clutter count.
+    clutter_items: u32 = 10, Kind::Int { lo: 0, hi: MAX_CLUTTER_ITEMS as u64, over: Some("is more clutter than fits the table") };
+    /// Mass of the goal object and of each clutter item.
+    clutter_mass: f32 = 1.0, Kind::Float { lo: 0.0, lo_open: true, hi: 1000.0, unit: "" };
+    /// The reward function (SPEC §5).
+    reward_func: RewardFunc = RewardFunc::ShapedBudget, Kind::Choice(RewardFunc::NAMES);
+    /// Agent steps before truncation.
+    max_timesteps: u32 = 300, Kind::Int { lo: 1, hi: 1_000_000, over: None };
+    /// Ground friction coefficient.
+    friction_coeff: f32 = 0.2, Kind::Float { lo: 0.0, lo_open: false, hi: 10.0, unit: "" };
+    /// How actions drive the gripper (SPEC §3).
+    gripper_control: GripperControl = GripperControl::Momentum, Kind::Choice(GripperControl::NAMES);
+}
+
+impl Param {
+    /// The row of a key; `None` for an unknown key.
+    pub fn of(key: &str) -> Option<&'static Param> {
+        PARAMS.iter().find(|p| p.name == key)
+    }
+
+    /// The meaning, without the doc comment's leading space.
+    pub fn meaning(&self) -> &'static str {
+        self.doc.trim()
+    }
+}
+
+/// The parameter table as Markdown (key, type, default, range, meaning), as docs/spec.md §7
+/// shows it (a test keeps the two equal).
+pub fn params_markdown() -> String {
+    let d = EnvConfig::default();
+    let mut s = String::from("| key | type | default | range | meaning |\n|---|---|---|---|---|\n");
+    for p in PARAMS {
+        let default = d.get(p.name).map(|v| v.to_string()).unwrap_or_default();
+        s.push_str(&format!("| {} | {} | {} | {} | {} |\n", p.name, p.kind.type_name(), default, p.kind.range(), p.meaning()));
+    }
+    s
+}
 
 /// A parameter that is out of range, of the wrong type, or unknown.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -186,8 +375,8 @@ impl ConfigError {
 pub enum Value {
     /// `true` / `false`.
     Bool(bool),
-    /// An integer.
-    Int(i64),
+    /// An integer (wide enough for every u64 seed and a negative count alike).
+    Int(i128),
     /// A number with a fraction.
     Float(f64),
     /// A name (`sparse`, `momentum`, …).
@@ -214,7 +403,7 @@ impl Value {
             "false" => return Value::Bool(false),
             _ => {}
         }
-        if let Ok(i) = t.parse::<i64>() {
+        if let Ok(i) = t.parse::<i128>() {
             return Value::Int(i);
         }
         if let Ok(x) = t.parse::<f64>() {
@@ -224,126 +413,7 @@ impl Value {
     }
 }
 
-fn want_bool(key: &str, v: &Value) -> Result<bool, ConfigError> {
-    match v {
-        Value::Bool(b) => Ok(*b),
-        other => Err(ConfigError::new(key, format!("expected true or false, found {other}"))),
-    }
-}
-
-fn want_u32(key: &str, v: &Value) -> Result<u32, ConfigError> {
-    match v {
-        Value::Int(i) if *i >= 0 && *i <= u32::MAX as i64 => Ok(*i as u32),
-        Value::Int(i) => Err(ConfigError::new(key, format!("must be a non-negative integer, found {i}"))),
-        other => Err(ConfigError::new(key, format!("expected an integer, found {other}"))),
-    }
-}
-
-fn want_f32(key: &str, v: &Value) -> Result<f32, ConfigError> {
-    match v {
-        Value::Int(i) => Ok(*i as f32),
-        Value::Float(x) => Ok(*x as f32),
-        other => Err(ConfigError::new(key, format!("expected a number, found {other}"))),
-    }
-}
-
 impl EnvConfig {
-    /// Sets one key from a typed value, then the caller validates the whole config.
-    pub fn set(&mut self, key: &str, value: &Value) -> Result<(), ConfigError> {
-        match key {
-            "seed" => match value {
-                Value::Int(i) if *i >= 0 => self.seed = *i as u64,
-                other => return Err(ConfigError::new(key, format!("must be a non-negative integer, found {other}"))),
-            },
-            "grayscale" => self.grayscale = want_bool(key, value)?,
-            "transpose" => self.transpose = want_bool(key, value)?,
-            "noops" => self.noops = want_u32(key, value)?,
-            "randomise" => self.randomise = want_bool(key, value)?,
-            "randomise_domain" => self.randomise_domain = want_bool(key, value)?,
-            "agent_history_len" => self.agent_history_len = want_u32(key, value)?,
-            "agent_act_repeat" => self.agent_act_repeat = want_u32(key, value)?,
-            "agent_speed" => self.agent_speed = want_f32(key, value)?,
-            "agent_ang_speed" => self.agent_ang_speed = want_f32(key, value)?,
-            "clutter_items" => self.clutter_items = want_u32(key, value)?,
-            "clutter_mass" => self.clutter_mass = want_f32(key, value)?,
-            "max_timesteps" => self.max_timesteps = want_u32(key, value)?,
-            "friction_coeff" => self.friction_coeff = want_f32(key, value)?,
-            "reward_func" => {
-                let name = match value {
-                    Value::Str(s) => s.as_str(),
-                    other => return Err(ConfigError::new(key, format!("expected a reward function name, found {other}"))),
-                };
-                self.reward_func = RewardFunc::from_name(name).ok_or_else(|| {
-                    let all: Vec<_> = RewardFunc::ALL.iter().map(|r| r.name()).collect();
-                    ConfigError::new(key, format!("unknown reward function `{name}` (expected one of {})", all.join(", ")))
-                })?;
-            }
-            "gripper_control" => {
-                let name = match value {
-                    Value::Str(s) => s.as_str(),
-                    other => return Err(ConfigError::new(key, format!("expected momentum or direct, found {other}"))),
-                };
-                self.gripper_control = GripperControl::from_name(name).ok_or_else(|| {
-                    ConfigError::new(key, format!("unknown control mode `{name}` (expected momentum or direct)"))
-                })?;
-            }
-            _ => {
-                return Err(ConfigError::new(key, format!("unknown key (the keys are: {})", KEYS.join(", "))));
-            }
-        }
-        Ok(())
-    }
-
-    /// The range each key must lie in, as a human-readable phrase (for messages and the editor).
-    pub fn range_of(key: &str) -> &'static str {
-        match key {
-            "noops" => "0..=10000",
-            "agent_history_len" => "1..=16",
-            "agent_act_repeat" => "1..=100",
-            "agent_speed" => "finite, 0 < v <= 5000 px/s",
-            "agent_ang_speed" => "finite, 0 < w <= 100 rad/s",
-            "clutter_items" => "0..=25",
-            "clutter_mass" => "finite, 0 < m <= 1000",
-            "max_timesteps" => "1..=1000000",
-            "friction_coeff" => "finite, 0 <= mu <= 10",
-            _ => "any",
-        }
-    }
-
-    /// Checks every key against its range (SPEC §7). The first problem found is returned.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        fn finite_in(key: &str, x: f32, lo_excl: bool, lo: f32, hi: f32) -> Result<(), ConfigError> {
-            let ok = x.is_finite() && (if lo_excl { x > lo } else { x >= lo }) && x <= hi;
-            if ok {
-                Ok(())
-            } else {
-                Err(ConfigError::new(key, format!("{x} is out of range ({})", EnvConfig::range_of(key))))
-            }
-        }
-        fn int_in(key: &str, x: u32, lo: u32, hi: u32) -> Result<(), ConfigError> {
-            if (lo..=hi).contains(&x) {
-                Ok(())
-            } else {
-                Err(ConfigError::new(key, format!("{x} is out of range ({})", EnvConfig::range_of(key))))
-            }
-        }
-        int_in("noops", self.noops, 0, 10_000)?;
-        int_in("agent_history_len", self.agent_history_len, 1, 16)?;
-        int_in("agent_act_repeat", self.agent_act_repeat, 1, 100)?;
-        finite_in("agent_speed", self.agent_speed, true, 0.0, 5000.0)?;
-        finite_in("agent_ang_speed", self.agent_ang_speed, true, 0.0, 100.0)?;
-        if self.clutter_items > MAX_CLUTTER_ITEMS {
-            return Err(ConfigError::new(
-                "clutter_items",
-                format!("{} is more clutter than fits the table (at most {MAX_CLUTTER_ITEMS})", self.clutter_items),
-            ));
-        }
-        finite_in("clutter_mass", self.clutter_mass, true, 0.0, 1000.0)?;
-        int_in("max_timesteps", self.max_timesteps, 1, 1_000_000)?;
-        finite_in("friction_coeff", self.friction_coeff, false, 0.0, 10.0)?;
-        Ok(())
-    }
-
     /// Agent decisions per second of simulated time (a decision holds for
     /// `agent_act_repeat` physics frames of `DT`).
     pub fn decisions_per_second(&self) -> f32 {
@@ -362,24 +432,12 @@ impl EnvConfig {
 
     /// The config as `key = value` pairs in the order of SPEC §7 (for reports and records).
     pub fn pairs(&self) -> Vec<(&'static str, String)> {
-        vec![
-            ("seed", self.seed.to_string()),
-            ("grayscale", self.grayscale.to_string()),
-            ("transpose", self.transpose.to_string()),
-            ("noops", self.noops.to_string()),
-            ("randomise", self.randomise.to_string()),
-            ("randomise_domain", self.randomise_domain.to_string()),
-            ("agent_history_len", self.agent_history_len.to_string()),
-            ("agent_act_repeat", self.agent_act_repeat.to_string()),
-            ("agent_speed", self.agent_speed.to_string()),
-            ("agent_ang_speed", self.agent_ang_speed.to_string()),
-            ("clutter_items", self.clutter_items.to_string()),
-            ("clutter_mass", self.clutter_mass.to_string()),
-            ("reward_func", self.reward_func.name().to_owned()),
-            ("max_timesteps", self.max_timesteps.to_string()),
-            ("friction_coeff", self.friction_coeff.to_string()),
-            ("gripper_control", self.gripper_control.name().to_owned()),
-        ]
+        PARAMS.iter().map(|p| (p.name, self.get(p.name).map(|v| v.to_string()).unwrap_or_default())).collect()
+    }
+
+    /// The config as typed `key, value` pairs in the order of SPEC §7 (for the Python dict).
+    pub fn values(&self) -> Vec<(&'static str, Value)> {
+        PARAMS.iter().filter_map(|p| Some((p.name, self.get(p.name)?))).collect()
     }
 }
 
@@ -401,10 +459,75 @@ mod tests {
         c.validate().unwrap();
         assert_eq!(c.obs_channels(), 4);
         assert_eq!(c.reward_func, RewardFunc::ShapedBudget);
-        assert_eq!(c.pairs().len(), KEYS.len());
-        for ((k, _), key) in c.pairs().iter().zip(KEYS) {
-            assert_eq!(*k, key);
+        let keys: Vec<&str> = c.pairs().iter().map(|(k, _)| *k).collect();
+        assert_eq!(keys, KEYS);
+        assert_eq!(c.get("agent_ang_speed"), Some(Value::Float(4.91)));
+    }
+
+    #[test]
+    fn the_docs_table_is_the_declared_table() {
+        let spec = include_str!("../docs/spec.md");
+        let table = params_markdown();
+        assert!(spec.contains(&table), "docs/spec.md §7 differs from the declared table; it should read:\n{table}");
+    }
+
+    #[test]
+    fn every_key_round_trips_and_its_kind_decides_what_it_accepts() {
+        let d = EnvConfig::default();
+        let mut c = d.clone();
+        for p in PARAMS {
+            c.set(p.name, &d.get(p.name).unwrap()).unwrap();
         }
+        assert_eq!(c, d);
+        for p in PARAMS {
+            let mut c = d.clone();
+            match p.kind {
+                Kind::Bool => {
+                    c.set(p.name, &Value::Bool(false)).unwrap();
+                    assert_eq!(c.get(p.name), Some(Value::Bool(false)));
+                    assert!(c.set(p.name, &Value::Int(3)).is_err(), "{}", p.name);
+                }
+                Kind::Choice(names) => {
+                    for n in names {
+                        c.set(p.name, &Value::Str(n.to_string())).unwrap();
+                        assert_eq!(c.get(p.name), Some(Value::Str(n.to_string())));
+                    }
+                    let e = c.set(p.name, &Value::Str("nope".into())).unwrap_err();
+                    assert!(e.problem.contains(names[0]), "{e}");
+                }
+                Kind::Int { lo, hi, .. } => {
+                    for ok in [lo, hi] {
+                        c.set(p.name, &Value::Int(ok as i128)).unwrap();
+                        c.validate().unwrap();
+                    }
+                    if hi < u64::MAX {
+                        c.set(p.name, &Value::Int(hi as i128 + 1)).unwrap();
+                        assert_eq!(c.validate().unwrap_err().key, p.name);
+                    }
+                    assert!(c.set(p.name, &Value::Int(-1)).is_err(), "{}", p.name);
+                    assert!(c.set(p.name, &Value::Float(1.5)).is_err(), "{}", p.name);
+                }
+                Kind::Float { lo, lo_open, hi, .. } => {
+                    c.set(p.name, &Value::Float(hi as f64)).unwrap();
+                    c.validate().unwrap();
+                    c.set(p.name, &Value::Float(lo as f64)).unwrap();
+                    assert_eq!(c.validate().is_err(), lo_open, "{}", p.name);
+                    for bad in [f64::NAN, f64::INFINITY, hi as f64 * 2.0 + 1.0] {
+                        c.set(p.name, &Value::Float(bad)).unwrap();
+                        assert_eq!(c.validate().unwrap_err().key, p.name);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_largest_seed_is_a_seed() {
+        let mut c = EnvConfig::default();
+        let (k, v) = parse_override(&format!("seed={}", u64::MAX)).unwrap();
+        c.set(&k, &v).unwrap();
+        assert_eq!(c.seed, u64::MAX);
+        assert_eq!(c.get("seed"), Some(Value::Int(u64::MAX as i128)));
     }
 
     #[test]

@@ -44,7 +44,7 @@ fn value_of(key: &str, v: &Bound<'_, PyAny>) -> PyResult<Value> {
         Ok(Value::Float(v.extract()?))
     } else if v.is_instance_of::<PyString>() {
         Ok(Value::Str(v.extract()?))
-    } else if let Ok(i) = v.extract::<i64>() {
+    } else if let Ok(i) = v.extract::<i128>() {
         Ok(Value::Int(i))
     } else if let Ok(x) = v.extract::<f64>() {
         Ok(Value::Float(x))
@@ -108,23 +108,14 @@ fn info_dict<'py>(py: Python<'py>, info: &Info) -> PyResult<Bound<'py, PyDict>> 
 
 fn config_dict<'py>(py: Python<'py>, env: &Env) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    let c = env.config();
-    d.set_item("seed", c.seed)?;
-    d.set_item("grayscale", c.grayscale)?;
-    d.set_item("transpose", c.transpose)?;
-    d.set_item("noops", c.noops)?;
-    d.set_item("randomise", c.randomise)?;
-    d.set_item("randomise_domain", c.randomise_domain)?;
-    d.set_item("agent_history_len", c.agent_history_len)?;
-    d.set_item("agent_act_repeat", c.agent_act_repeat)?;
-    d.set_item("agent_speed", c.agent_speed)?;
-    d.set_item("agent_ang_speed", c.agent_ang_speed)?;
-    d.set_item("clutter_items", c.clutter_items)?;
-    d.set_item("clutter_mass", c.clutter_mass)?;
-    d.set_item("reward_func", c.reward_func.name())?;
-    d.set_item("max_timesteps", c.max_timesteps)?;
-    d.set_item("friction_coeff", c.friction_coeff)?;
-    d.set_item("gripper_control", c.gripper_control.name())?;
+    for (key, value) in env.config().values() {
+        match value {
+            Value::Bool(b) => d.set_item(key, b)?,
+            Value::Int(i) => d.set_item(key, i)?,
+            Value::Float(x) => d.set_item(key, x)?,
+            Value::Str(s) => d.set_item(key, s)?,
+        }
+    }
     Ok(d)
 }
 
@@ -405,6 +396,33 @@ impl NativeVectorEnv {
             self.vec.write_final_states(out);
             Ok(())
         })
+    }
+
+    /// Length of one environment's flat snapshot (`snapshots()`, `restore()`).
+    #[getter]
+    fn snapshot_len(&self) -> usize {
+        self.vec.snapshot_len()
+    }
+
+    /// Every environment's current bodies and friction as flat float32 rows, `[num_envs,
+    /// snapshot_len]` (a new array): what a demonstration stores to start episodes from.
+    fn snapshots<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        let (n, d) = (self.vec.len(), self.vec.snapshot_len());
+        let mut out = vec![0.0f32; n * d];
+        self.vec.write_snapshots(&mut out);
+        numpy::ndarray::Array2::from_shape_vec((n, d), out).map(|a| PyArray2::from_owned_array(py, a)).unwrap_or_else(|_| PyArray2::zeros(py, [n, d], false))
+    }
+
+    /// Starts environment `i`'s episode anew from one row of `snapshots()` (of this level):
+    /// the bodies go where it says, and the episode restarts there as after a reset. Its
+    /// row of the obs buffer is rewritten; call `states()` for its state vector. A row of
+    /// the wrong length or with values no episode can have is refused.
+    fn restore(&mut self, py: Python<'_>, i: usize, row: numpy::PyReadonlyArray1<'_, f32>) -> PyResult<()> {
+        let flat = row.as_slice().map_err(|e| PyValueError::new_err(e.to_string()))?.to_vec();
+        let obs = self.obs.bind(py);
+        let mut rw = obs.readwrite();
+        let obs = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        self.vec.restore(i, &flat, obs).map_err(to_py_err)
     }
 
     /// The privileged expert's action for environment `i`'s current state alone.

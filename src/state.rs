@@ -164,3 +164,100 @@ pub fn state_vector(c: &EnvConfig, s: &Snapshot, out: &mut [f32]) {
         ]);
     }
 }
+
+/// Values per body in a flat snapshot: x, y, angle, vx, vy, spin, half width, half height.
+const BODY_FIELDS: usize = 8;
+
+/// Length of a flat snapshot ([`Snapshot::write_flat`]) for a config: gripper and goal
+/// ([`BODY_FIELDS`] each), the target (x, y, radius), the friction coefficient, then per
+/// clutter slot a presence flag and its body.
+pub fn flat_len(c: &EnvConfig) -> usize {
+    2 * BODY_FIELDS + 4 + (1 + BODY_FIELDS) * c.clutter_items as usize
+}
+
+/// Why a flat snapshot cannot be restored.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FlatError {
+    /// The row has the wrong length for the level's clutter slots.
+    #[error("a snapshot of this level has {expected} values, found {found}")]
+    Length { expected: usize, found: usize },
+    /// A value is not finite, or a body lies outside the world, or a size or friction is
+    /// out of its range.
+    #[error("value {index} ({what}) is {value}, which no episode of this level can have")]
+    Value { index: usize, what: &'static str, value: f32 },
+}
+
+impl Snapshot {
+    /// Writes the snapshot and the episode's friction coefficient as one flat row of
+    /// [`flat_len`] values (what a demonstration stores to start episodes from later;
+    /// [`Snapshot::from_flat`] reads it back exactly).
+    pub fn write_flat(&self, friction_coeff: f32, out: &mut [f32]) {
+        out.fill(0.0);
+        let body = |b: &Body, o: &mut [f32]| {
+            o[..BODY_FIELDS].copy_from_slice(&[b.pos.x, b.pos.y, b.angle, b.vel.x, b.vel.y, b.spin, b.half.x, b.half.y]);
+        };
+        body(&self.gripper, &mut out[..BODY_FIELDS]);
+        body(&self.goal, &mut out[BODY_FIELDS..2 * BODY_FIELDS]);
+        let o = 2 * BODY_FIELDS;
+        out[o..o + 4].copy_from_slice(&[self.target.x, self.target.y, self.target_radius, friction_coeff]);
+        for (k, b) in self.clutter.iter().enumerate() {
+            let o = 2 * BODY_FIELDS + 4 + (1 + BODY_FIELDS) * k;
+            if o + 1 + BODY_FIELDS > out.len() {
+                break;
+            }
+            out[o] = 1.0;
+            body(b, &mut out[o + 1..o + 1 + BODY_FIELDS]);
+        }
+    }
+
+    /// Reads a row written by [`Snapshot::write_flat`] for a level with `clutter_items`
+    /// slots: the snapshot and the friction coefficient. Every value is checked (finite,
+    /// bodies inside the world, sizes and friction in range), so a hostile row is refused
+    /// rather than handed to the physics engine.
+    pub fn from_flat(flat: &[f32], clutter_items: u32) -> Result<(Snapshot, f32), FlatError> {
+        let slots = clutter_items as usize;
+        let expected = 2 * BODY_FIELDS + 4 + (1 + BODY_FIELDS) * slots;
+        if flat.len() != expected {
+            return Err(FlatError::Length { expected, found: flat.len() });
+        }
+        const NAMES: [&str; BODY_FIELDS] = ["x", "y", "angle", "vx", "vy", "spin", "half width", "half height"];
+        let check = |index: usize, what: &'static str, ok: bool| -> Result<(), FlatError> {
+            if ok && flat[index].is_finite() { Ok(()) } else { Err(FlatError::Value { index, what, value: flat[index] }) }
+        };
+        let body = |o: usize, sized: bool| -> Result<Body, FlatError> {
+            for (j, what) in NAMES.iter().enumerate() {
+                let v = flat[o + j];
+                let ok = match j {
+                    0 | 1 => (0.0..=crate::WORLD_SIZE).contains(&v),
+                    2 => v.abs() <= 4.0 * std::f32::consts::PI,
+                    3 | 4 => v.abs() <= 1.0e5,
+                    5 => v.abs() <= 1.0e3,
+                    _ => !sized || (0.5..=crate::WORLD_SIZE / 2.0).contains(&v),
+                };
+                check(o + j, what, ok)?;
+            }
+            let f = &flat[o..o + BODY_FIELDS];
+            Ok(Body { pos: Vec2::new(f[0], f[1]), angle: f[2], vel: Vec2::new(f[3], f[4]), spin: f[5], half: Vec2::new(f[6], f[7]) })
+        };
+        let gripper = body(0, false)?;
+        let goal = body(BODY_FIELDS, true)?;
+        let o = 2 * BODY_FIELDS;
+        check(o, "target x", (0.0..=crate::WORLD_SIZE).contains(&flat[o]))?;
+        check(o + 1, "target y", (0.0..=crate::WORLD_SIZE).contains(&flat[o + 1]))?;
+        check(o + 2, "target radius", (0.5..=crate::WORLD_SIZE / 2.0).contains(&flat[o + 2]))?;
+        check(o + 3, "friction", (0.0..=10.0).contains(&flat[o + 3]))?;
+        let mut clutter = Vec::new();
+        for k in 0..slots {
+            let o = 2 * BODY_FIELDS + 4 + (1 + BODY_FIELDS) * k;
+            check(o, "clutter present", flat[o] == 0.0 || flat[o] == 1.0)?;
+            if flat[o] == 1.0 {
+                if clutter.len() != k {
+                    return Err(FlatError::Value { index: o, what: "clutter present (after an absent slot)", value: flat[o] });
+                }
+                clutter.push(body(o + 1, true)?);
+            }
+        }
+        let s = Snapshot { gripper, goal, target: Vec2::new(flat[o], flat[o + 1]), target_radius: flat[o + 2], clutter };
+        Ok((s, flat[o + 3]))
+    }
+}

@@ -242,6 +242,44 @@ impl VectorEnv {
         }
     }
 
+    /// Values in one environment's flat snapshot ([`crate::state::flat_len`]).
+    pub fn snapshot_len(&self) -> usize {
+        self.slots.first().map(|s| crate::state::flat_len(s.env.config())).unwrap_or(0)
+    }
+
+    /// Writes every environment's current snapshot and friction as flat rows into `out`
+    /// (`[n, snapshot_len]`; [`crate::state::Snapshot::write_flat`]); rows of environments
+    /// not yet reset are zero.
+    pub fn write_snapshots(&self, out: &mut [f32]) {
+        let d = self.snapshot_len();
+        for (s, row) in self.slots.iter().zip(out.chunks_exact_mut(d.max(1))) {
+            match s.env.snapshot() {
+                Some(snap) => snap.write_flat(s.env.friction_coeff(), row),
+                None => row.fill(0.0),
+            }
+        }
+    }
+
+    /// Starts environment `i`'s episode anew from a flat snapshot (a state a demonstration
+    /// visited, say): the bodies are put where it says and the episode's bookkeeping
+    /// restarts there, as after a reset ([`Env::restore`]); its observation is written into
+    /// `obs` (that environment's row of the `[n, …]` buffer). The row is checked first, so
+    /// a bad one changes nothing.
+    pub fn restore(&mut self, i: usize, flat: &[f32], obs: &mut [u8]) -> Result<(), EnvError> {
+        let n = self.obs_len;
+        let count = self.slots.len();
+        let slot = self.slots.get_mut(i).ok_or_else(|| {
+            EnvError::Config(crate::config::ConfigError::new("index", format!("no environment {i} (there are {count})")))
+        })?;
+        let (snap, friction) = crate::state::Snapshot::from_flat(flat, slot.env.config().clutter_items)
+            .map_err(|e| EnvError::Config(crate::config::ConfigError::new("snapshot", e)))?;
+        slot.env.restore(&snap, friction);
+        obs[i * n..(i + 1) * n].copy_from_slice(slot.env.observation());
+        slot.info = Some(slot.env.info());
+        slot.pending_reset = false;
+        Ok(())
+    }
+
     /// The privileged expert's action for every environment's current state (what a
     /// student is labelled with in DAgger); one per environment.
     pub fn expert_actions(&mut self, out: &mut [i64]) -> Result<(), EnvError> {

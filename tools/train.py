@@ -183,12 +183,27 @@ def scale_rewards(venv, scale: float):
     return ScaledReward(venv)
 
 
-def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict, obs_type: str = "pixels"):
+def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict, obs_type: str = "pixels",
+                   demo_starts: str | None = None, demo_start_prob: float = 0.5):
+    import numpy as np
     from stable_baselines3.common.vec_env import VecMonitor
 
     cls = bge.sb3.BgeVecEnv
-    venv = cls(n_envs, str(level), seed=seed, curriculum="progress", obs_type=obs_type, **overrides)
-    return VecMonitor(venv), f"{cls.__module__}.{cls.__name__}(obs_type={obs_type!r})"
+    demo = None
+    kind = f"obs_type={obs_type!r}"
+    if demo_starts:
+        try:
+            with np.load(demo_starts) as f:
+                demo = f["snapshots"]
+        except (OSError, KeyError, ValueError) as e:
+            raise TrainError(f"--demo-starts {demo_starts}: not a demo_starts.py file ({e})") from e
+        kind += f", {len(demo):,} demo starts at p={demo_start_prob}"
+    try:
+        venv = cls(n_envs, str(level), seed=seed, curriculum="progress", obs_type=obs_type,
+                   demo_starts=demo, demo_start_prob=demo_start_prob, **overrides)
+    except ValueError as e:
+        raise TrainError(f"--demo-starts {demo_starts}: {e}" if demo_starts else str(e)) from e
+    return VecMonitor(venv), f"{cls.__module__}.{cls.__name__}({kind})"
 
 
 def _config_dict(obj):
@@ -597,6 +612,11 @@ a saved replay buffer (--save-buffer) refills it for learning_starts steps befor
                          "privileged state vector (a teacher for tools/distill.py --teacher; MlpPolicy)")
     ap.add_argument("--reward-scale", type=float, default=1.0,
                     help="multiply training rewards by this (evaluation reports the level's own; default 1)")
+    ap.add_argument("--demo-starts", type=Path, metavar="DEMOS.npz",
+                    help="start a share of the training episodes from states of demonstrations "
+                         "(tools/demo_starts.py) instead of fresh layouts")
+    ap.add_argument("--demo-start-prob", type=float, default=0.5,
+                    help="the share of episodes --demo-starts starts (default 0.5)")
     ap.add_argument("--no-export", action="store_true", help="do not export best.onnx")
     ap.add_argument("--torch-threads", type=int, help="torch.set_num_threads (default: torch's)")
     ap.add_argument("--verbose", type=int, default=1, help="SB3 verbosity: 0 quiet, 1 tables (default)")
@@ -637,6 +657,8 @@ def resolve_config(a) -> tuple[dict, Path]:
     algo = a.algo or "ppo"
     if not (math.isfinite(a.reward_scale) and a.reward_scale > 0):
         raise TrainError(f"--reward-scale {a.reward_scale} must be a positive number")
+    if not 0.0 <= a.demo_start_prob <= 1.0:
+        raise TrainError(f"--demo-start-prob {a.demo_start_prob} must lie in [0, 1]")
     level = resolve_level(a.level or str(REPO / "levels" / "default.ron"))
     seed = 0 if a.seed is None else a.seed
     n_envs = a.n_envs or (1 if algo == "dqn" else 8)
@@ -659,6 +681,7 @@ def resolve_config(a) -> tuple[dict, Path]:
         "arch": arch, "network": describe_arch(algo, arch, obs_type),
         "hyperparameters": hp, "hp_overrides": user_hp, "spec_hyperparameters": SPEC_HP[algo],
         "notes": notes, "env_overrides": env_set, "reward_scale": a.reward_scale,
+        "demo_starts": str(a.demo_starts) if a.demo_starts else None, "demo_start_prob": a.demo_start_prob,
     }
     return cfg, out
 
@@ -742,7 +765,8 @@ def train(a) -> int:
     bge = load_bge()
     cls = sb3_class(algo)
     obs_type = cfg.get("obs_type", "pixels")
-    venv, env_kind = make_train_env(bge, cfg["n_envs"], level, cfg["seed"], cfg["env_overrides"], obs_type)
+    venv, env_kind = make_train_env(bge, cfg["n_envs"], level, cfg["seed"], cfg["env_overrides"], obs_type,
+                                    cfg.get("demo_starts"), float(cfg.get("demo_start_prob", 0.5)))
     obs_meta, full_cfg, cfg_src = env_config(venv.venv, level, cfg["env_overrides"], venv.observation_space.shape)
     venv = scale_rewards(venv, float(cfg.get("reward_scale", 1.0)))
     log(f"training env {env_kind}, observation {tuple(venv.observation_space.shape)} "

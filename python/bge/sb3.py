@@ -7,6 +7,12 @@ end of every episode (SB3's ``EvalCallback`` and ``Monitor`` read it).
 ``obs_type="state"`` observes the documented float32 state vector instead of the pixels
 (the raster is skipped, so training runs at physics speed): the privileged teacher that
 ``tools/distill.py --teacher`` distils into a pixel student.
+
+``demo_starts`` (rows of ``NativeVectorEnv.snapshots()``, e.g. the states of the expert's
+successful episodes from ``tools/demo_starts.py``) starts a share ``demo_start_prob`` of the
+episodes from a state a demonstration visited instead of a fresh layout (reference-state
+initialisation): a learner sees the late stages of the task, pushing the goal home, from
+its first updates instead of only after it has learnt to get there.
 """
 
 from __future__ import annotations
@@ -58,7 +64,8 @@ class SubEnv:
 class BgeVecEnv(VecEnv):
     def __init__(self, num_envs: int, level: str | os.PathLike = "default", *, seed: int | None = None,
                  threads: int | None = None, curriculum: str = "progress", obs_type: str = "pixels",
-                 render_mode: str | None = None, **overrides):
+                 render_mode: str | None = None, demo_starts: np.ndarray | None = None,
+                 demo_start_prob: float = 0.5, **overrides):
         if obs_type not in ("pixels", "state"):
             raise ValueError(f"obs_type must be 'pixels' or 'state', not {obs_type!r}")
         if render_mode not in (None, "rgb_array"):
@@ -80,6 +87,17 @@ class BgeVecEnv(VecEnv):
             self._obs = self._native.states()  # rewritten in place by every states() call
             self._final = self._native.final_states()
         self._actions = None
+        self._demo = None
+        if demo_starts is not None:
+            demo = np.ascontiguousarray(demo_starts, dtype=np.float32)
+            if demo.ndim != 2 or demo.shape[1] != self._native.snapshot_len or len(demo) == 0:
+                raise ValueError(f"demo_starts must be a non-empty [K, {self._native.snapshot_len}] array of this "
+                                 f"level's snapshots, found shape {demo.shape}")
+            if not 0.0 <= demo_start_prob <= 1.0:
+                raise ValueError(f"demo_start_prob must lie in [0, 1], found {demo_start_prob}")
+            self._demo = demo
+            self._demo_prob = float(demo_start_prob)
+            self._demo_rng = np.random.default_rng(seed)
         if seed is not None:
             self.seed(seed)
 
@@ -92,6 +110,7 @@ class BgeVecEnv(VecEnv):
         else:
             self._native.reset(None)
         self._seeded = True
+        self._demo_restarts(range(self.num_envs))
         self._refresh_state()
         if hasattr(self, "_reset_seeds"):
             self._reset_seeds()
@@ -121,7 +140,21 @@ class BgeVecEnv(VecEnv):
                     info["left_world"] = fi["left_world"]
                     if fi["curriculum"] is not None:
                         info["curriculum"] = fi["curriculum"]
+            if self._demo_restarts(np.flatnonzero(dones)):
+                self._refresh_state()
         return self._obs.copy(), self._rewards.copy(), dones, infos
+
+    def _demo_restarts(self, envs) -> bool:
+        """Starts each of ``envs``' new episodes from a demonstration state with probability
+        ``demo_start_prob``; whether any was."""
+        if self._demo is None:
+            return False
+        any_ = False
+        for i in envs:
+            if self._demo_rng.random() < self._demo_prob:
+                self._native.restore(int(i), self._demo[self._demo_rng.integers(len(self._demo))])
+                any_ = True
+        return any_
 
     def _refresh_state(self):
         if self.obs_type == "state":

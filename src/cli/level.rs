@@ -1,4 +1,4 @@
-//! `bge level check FILE…`
+//! `bge level check FILE…`, `bge level params`
 
 use clap::Subcommand;
 use std::path::PathBuf;
@@ -13,10 +13,16 @@ pub enum LevelCommand {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
+    /// Print the parameter table (SPEC §7: key, type, default, range, meaning) as Markdown.
+    Params,
 }
 
 pub fn run(cmd: LevelCommand) -> anyhow::Result<ExitCode> {
     match cmd {
+        LevelCommand::Params => {
+            print!("{}", crate::config::params_markdown());
+            Ok(ExitCode::SUCCESS)
+        }
         LevelCommand::Check { files } => {
             let mut bad = 0;
             for f in &files {

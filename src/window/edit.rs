@@ -13,7 +13,7 @@ use super::script::{QuitRequested, Script};
 use super::table::{TableScene, WorldCamera, scene_of_layout};
 use super::{UiFocus, UiPass, base_app, run_app, show_frame};
 use crate::cli::window::EditArgs;
-use crate::config::{EnvConfig, GripperControl, KEYS, RewardFunc, Value};
+use crate::config::{Kind, PARAMS, Param, Value};
 use crate::editor::{Edit, Editor, Target, Warning, snap, snap_angle};
 use crate::env::Env;
 use crate::level::{ClutterItem, Layout, Level};
@@ -496,23 +496,23 @@ fn overlay(st: Res<EditState>, mut gizmos: Gizmos) {
     }
 }
 
-fn config_row(ui: &mut egui::Ui, st: &mut EditState, key: &'static str, value: String) {
-    ui.label(key).on_hover_text(format!("range: {}", EnvConfig::range_of(key)));
+fn config_row(ui: &mut egui::Ui, st: &mut EditState, p: &'static Param, value: String) {
+    let key = p.name;
+    let range = p.kind.range();
+    ui.label(key).on_hover_text(format!("{}\nrange: {range}", p.meaning()));
     let mut edit: Option<Value> = None;
-    match key {
-        "grayscale" | "transpose" | "randomise" | "randomise_domain" => {
+    match p.kind {
+        Kind::Bool => {
             let mut b = value == "true";
             if ui.checkbox(&mut b, "").changed() {
                 edit = Some(Value::Bool(b));
             }
         }
-        "reward_func" | "gripper_control" => {
-            let names: Vec<&str> =
-                if key == "reward_func" { RewardFunc::ALL.iter().map(|r| r.name()).collect() } else { GripperControl::ALL.iter().map(|g| g.name()).collect() };
+        Kind::Choice(names) => {
             let mut v = value.clone();
             egui::ComboBox::from_id_salt(key).selected_text(&v).show_ui(ui, |ui| {
                 for n in names {
-                    ui.selectable_value(&mut v, n.to_string(), n);
+                    ui.selectable_value(&mut v, n.to_string(), *n);
                 }
             });
             if v != value {
@@ -534,7 +534,7 @@ fn config_row(ui: &mut egui::Ui, st: &mut EditState, key: &'static str, value: S
             }
         }
     }
-    ui.label(egui::RichText::new(EnvConfig::range_of(key)).small().weak());
+    ui.label(egui::RichText::new(range).small().weak());
     ui.end_row();
     if let Some(v) = edit {
         match st.ed.apply(Edit::Set(key.to_string(), v)) {
@@ -628,10 +628,8 @@ fn ui(
                 ui.heading("Config (SPEC §7)");
                 ui.add_enabled_ui(st.test.is_none(), |ui| {
                     egui::Grid::new("config").num_columns(3).striped(true).show(ui, |ui| {
-                        let pairs = st.ed.level().config.pairs();
-                        for key in KEYS {
-                            let v = pairs.iter().find(|(k, _)| *k == key).map(|p| p.1.clone()).unwrap_or_default();
-                            config_row(ui, st, key, v);
+                        for (p, (_, v)) in PARAMS.iter().zip(st.ed.level().config.pairs()) {
+                            config_row(ui, st, p, v);
                         }
                     });
                 });

@@ -185,3 +185,65 @@ fn expert_scores_are_deterministic_and_rank_its_choice_near_the_top() {
         env.step(a.index() as i64).unwrap();
     }
 }
+
+#[test]
+fn a_flat_snapshot_restores_the_same_episode_anywhere() {
+    use bge::vector::{Autoreset, StepOut, VectorEnv};
+    let level = bge::level::Level::load("levels/exp3.ron").unwrap();
+    let mut vec = VectorEnv::new(&level, 3, 1, Autoreset::SameStep, bge::env::CurriculumMode::Final).unwrap();
+    let n = vec.obs_len();
+    let mut obs = vec![0u8; 3 * n];
+    vec.reset(&[Some(5), Some(6), Some(7)], &mut obs).unwrap();
+    let step = |vec: &mut VectorEnv, obs: &mut Vec<u8>, a: [i64; 3]| -> [f32; 3] {
+        let (mut r, mut te, mut tr) = ([0.0f32; 3], [false; 3], [false; 3]);
+        vec.step(&a, StepOut { obs, rewards: &mut r, terminated: &mut te, truncated: &mut tr, final_obs: None }).unwrap();
+        r
+    };
+    for t in 0..12 {
+        step(&mut vec, &mut obs, [t % 4, 0, 1]);
+    }
+    // Env 0's state, mid-episode and moving, restored into envs 1 and 2.
+    let d = vec.snapshot_len();
+    let mut snaps = vec![0.0f32; 3 * d];
+    vec.write_snapshots(&mut snaps);
+    let row = snaps[..d].to_vec();
+    let (snap, friction) = bge::state::Snapshot::from_flat(&row, 3).unwrap();
+    let mut again = vec![0.0f32; d];
+    snap.write_flat(friction, &mut again);
+    assert_eq!(again, row, "write_flat ∘ from_flat is the identity");
+    assert!(snap.gripper.vel.length() > 1.0, "the snapshot is of a moving gripper");
+    vec.restore(1, &row, &mut obs).unwrap();
+    vec.restore(2, &row, &mut obs).unwrap();
+    assert_eq!(&obs[n..2 * n], &obs[2 * n..], "the same snapshot gives the same observation");
+    let sl = vec.state_len();
+    let mut states = vec![0.0f32; 3 * sl];
+    vec.write_states(&mut states);
+    for (a, b) in states[..sl].iter().zip(&states[sl..2 * sl]) {
+        assert!((a - b).abs() < 1e-4, "the restored state is the snapshot's: {a} vs {b}");
+    }
+    assert_eq!(vec.env(1).episode().steps, 0, "a restore starts an episode");
+    // From there, the same actions give the same episode, bit for bit.
+    for t in 0..40 {
+        let r = step(&mut vec, &mut obs, [0, t % 4, t % 4]);
+        vec.write_states(&mut states);
+        assert_eq!(states[sl..2 * sl], states[2 * sl..], "step {t}");
+        assert_eq!(r[1].to_bits(), r[2].to_bits());
+    }
+    // A hostile row changes nothing and says what is wrong.
+    vec.write_states(&mut states);
+    let before = states.clone();
+    let mut bad = row.clone();
+    bad[0] = f32::NAN;
+    let e = vec.restore(1, &bad, &mut obs).unwrap_err().to_string();
+    assert!(e.contains("value 0 (x) is NaN"), "{e}");
+    bad = row.clone();
+    bad[9] = 5000.0;
+    let e = vec.restore(1, &bad, &mut obs).unwrap_err().to_string();
+    assert!(e.contains("value 9 (y) is 5000"), "{e}");
+    let e = vec.restore(1, &row[..d - 1], &mut obs).unwrap_err().to_string();
+    assert!(e.contains(&format!("has {d} values, found {}", d - 1)), "{e}");
+    let e = vec.restore(7, &row, &mut obs).unwrap_err().to_string();
+    assert!(e.contains("no environment 7"), "{e}");
+    vec.write_states(&mut states);
+    assert_eq!(states, before);
+}

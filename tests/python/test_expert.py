@@ -153,3 +153,42 @@ def test_state_teacher_trains_and_distils_into_a_pixel_student(tmp_path):
                         "--teacher", str(teacher / "best.zip"), "--rounds", "0", "--bc-steps", "8"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and "not this level's state vector" in r.stderr, r.stderr
+
+
+def test_demo_starts_collect_and_start_episodes_from_demonstrations(tmp_path):
+    """tools/demo_starts.py keeps the states of the expert's successful episodes; BgeVecEnv
+    (and tools/train.py --demo-starts) starts episodes from them; bad rows are refused."""
+    from bge.sb3 import BgeVecEnv
+    out = tmp_path / "demos.npz"
+    r = subprocess.run([sys.executable, "tools/demo_starts.py", "--level", "levels/exp3.ron", "--episodes", "2",
+                        "--envs", "2", "--threads", "1", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    with np.load(out) as f:
+        snaps, episode, step = f["snapshots"], f["episode"], f["step"]
+    assert len(snaps) > 10 and snaps.dtype == np.float32 and len(episode) == len(step) == len(snaps)
+    assert step[0] == 0 and set(episode) <= {0, 1}
+    # Every episode starts from a demonstration state at p = 1: the state vector is the one
+    # a native env restored to that row shows.
+    venv = BgeVecEnv(2, "exp3", seed=3, obs_type="state", demo_starts=snaps, demo_start_prob=1.0)
+    obs = venv.reset()
+    from bge._bge import NativeVectorEnv
+    ref = NativeVectorEnv(1, str(ROOT / "levels/exp3.ron"), None, curriculum="final", threads=1)
+    ref.set_pixels(False)
+    matches = []
+    for row in snaps:
+        ref.restore(0, row)
+        matches.append(np.allclose(ref.states()[0], obs[0], atol=1e-5))
+    assert any(matches), "env 0 starts from one of the demonstration's states"
+    # p = 0 leaves the fresh layouts alone: the same as no demo starts at all.
+    a = BgeVecEnv(2, "exp3", seed=3, obs_type="state", demo_starts=snaps, demo_start_prob=0.0).reset()
+    b = BgeVecEnv(2, "exp3", seed=3, obs_type="state").reset()
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="demo_starts must be"):
+        BgeVecEnv(2, "exp3", obs_type="state", demo_starts=snaps[:, :-1])
+    with pytest.raises(ValueError, match="no episode of this level can have"):
+        bad = snaps[0].copy()
+        bad[1] = np.nan
+        ref.restore(0, bad)
+    with pytest.raises(ValueError, match="demo_starts must be"):
+        BgeVecEnv(2, "exp2", obs_type="state", demo_starts=snaps)  # exp2 has one clutter slot
