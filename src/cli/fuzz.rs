@@ -247,7 +247,7 @@ fn fuzz(a: &FuzzArgs, scratch: &Path, last_panic: &std::sync::Mutex<String>) -> 
         let (mut backend, mut pending_error) = (false, None);
         let result = once(&data, &mut |model| {
             passed_check += 1;
-            if passed_check % a.backend_every != 0 {
+            if !passed_check.is_multiple_of(a.backend_every) {
                 return false;
             }
             match std::fs::write(&pending, model) {

@@ -397,7 +397,7 @@ pub fn messages_at(bytes: &[u8], t: u64) -> Option<Vec<(String, Vec<u8>)>> {
     let s = mcap::Summary::read(bytes).ok().flatten()?;
     let mut out = Vec::new();
     for c in s.chunk_indexes.iter().filter(|c| c.message_start_time <= t && t <= c.message_end_time) {
-        if !c.chunk_start_offset.checked_add(c.chunk_length).is_some_and(|end| end <= bytes.len() as u64) || c.chunk_length < 9 {
+        if c.chunk_start_offset.checked_add(c.chunk_length).is_none_or(|end| end > bytes.len() as u64) || c.chunk_length < 9 {
             return None;
         }
         for m in s.stream_chunk(bytes, c).ok()? {
