@@ -96,8 +96,8 @@ pub struct StepResult {
 /// A body's state, read from the physics engine.
 #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct BodyState {
-    /// `gripper`, `goal` or `clutter N`.
-    pub name: String,
+    /// Which body (serialised as its name: `gripper`, `goal` or `clutter N`).
+    pub name: BodyId,
     /// x, y, angle.
     pub pose: [f32; 3],
     /// vx, vy, angular velocity.
@@ -330,14 +330,14 @@ impl Env {
 
     fn record_reset(&mut self, seed: Option<u64>) {
         let bodies = self.body_states();
-        let mut halves: Vec<(String, [f32; 2])> = Vec::new();
-        if let Some(mut q) = self.world.try_query::<(&Name, &HalfExtents)>() {
-            halves = q.iter(&self.world).map(|(n, h)| (n.to_string(), [h.0.x, h.0.y])).collect();
+        let mut halves: Vec<(BodyId, [f32; 2])> = Vec::new();
+        if let Some(mut q) = self.world.try_query::<(Has<Gripper>, Has<GoalObject>, Option<&Clutter>, &HalfExtents)>() {
+            halves = q.iter(&self.world).filter_map(|(g, o, c, h)| Some((BodyId::of(g, o, c)?, [h.0.x, h.0.y]))).collect();
         }
         let infos = bodies
             .iter()
             .map(|b| BodyInfo {
-                name: b.name.clone(),
+                name: b.name,
                 half: halves.iter().find(|(n, _)| *n == b.name).map(|(_, h)| *h).unwrap_or([25.0, 40.0]),
             })
             .collect();
@@ -551,19 +551,18 @@ impl Env {
     /// gripper, goal, clutter by index.
     pub fn body_states(&mut self) -> Vec<BodyState> {
         let world = &mut self.world;
-        let mut out: Vec<(usize, BodyState)> = Vec::new();
+        let mut out: Vec<BodyState> = Vec::new();
         let mut sets = world.query::<&RapierRigidBodySet>();
-        let mut q = world.query::<(&RapierRigidBodyHandle, &Name, Has<Gripper>, Has<GoalObject>, Option<&Clutter>)>();
+        let mut q = world.query::<(&RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&Clutter>)>();
         let world = &*world;
         let Some(set) = sets.iter(world).next() else { return Vec::new() };
-        for (h, name, g, o, c) in q.iter(world) {
-            let Some(b) = set.bodies.get(h.0) else { continue };
-            let rank = if g { 0 } else if o { 1 } else { 2 + c.map(|c| c.index).unwrap_or(0) };
+        for (h, g, o, c) in q.iter(world) {
+            let (Some(b), Some(name)) = (set.bodies.get(h.0), BodyId::of(g, o, c)) else { continue };
             let p = b.translation();
             let v = b.linvel();
-            out.push((rank, BodyState { name: name.to_string(), pose: [p.x, p.y, b.rotation().angle()], velocity: [v.x, v.y, b.angvel()] }));
+            out.push(BodyState { name, pose: [p.x, p.y, b.rotation().angle()], velocity: [v.x, v.y, b.angvel()] });
         }
-        out.sort_by_key(|(r, _)| *r);
-        out.into_iter().map(|(_, b)| b).collect()
+        out.sort_by_key(|b| b.name);
+        out
     }
 }

@@ -344,7 +344,7 @@ impl Level {
                 if xs.iter().all(|x| x.is_finite()) { Ok(()) } else { Err(ConfigError::new(key, "coordinates must be finite numbers")) }
             };
             let inside = |key: &str, x: f32, y: f32| -> Result<(), ConfigError> {
-                if (0.0..=crate::WORLD_SIZE).contains(&x) && (0.0..=crate::WORLD_SIZE).contains(&y) {
+                if crate::inside_world(x, y) {
                     Ok(())
                 } else {
                     Err(ConfigError::new(key, format!("({x}, {y}) is outside the world [0, 800]²")))

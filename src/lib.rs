@@ -35,9 +35,15 @@ pub mod cli;
 /// Side of the world square, px: the bounds are [0, 800]².
 pub const WORLD_SIZE: f32 = 800.0;
 
+/// Whether a point lies in the world square [0, [`WORLD_SIZE`]]² (edges included): where a
+/// body's centre must stay (SPEC §1) and where a layout may put one.
+pub fn inside_world(x: f32, y: f32) -> bool {
+    (0.0..=WORLD_SIZE).contains(&x) && (0.0..=WORLD_SIZE).contains(&y)
+}
+
 /// The names most users need.
 pub mod prelude {
-    pub use crate::config::{EnvConfig, GripperControl, RewardFunc};
+    pub use crate::config::{EnvConfig, GripperControl, Named, RewardFunc};
     pub use crate::env::{Env, EnvError, Info, StepResult};
     pub use crate::level::Level;
     pub use crate::sim::{Action, Outcome};

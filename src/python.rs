@@ -6,6 +6,7 @@
 use crate::config::Value;
 use crate::env::{CurriculumMode, Env, EnvError, Info};
 use crate::level::{Level, LevelError};
+use crate::sim::Outcome;
 use crate::vector::{Autoreset, StepOut, VectorEnv};
 use numpy::{PyArray1, PyArray2, PyArray3, PyArray4, PyArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValueError};
@@ -229,7 +230,7 @@ impl NativeEnv {
         self.env
             .body_states()
             .into_iter()
-            .map(|b| (b.name, (b.pose[0], b.pose[1], b.pose[2]), (b.velocity[0], b.velocity[1], b.velocity[2])))
+            .map(|b| (b.name.to_string(), (b.pose[0], b.pose[1], b.pose[2]), (b.velocity[0], b.velocity[1], b.velocity[2])))
             .collect()
     }
 }
@@ -586,9 +587,43 @@ fn episode_seed(run_seed: u64, i: u64) -> u64 {
     crate::util::episode_seed(run_seed, i)
 }
 
+/// The SPEC §9 metrics of a set of finished episodes, computed by the evaluator's own code
+/// (`bge eval`'s table): `rewards` and `lengths` per episode, and each `outcome` as
+/// "success", "failure" or "truncated". A dict of `episodes`, `mean_reward`, `std_reward`,
+/// `mean_length`, `std_length`, `efficiency` and the three rates.
+#[pyfunction]
+fn metrics<'py>(py: Python<'py>, rewards: Vec<f64>, lengths: Vec<u32>, outcomes: Vec<String>) -> PyResult<Bound<'py, PyDict>> {
+    if rewards.len() != lengths.len() || rewards.len() != outcomes.len() {
+        return Err(PyValueError::new_err(format!(
+            "rewards, lengths and outcomes must be as long as each other, found {}, {} and {}",
+            rewards.len(),
+            lengths.len(),
+            outcomes.len()
+        )));
+    }
+    let mut results = Vec::with_capacity(rewards.len());
+    for (index, ((reward, length), o)) in rewards.into_iter().zip(lengths).zip(&outcomes).enumerate() {
+        let outcome = [Outcome::Success, Outcome::Failure, Outcome::Truncated]
+            .into_iter()
+            .find(|x| x.name() == o)
+            .ok_or_else(|| PyValueError::new_err(format!("outcome {index} is {o:?}; expected success, failure or truncated")))?;
+        results.push(crate::eval::EpisodeResult { index, seed: 0, reward, length, outcome, left_world: None });
+    }
+    let m = serde_json::to_value(crate::eval::Metrics::of(&results)).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let d = PyDict::new(py);
+    for (k, v) in m.as_object().into_iter().flatten() {
+        match v.as_u64() {
+            Some(n) if v.is_u64() => d.set_item(k, n)?,
+            _ => d.set_item(k, v.as_f64().unwrap_or(f64::NAN))?,
+        }
+    }
+    Ok(d)
+}
+
 #[pymodule]
 fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics, m)?)?;
     m.add_class::<NativeEnv>()?;
     m.add_class::<NativeVectorEnv>()?;
     m.add_class::<PyRecording>()?;

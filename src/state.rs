@@ -108,7 +108,7 @@ fn in_view(c: &EnvConfig, rel: Vec2, world: Vec2) -> f32 {
     let inside = if c.transpose {
         rel.x.abs() <= half && rel.y.abs() <= half
     } else {
-        (0.0..=crate::WORLD_SIZE).contains(&world.x) && (0.0..=crate::WORLD_SIZE).contains(&world.y)
+        crate::inside_world(world.x, world.y)
     };
     if inside { 1.0 } else { 0.0 }
 }

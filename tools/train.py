@@ -41,7 +41,6 @@ import signal
 import subprocess
 import sys
 import time
-import types
 from pathlib import Path
 
 TOOLS = Path(__file__).resolve().parent
@@ -75,7 +74,6 @@ DQN_MEMORY_NOTE = (
     "Override with --hp buffer_size=... --hp optimize_memory_usage=False ...")
 
 # SPEC §7 defaults of the observation keys (used when neither the env nor the level says).
-OBS_DEFAULTS = {"agent_history_len": 4, "grayscale": True, "transpose": True, "agent_act_repeat": 4}
 
 
 class TrainError(Exception):
@@ -87,20 +85,6 @@ def log(msg: str) -> None:
 
 
 # --------------------------------------------------------------------------- helpers
-
-def _mix64(x: int) -> int:
-    x = (x + 0x9E3779B97F4A7C15) & 0xFFFFFFFFFFFFFFFF
-    z = x
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
-    return z ^ (z >> 31)
-
-
-def episode_seed(run_seed: int, i: int) -> int:
-    """The seed of episode i of a run seeded with run_seed: the same as src/util.rs's
-    episode_seed, so evaluation episodes are the ones `bge eval --seed run_seed` plays."""
-    return _mix64((run_seed & 0xFFFFFFFFFFFFFFFF) ^ _mix64(i))
-
 
 def parse_kv(items, what: str) -> dict:
     out = {}
@@ -144,13 +128,11 @@ def write_json(path: Path, data) -> None:
 
 
 def resolve_level(s: str) -> Path:
-    p = Path(s)
-    if p.is_file():
-        return p
-    for cand in (REPO / "levels" / s, REPO / "levels" / f"{s}.ron", Path("levels") / f"{s}.ron"):
-        if cand.is_file():
-            return cand
-    raise TrainError(f"level {s!r}: no such file (give a path or a name from levels/)")
+    """A level file, or the shipped level of that name (the binding's own lookup)."""
+    try:
+        return Path(load_bge().resolve_level(s))
+    except FileNotFoundError as e:
+        raise TrainError(f"level {s!r}: {e}") from e
 
 
 def load_bge():
@@ -206,62 +188,13 @@ def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict, ob
     return VecMonitor(venv), f"{cls.__module__}.{cls.__name__}({kind})"
 
 
-def _config_dict(obj):
-    cfg = getattr(obj, "config", None)
-    if callable(cfg):
-        cfg = cfg()
-    if cfg is None:
-        return None
-    if isinstance(cfg, dict):
-        return dict(cfg)
-    for meth in ("to_dict", "as_dict", "_asdict"):
-        if hasattr(cfg, meth):
-            return dict(getattr(cfg, meth)())
-    keys = [k for k in dir(cfg) if not k.startswith("_") and not callable(getattr(cfg, k))]
-    return {k: getattr(cfg, k) for k in keys} or None
-
-
-def _ron_config(level: Path) -> dict:
-    """The plain `key: value` scalars of a level file (enough for the observation keys)."""
-    text = re.sub(r"//[^\n]*", "", level.read_text())
-    out = {}
-    for k in OBS_DEFAULTS:
-        m = re.search(rf"\b{k}\s*:\s*([A-Za-z0-9_.+-]+)", text)
-        if m:
-            v = m.group(1)
-            out[k] = v == "true" if v in ("true", "false") else int(float(v))
-    return out
-
-
-def env_config(env, level: Path, overrides: dict, obs_shape) -> tuple[dict, dict | None, str]:
-    """(obs settings for export, full env config if the env exposes one, where it came from)."""
-    full = None
-    cands = [lambda: env, lambda: getattr(env, "unwrapped", None),
-             lambda: env.envs[0], lambda: types.SimpleNamespace(config=env.get_attr("config", [0])[0])]
-    for get in cands:
-        try:
-            obj = get()
-            full = _config_dict(obj) if obj is not None else None
-        except Exception:  # noqa: BLE001 - best effort: the binding may not expose a config
-            full = None
-        if full:
-            break
-    if full and all(k in full for k in OBS_DEFAULTS):
-        src, cfg = "env.config", full
-    else:
-        cfg = dict(OBS_DEFAULTS)
-        cfg.update(_ron_config(level))
-        cfg.update({k: v for k, v in overrides.items() if k in OBS_DEFAULTS})
-        src = "level file + overrides + SPEC defaults"
-    meta = {"history_len": int(cfg["agent_history_len"]), "grayscale": bool(cfg["grayscale"]),
-            "transpose": bool(cfg["transpose"]), "act_repeat": int(cfg["agent_act_repeat"])}
-    c = int(obs_shape[0])
-    per = 1 if meta["grayscale"] else 3
-    if len(obs_shape) == 3 and meta["history_len"] * per != c:
-        log(f"warning: config says history {meta['history_len']} x {per} channels but the "
-            f"observation has C={c}; using history_len {c // per}")
-        meta["history_len"] = c // per
-    return meta, full, src
+def env_config(env) -> tuple[dict, dict, str]:
+    """(obs settings for export, the env's full config, where they came from): read from the
+    native environment's own config (`BgeVecEnv.config`), the one table of SPEC §7."""
+    full = dict(env.config)
+    meta = {"history_len": int(full["agent_history_len"]), "grayscale": bool(full["grayscale"]),
+            "transpose": bool(full["transpose"]), "act_repeat": int(full["agent_act_repeat"])}
+    return meta, full, "env.config"
 
 
 def versions(bge) -> dict:
@@ -358,16 +291,7 @@ class Evaluator:
 
     def __init__(self, bge, level: Path, overrides: dict, episodes: int, seed: int, n_envs: int,
                  obs_type: str = "pixels"):
-        self.episodes, self.seed = episodes, seed
-        native = getattr(bge, "episode_seed", None)
-        if callable(native):  # the binding's own episode_seed, if it has one, must agree
-            try:
-                same = all(int(native(seed, i)) == episode_seed(seed, i) for i in range(4))
-            except Exception:  # noqa: BLE001
-                same = None
-            if same is False:
-                log("warning: bge.episode_seed differs from this script's; evaluation episodes "
-                    "will not match `bge eval`")
+        self.bge, self.episodes, self.seed = bge, episodes, seed
         kw = {} if obs_type == "pixels" else {"obs_type": obs_type}
         self.envs = [bge.GripperEnv(level=str(level), curriculum="final", **kw, **overrides)
                      for _ in range(max(1, min(n_envs, episodes)))]
@@ -381,7 +305,7 @@ class Evaluator:
         for env in self.envs:
             if nxt >= self.episodes:
                 break
-            obs, _ = env.reset(seed=episode_seed(self.seed, nxt))
+            obs, _ = env.reset(seed=self.bge.episode_seed(self.seed, nxt))
             slots.append({"env": env, "i": nxt, "obs": obs, "ret": 0.0, "len": 0})
             nxt += 1
         while slots:
@@ -397,27 +321,16 @@ class Evaluator:
                     outcome = "success" if success else ("failure" if term else "truncated")
                     results[s["i"]] = (s["ret"], s["len"], outcome)
                     if nxt < self.episodes:
-                        s["obs"], _ = s["env"].reset(seed=episode_seed(self.seed, nxt))
+                        s["obs"], _ = s["env"].reset(seed=self.bge.episode_seed(self.seed, nxt))
                         s.update(i=nxt, ret=0.0, len=0)
                         nxt += 1
                         keep.append(s)
                 else:
                     keep.append(s)
             slots = keep
-        rets = np.array([results[i][0] for i in sorted(results)], dtype=np.float64)
-        lens = np.array([results[i][1] for i in sorted(results)], dtype=np.float64)
-        outs = [results[i][2] for i in sorted(results)]
-        n = len(outs)
-        mean_len = float(lens.mean())
-        return {
-            "episodes": n,
-            "mean_reward": float(rets.mean()), "std_reward": float(rets.std()),
-            "mean_length": mean_len, "std_length": float(lens.std()),
-            "success_rate": outs.count("success") / n,
-            "failure_rate": outs.count("failure") / n,
-            "truncation_rate": outs.count("truncated") / n,
-            "efficiency": float(rets.mean()) / mean_len if mean_len > 0 else 0.0,
-        }
+        order = sorted(results)
+        return self.bge.metrics([results[i][0] for i in order], [results[i][1] for i in order],
+                                [results[i][2] for i in order])
 
     def close(self):
         for e in self.envs:
@@ -767,7 +680,7 @@ def train(a) -> int:
     obs_type = cfg.get("obs_type", "pixels")
     venv, env_kind = make_train_env(bge, cfg["n_envs"], level, cfg["seed"], cfg["env_overrides"], obs_type,
                                     cfg.get("demo_starts"), float(cfg.get("demo_start_prob", 0.5)))
-    obs_meta, full_cfg, cfg_src = env_config(venv.venv, level, cfg["env_overrides"], venv.observation_space.shape)
+    obs_meta, full_cfg, cfg_src = env_config(venv.venv)
     venv = scale_rewards(venv, float(cfg.get("reward_scale", 1.0)))
     log(f"training env {env_kind}, observation {tuple(venv.observation_space.shape)} "
         f"{venv.observation_space.dtype}; export settings {obs_meta} (from {cfg_src})")

@@ -50,9 +50,10 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from ._bge import NativeEnv, NativeVectorEnv, Recording, __version__, episode_seed
+from ._bge import NativeEnv, NativeVectorEnv, Recording, __version__, episode_seed, metrics
 
-__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "__version__", "episode_seed", "OBS_TYPES",
+__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "__version__", "episode_seed",
+           "metrics", "OBS_TYPES",
            "LEVELS_DIR", "resolve_level"]
 
 OBS_TYPES = ("pixels", "state", "both")

@@ -33,23 +33,9 @@ pub struct ObsArgs {
 pub fn png_bytes(w: usize, h: usize, channels: usize, data: &[u8], scale: u32) -> anyhow::Result<Vec<u8>> {
     let s = scale.max(1) as usize;
     let mut pm = tiny_skia::Pixmap::new((w * s) as u32, (h * s) as u32).context("image size")?;
-    let px = pm.data_mut();
-    for y in 0..h * s {
-        for x in 0..w * s {
-            let (sx, sy) = (x / s, y / s);
-            let rgb = match channels {
-                1 => {
-                    let g = data[sy * w + sx];
-                    [g, g, g]
-                }
-                _ => {
-                    let i = (sy * w + sx) * 3;
-                    [data[i], data[i + 1], data[i + 2]]
-                }
-            };
-            let o = (y * w * s + x) * 4;
-            px[o..o + 4].copy_from_slice(&[rgb[0], rgb[1], rgb[2], 255]);
-        }
+    let rgb = crate::observe::upscale_rgb(w, h, channels, data, scale);
+    for (dst, src) in pm.data_mut().chunks_exact_mut(4).zip(rgb.chunks_exact(3)) {
+        dst.copy_from_slice(&[src[0], src[1], src[2], 255]);
     }
     pm.encode_png().context("encoding PNG")
 }

@@ -180,7 +180,7 @@ fn frame(ep: &EpisodeRecord, view: RenderView, scale: u32, k: usize, pm: &mut ti
         RenderView::Full => {
             let scene = ep.scene(k).with_context(|| format!("state {k} lacks the gripper or the goal"))?;
             render_rgb(pm, &scene, View::Fixed);
-            Ok(pm.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect())
+            Ok(crate::observe::pixmap_rgb(pm))
         }
         RenderView::Agent => {
             let c = ep.header.config.frame_channels();
@@ -188,17 +188,7 @@ fn frame(ep: &EpisodeRecord, view: RenderView, scale: u32, k: usize, pm: &mut ti
             if f.len() != 84 * 84 * c {
                 bail!("observation frame {k} has {} bytes; the episode's config makes {} (84 × 84 × {c})", f.len(), 84 * 84 * c);
             }
-            let s = scale.max(1) as usize;
-            let w = 84 * s;
-            let mut img = vec![0u8; w * w * 3];
-            for y in 0..w {
-                for x in 0..w {
-                    let i = (y / s) * 84 + x / s;
-                    let rgb = if c == 1 { [f[i]; 3] } else { [f[3 * i], f[3 * i + 1], f[3 * i + 2]] };
-                    img[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&rgb);
-                }
-            }
-            Ok(img)
+            Ok(crate::observe::upscale_rgb(84, 84, c, f, scale))
         }
     }
 }

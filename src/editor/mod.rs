@@ -9,40 +9,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 
-/// What an edit acts on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Target {
-    /// The gripper.
-    Gripper,
-    /// The goal object.
-    Goal,
-    /// The target disc.
-    Target,
-    /// Clutter item `i`.
-    Clutter(usize),
-}
-
-impl Target {
-    /// The body's name, as warnings and `Level::layout_overlaps` give it (`clutter 2`).
-    pub fn name(self) -> String {
-        match self {
-            Target::Gripper => "gripper".into(),
-            Target::Goal => "goal".into(),
-            Target::Target => "target".into(),
-            Target::Clutter(i) => format!("clutter {i}"),
-        }
-    }
-
-    /// The body a name names (the inverse of [`Target::name`]).
-    pub fn from_name(name: &str) -> Option<Target> {
-        match name {
-            "gripper" => Some(Target::Gripper),
-            "goal" => Some(Target::Goal),
-            "target" => Some(Target::Target),
-            n => n.strip_prefix("clutter ").and_then(|i| i.parse().ok()).map(Target::Clutter),
-        }
-    }
-}
+/// What an edit acts on: a body of the scene ([`crate::sim::BodyId`], named as everywhere).
+pub use crate::sim::BodyId as Target;
 
 /// One edit of a level.
 #[derive(Debug, Clone, PartialEq)]
@@ -116,17 +84,17 @@ pub fn snap_angle(a: f32, step_deg: f32) -> f32 {
 pub fn warnings(level: &Level) -> Vec<Warning> {
     let mut out: Vec<Warning> = level.layout_overlaps().into_iter().map(|(a, b)| Warning::Overlap(a, b)).collect();
     if let Some(l) = &level.layout {
-        let inside = |x: f32, y: f32| (0.0..=crate::WORLD_SIZE).contains(&x) && (0.0..=crate::WORLD_SIZE).contains(&y);
+        let inside = crate::inside_world;
         let mut check = |name: String, x: f32, y: f32| {
             if !inside(x, y) {
                 out.push(Warning::OutOfBounds(name));
             }
         };
-        check(Target::Gripper.name(), l.gripper.x, l.gripper.y);
-        check(Target::Goal.name(), l.goal.x, l.goal.y);
-        check(Target::Target.name(), l.target.x, l.target.y);
+        check(Target::Gripper.to_string(), l.gripper.x, l.gripper.y);
+        check(Target::Goal.to_string(), l.goal.x, l.goal.y);
+        check(Target::Target.to_string(), l.target.x, l.target.y);
         for (i, c) in l.clutter.iter().enumerate() {
-            check(Target::Clutter(i).name(), c.x, c.y);
+            check(Target::Clutter(i).to_string(), c.x, c.y);
         }
     }
     out

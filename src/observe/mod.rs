@@ -7,7 +7,7 @@ pub mod raster;
 pub use raster::{Scene, SceneBox, View, render_rgb};
 
 use crate::sim::{Clutter, EpisodeParams, GoalObject, Gripper, HalfExtents, ResetEnd, SimConfig, SimSystems, StepEnd, Target};
-use crate::sim::control::heading;
+use crate::sim::control::pose;
 use bevy::ecs::system::SystemState;
 use bevy::prelude::*;
 
@@ -120,7 +120,27 @@ pub fn full_frame(scene: &Scene) -> Vec<u8> {
     let size = crate::WORLD_SIZE as u32;
     let Some(mut pm) = tiny_skia::Pixmap::new(size, size) else { return Vec::new() };
     render_rgb(&mut pm, scene, View::Fixed);
+    pixmap_rgb(&pm)
+}
+
+/// A pixmap's pixels as RGB, row-major (the alpha dropped: every frame is opaque).
+pub fn pixmap_rgb(pm: &tiny_skia::Pixmap) -> Vec<u8> {
     pm.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect()
+}
+
+/// A `w × h` gray (`channels` 1) or RGB (3) image as RGB, each pixel repeated into a
+/// `scale × scale` block (nearest neighbour: observation frames stay sharp).
+pub fn upscale_rgb(w: usize, h: usize, channels: usize, data: &[u8], scale: u32) -> Vec<u8> {
+    let s = scale.max(1) as usize;
+    let (ws, hs) = (w * s, h * s);
+    let mut out = vec![0u8; ws * hs * 3];
+    for (y, row) in out.chunks_exact_mut(ws * 3).enumerate() {
+        for (x, px) in row.chunks_exact_mut(3).enumerate() {
+            let i = (y / s) * w + x / s;
+            px.copy_from_slice(&if channels == 1 { [data[i]; 3] } else { [data[3 * i], data[3 * i + 1], data[3 * i + 2]] });
+        }
+    }
+    out
 }
 
 /// The scene as the ECS holds it at the end of a step (`None` before the first reset).
@@ -137,9 +157,6 @@ pub fn scene_of(world: &mut World) -> Option<Scene> {
     Some(build_scene(gripper.iter().next()?, goal.iter().next()?, target.iter().next()?, &clutter, params.as_deref()?, &mut scratch))
 }
 
-fn pose(t: &Transform) -> [f32; 3] {
-    [t.translation.x, t.translation.y, heading(t)]
-}
 
 fn build_scene(
     gripper: &Transform,

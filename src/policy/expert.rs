@@ -249,7 +249,7 @@ fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, repeat
         let speed = v.length();
         let slide = if speed > 1.0 { v / speed * slide_distance(speed, friction) } else { Vec2::ZERO };
         let end = n.goal.pos + slide;
-        let outside = !(0.0..=crate::WORLD_SIZE).contains(&end.x) || !(0.0..=crate::WORLD_SIZE).contains(&end.y);
+        let outside = !crate::inside_world(end.x, end.y);
         (end - n.target).length() + if outside { 2000.0 } else { 0.0 }
     });
     -(rest.unwrap_or(e.d_gt)) - GRIPPER_WEIGHT * e.d_gg

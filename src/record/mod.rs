@@ -41,18 +41,25 @@ mod left_world_text {
         }
     }
 
+    /// The first format's clutter item, `{"clutter": N}` (its other bodies were plain text).
+    #[derive(Deserialize)]
+    #[serde(rename_all = "snake_case")]
+    enum Old {
+        Clutter(usize),
+    }
+
     #[derive(Deserialize)]
     #[serde(untagged)]
     enum Either {
         Text(String),
-        Old(LeftWorld),
+        Old(Old),
     }
 
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<LeftWorld>, D::Error> {
         use serde::de::Error;
         Ok(match Option::<Either>::deserialize(d)? {
             None => None,
-            Some(Either::Old(w)) => Some(w),
+            Some(Either::Old(Old::Clutter(i))) => Some(LeftWorld::Clutter(i)),
             Some(Either::Text(t)) => Some(t.parse().map_err(|e| D::Error::custom(format!("left_world {e}")))?),
         })
     }
@@ -90,8 +97,8 @@ pub enum RecordError {
 /// A body of the scene, as the episode header lists it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BodyInfo {
-    /// `gripper`, `goal` or `clutter N`.
-    pub name: String,
+    /// Which body (serialised as its name: `gripper`, `goal` or `clutter N`).
+    pub name: crate::sim::BodyId,
     /// Half extents of a rectangle (goal, clutter); the gripper's are its U's bounds.
     pub half: [f32; 2],
 }

@@ -3,6 +3,7 @@
 
 use super::{EpisodeMsg, RecordError, StateMsg, StepMsg};
 use crate::observe::{Scene, SceneBox};
+use crate::sim::BodyId;
 use base64::Engine;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -253,10 +254,11 @@ impl EpisodeRecord {
         let mut goal = None;
         let mut clutter = Vec::new();
         for (b, info) in st.bodies.iter().zip(&h.bodies) {
-            match b.name.as_str() {
-                "gripper" => gripper = Some(b.pose),
-                "goal" => goal = Some(SceneBox { pose: b.pose, half: info.half }),
-                _ => clutter.push(SceneBox { pose: b.pose, half: info.half }),
+            match b.name {
+                BodyId::Gripper => gripper = Some(b.pose),
+                BodyId::Goal => goal = Some(SceneBox { pose: b.pose, half: info.half }),
+                BodyId::Clutter(_) => clutter.push(SceneBox { pose: b.pose, half: info.half }),
+                BodyId::Target => {} // a sensor, not a body: its place is in the header
             }
         }
         Some(Scene { gripper: gripper?, goal: goal?, target: [h.target[0], h.target[1]], target_radius: h.target[2], clutter, palette: h.palette })

@@ -73,7 +73,7 @@ fn sample_episode() -> EpisodeMsg {
         left_world: Some(LeftWorld::Goal),
         episode_return: 0.5,
         palette: Palette::default(),
-        bodies: vec![BodyInfo { name: String::new(), half: [0.5, 0.5] }],
+        bodies: vec![BodyInfo { name: crate::sim::BodyId::Gripper, half: [0.5, 0.5] }],
         target: [0.5; 3],
     }
 }
@@ -97,7 +97,7 @@ fn sample_step() -> StepMsg {
 }
 
 fn sample_state() -> StateMsg {
-    StateMsg { episode: 0, step: 0, bodies: vec![BodyState { name: String::new(), pose: [0.5; 3], velocity: [0.5; 3] }] }
+    StateMsg { episode: 0, step: 0, bodies: vec![BodyState { name: crate::sim::BodyId::Gripper, pose: [0.5; 3], velocity: [0.5; 3] }] }
 }
 
 /// `bge.Episode`'s JSON schema.
@@ -174,12 +174,12 @@ pub fn scene_update(ep: &EpisodeMsg, state: &StateMsg) -> SceneUpdate {
     let mut cubes = vec![cube(400.0, 400.0, 0.0, -0.01, [8.0, 8.0, 0.01], pal.background)];
     for (b, info) in state.bodies.iter().zip(&ep.bodies) {
         let [x, y, a] = b.pose;
-        if b.name == "gripper" {
+        if b.name == crate::sim::BodyId::Gripper {
             for ([wx, wy, wa], [hx, hy]) in crate::sim::gripper_parts_at(b.pose) {
                 cubes.push(cube(wx, wy, wa, 0.2, [2.0 * hx as f64 * M, 2.0 * hy as f64 * M, 0.4], pal.gripper));
             }
         } else {
-            let c = if b.name == "goal" { pal.goal } else { pal.clutter };
+            let c = if b.name == crate::sim::BodyId::Goal { pal.goal } else { pal.clutter };
             cubes.push(cube(x, y, a, 0.1, [2.0 * info.half[0] as f64 * M, 2.0 * info.half[1] as f64 * M, 0.2], c));
         }
     }
@@ -211,7 +211,7 @@ pub fn scene_update(ep: &EpisodeMsg, state: &StateMsg) -> SceneUpdate {
 /// `gripper → agent` (the observation's frame: the same pose); the writer sets the
 /// timestamps.
 pub fn frame_transforms(state: &StateMsg) -> FrameTransforms {
-    let pose = state.bodies.iter().find(|b| b.name == "gripper").map(|b| b.pose).unwrap_or([0.0; 3]);
+    let pose = state.bodies.iter().find(|b| b.name == crate::sim::BodyId::Gripper).map(|b| b.pose).unwrap_or([0.0; 3]);
     let t = |parent: &str, child: &str, p: [f32; 3]| FrameTransform {
         timestamp: None,
         parent_frame_id: parent.into(),

@@ -11,6 +11,11 @@ pub fn heading(t: &Transform) -> f32 {
     f.y.atan2(f.x)
 }
 
+/// A transform's planar pose: x, y and [`heading`].
+pub fn pose(t: &Transform) -> [f32; 3] {
+    [t.translation.x, t.translation.y, heading(t)]
+}
+
 /// The gripper's new velocity for an action, from its heading and current velocity.
 pub fn drive(control: GripperControl, action: Action, heading: f32, speed: f32, ang_speed: f32, v: Velocity) -> Velocity {
     let along = Vec2::new(heading.cos(), heading.sin()) * speed;

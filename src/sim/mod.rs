@@ -227,40 +227,86 @@ impl Outcome {
             Outcome::Truncated => "truncated",
         }
     }
-}
 
-/// Which body left the world.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LeftWorld {
-    /// The gripper's centre.
-    Gripper,
-    /// The goal object's centre.
-    Goal,
-    /// Clutter item `n`'s centre.
-    Clutter(usize),
-}
-
-impl std::fmt::Display for LeftWorld {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            LeftWorld::Gripper => write!(f, "gripper"),
-            LeftWorld::Goal => write!(f, "goal"),
-            LeftWorld::Clutter(i) => write!(f, "clutter {i}"),
+    /// How an episode ended, as the tools show it: `success`, `failure: goal left`,
+    /// `truncated`, or `cut off` for an episode that did not end (a recording stopped).
+    pub fn describe(outcome: Option<Outcome>, left_world: Option<LeftWorld>) -> String {
+        match (outcome, left_world) {
+            (Some(Outcome::Failure), Some(body)) => format!("failure: {body} left"),
+            (Some(o), _) => o.name().to_owned(),
+            (None, _) => "cut off".to_owned(),
         }
     }
 }
 
-impl std::str::FromStr for LeftWorld {
+/// A body of the scene, by identity: what spawning names its entity, what the outcome
+/// says left the world, what the editor selects and what a recording calls it. Its text
+/// (`gripper`, `goal`, `target`, `clutter N`; [`Display`](std::fmt::Display) and
+/// [`FromStr`](std::str::FromStr)) is also its serde form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum BodyId {
+    /// The gripper.
+    Gripper,
+    /// The goal object.
+    Goal,
+    /// The target disc (a sensor: it never leaves the world).
+    Target,
+    /// Clutter item `n`.
+    Clutter(usize),
+}
+
+impl BodyId {
+    /// The identity of a dynamic or kinematic body from its marker components (`None` for
+    /// an entity that is none of them).
+    pub fn of(gripper: bool, goal: bool, clutter: Option<&Clutter>) -> Option<BodyId> {
+        if gripper {
+            Some(BodyId::Gripper)
+        } else if goal {
+            Some(BodyId::Goal)
+        } else {
+            clutter.map(|c| BodyId::Clutter(c.index))
+        }
+    }
+}
+
+/// Which body's centre left the world (never the target).
+pub type LeftWorld = BodyId;
+
+impl std::fmt::Display for BodyId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BodyId::Gripper => write!(f, "gripper"),
+            BodyId::Goal => write!(f, "goal"),
+            BodyId::Target => write!(f, "target"),
+            BodyId::Clutter(i) => write!(f, "clutter {i}"),
+        }
+    }
+}
+
+impl std::str::FromStr for BodyId {
     type Err = String;
 
-    /// The body [`Display`](std::fmt::Display) names: `gripper`, `goal` or `clutter N`.
-    fn from_str(s: &str) -> Result<LeftWorld, String> {
+    /// The names [`Display`](std::fmt::Display) writes: `gripper`, `goal`, `target`, `clutter N`.
+    fn from_str(s: &str) -> Result<BodyId, String> {
         match s {
-            "gripper" => Ok(LeftWorld::Gripper),
-            "goal" => Ok(LeftWorld::Goal),
-            other => other.strip_prefix("clutter ").and_then(|n| n.parse().ok()).map(LeftWorld::Clutter).ok_or_else(|| format!("{other:?} names no body")),
+            "gripper" => Ok(BodyId::Gripper),
+            "goal" => Ok(BodyId::Goal),
+            "target" => Ok(BodyId::Target),
+            other => other.strip_prefix("clutter ").and_then(|n| n.parse().ok()).map(BodyId::Clutter).ok_or_else(|| format!("{other:?} names no body")),
         }
+    }
+}
+
+impl Serialize for BodyId {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for BodyId {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<BodyId, D::Error> {
+        let text = std::borrow::Cow::<str>::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
     }
 }
 

@@ -1,11 +1,10 @@
 //! The outcome check after every physics frame, and the per-step measurements (SPEC §1, §5).
 
-use super::control::heading;
+use super::control::pose;
 use super::*;
-use crate::WORLD_SIZE;
 
 fn inside(p: Vec2) -> bool {
-    (0.0..=WORLD_SIZE).contains(&p.x) && (0.0..=WORLD_SIZE).contains(&p.y)
+    crate::inside_world(p.x, p.y)
 }
 
 /// After a physics frame: did the goal reach the target, did any body leave the world?
@@ -47,9 +46,6 @@ pub fn check_outcome(
     *outcome = FrameOutcome { success, left_world: left.map(|(_, w)| w) };
 }
 
-fn pose(t: &Transform) -> [f32; 3] {
-    [t.translation.x, t.translation.y, heading(t)]
-}
 
 fn distances(gripper: &Transform, goal: &Transform, target: &Transform) -> (f32, f32) {
     let g = gripper.translation.truncate();

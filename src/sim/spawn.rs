@@ -160,7 +160,7 @@ fn transform(x: f32, y: f32, angle: f32) -> Transform {
 pub fn gripper(pose: Pose) -> impl Bundle {
     let parts = GRIPPER_PARTS.iter().map(|&(x, y, hx, hy)| (Vec2::new(x, y), 0.0, Collider::cuboid(hx, hy))).collect();
     (
-        Name::new("gripper"),
+        Name::new(BodyId::Gripper.to_string()),
         Gripper,
         EpisodeEntity,
         RigidBody::KinematicVelocityBased,
@@ -189,18 +189,18 @@ fn dynamic_box(half: Vec2, mass: f32) -> impl Bundle {
 
 /// The goal object: a dynamic 40 × 40 square, named.
 pub fn goal_object(pose: Pose, mass: f32) -> impl Bundle {
-    (Name::new("goal"), GoalObject, dynamic_box(Vec2::splat(GOAL_HALF), mass), transform(pose.x, pose.y, pose.angle))
+    (Name::new(BodyId::Goal.to_string()), GoalObject, dynamic_box(Vec2::splat(GOAL_HALF), mass), transform(pose.x, pose.y, pose.angle))
 }
 
 /// The target disc (no collider), named.
 pub fn target(p: Point) -> impl Bundle {
-    (Name::new("target"), Target { radius: TARGET_RADIUS }, EpisodeEntity, transform(p.x, p.y, 0.0))
+    (Name::new(BodyId::Target.to_string()), Target { radius: TARGET_RADIUS }, EpisodeEntity, transform(p.x, p.y, 0.0))
 }
 
 /// A clutter rectangle, named `clutter N`.
 pub fn clutter(index: usize, item: &ClutterItem, default_mass: f32) -> impl Bundle {
     (
-        Name::new(format!("clutter {index}")),
+        Name::new(BodyId::Clutter(index).to_string()),
         Clutter { index },
         dynamic_box(Vec2::new(item.w, item.h) * 0.5, item.mass.unwrap_or(default_mass)),
         transform(item.x, item.y, item.angle),

@@ -471,13 +471,13 @@ fn overlay(st: Res<EditState>, mut gizmos: Gizmos) {
         match w {
             Warning::Overlap(a, b) => {
                 for n in [a, b] {
-                    if let Some(t) = Target::from_name(&n) {
+                    if let Some(t) = n.parse::<Target>().ok() {
                         outline(&mut gizmos, t, Color::srgb(1.0, 0.55, 0.0), 6.0);
                     }
                 }
             }
             Warning::OutOfBounds(n) => {
-                if let Some(t) = Target::from_name(&n) {
+                if let Some(t) = n.parse::<Target>().ok() {
                     outline(&mut gizmos, t, Color::srgb(1.0, 0.0, 0.3), 9.0);
                 }
             }
@@ -677,7 +677,7 @@ fn ui(
                 ui.heading("Selection");
                 match st.selected.and_then(|t| body(st.ed.level(), t).map(|b| (t, b))) {
                     Some((t, (c, a, w, h))) => {
-                        ui.label(format!("{}: x {:.1}, y {:.1}, angle {:.1}°", t.name(), c.x, c.y, a.to_degrees()));
+                        ui.label(format!("{}: x {:.1}, y {:.1}, angle {:.1}°", t, c.x, c.y, a.to_degrees()));
                         if let Target::Clutter(_) = t {
                             ui.label(format!("size {w:.1} × {h:.1} px"));
                         }

@@ -120,7 +120,8 @@ impl Live {
                 self.rewards.push(r.reward);
                 self.returns.push(r.info.episode_return);
                 if r.terminated || r.truncated {
-                    self.history.push((outcome(&r), r.info.steps, r.info.episode_return));
+                    let text = crate::sim::Outcome::describe(self.env.episode().outcome, r.info.left_world);
+                    self.history.push((text, r.info.steps, r.info.episode_return));
                 }
                 self.last = Some(r);
                 self.last_action = Some(action);
@@ -282,7 +283,7 @@ impl Live {
             }
         });
         if let Some(r) = self.last.as_ref().filter(|r| r.terminated || r.truncated) {
-            ui.colored_label(egui::Color32::YELLOW, format!("episode over: {}", outcome(r)));
+            ui.colored_label(egui::Color32::YELLOW, format!("episode over: {}", crate::sim::Outcome::describe(self.env.episode().outcome, r.info.left_world)));
         }
         if let Some(e) = &self.error {
             ui.colored_label(egui::Color32::LIGHT_RED, e);
@@ -310,14 +311,3 @@ impl Live {
     }
 }
 
-fn outcome(r: &StepResult) -> String {
-    if r.info.is_success {
-        "success".into()
-    } else if r.info.failure {
-        r.info.left_world.map_or("failure".into(), |l| format!("failure: {l:?} left").to_lowercase())
-    } else if r.truncated {
-        "truncated".into()
-    } else {
-        "—".into()
-    }
-}

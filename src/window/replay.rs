@@ -183,19 +183,7 @@ fn show_scene(r: Res<Replay>, mut table: ResMut<TableScene>) {
 }
 
 fn outcome_text(h: &crate::record::EpisodeMsg) -> String {
-    match (h.outcome, h.left_world) {
-        (Some(o), Some(l)) => format!("{o:?}: {l:?} left").to_lowercase(),
-        (Some(o), None) => format!("{o:?}").to_lowercase(),
-        (None, _) => "cut off".into(),
-    }
-}
-
-fn outcome_short(h: &crate::record::EpisodeMsg) -> String {
-    match (h.outcome, h.left_world) {
-        (Some(o), Some(l)) => format!("{o:?}:{l:?}").to_lowercase().replace("failure", "fail"),
-        (Some(o), None) => format!("{o:?}").to_lowercase(),
-        (None, _) => "cut off".into(),
-    }
+    crate::sim::Outcome::describe(h.outcome, h.left_world)
 }
 
 fn ui(
@@ -221,7 +209,7 @@ fn ui(
             let mut pick = None;
             egui::ScrollArea::vertical().show(ui, |ui| {
                 for (i, h) in r.rec.episodes.iter().enumerate() {
-                    let text = format!("{i:>4} {:<13}{:>4}{:>8.1}", outcome_short(h), h.steps, h.episode_return);
+                    let text = format!("{i:>4} {:<24}{:>4}{:>8.1}", outcome_text(h), h.steps, h.episode_return);
                     if ui.selectable_label(i == r.episode, egui::RichText::new(text).monospace()).clicked() {
                         pick = Some(i);
                     }

@@ -129,7 +129,7 @@ fn the_editor_places_the_bodies_of_a_seed_drawn_static_level_where_episodes_have
     let l = e.level().layout.clone().expect("a layout to edit");
     let mut env = crate::env_for("levels/exp1.ron", &[]);
     env.reset(Some(3)).unwrap();
-    let g = env.body_states().into_iter().find(|b| b.name == "gripper").unwrap();
+    let g = env.body_states().into_iter().find(|b| b.name == bge::sim::BodyId::Gripper).unwrap();
     assert_eq!([g.pose[0], g.pose[1]], [l.gripper.x, l.gripper.y], "the kinematic gripper sits where the layout puts it");
     let mut placed = crate::env_for("levels/exp1.ron", &[]);
     let mut level = e.level().clone();
