@@ -5,7 +5,7 @@
 
 use crate::env::{CurriculumMode, Env, EnvError};
 use crate::level::Level;
-use crate::policy::{PolicyError, PolicySpec};
+use crate::policy::{LoadedPolicy, PolicyError};
 use crate::sim::{LeftWorld, Outcome};
 use crate::util::episode_seed;
 use rand::SeedableRng;
@@ -31,13 +31,11 @@ pub struct EvalOptions {
     pub curriculum_final: bool,
     /// Added to every episode's index in the recording (several agents in one file).
     pub record_offset: u64,
-    /// Check a model's `bge.level` against the level's name (false: `--any-level`).
-    pub check_level: bool,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true, record_offset: 0, check_level: true }
+        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true, record_offset: 0 }
     }
 }
 
@@ -148,31 +146,30 @@ struct Slot {
     episode: Option<(usize, u64)>,
 }
 
-/// Runs the evaluation; `on_done` is called once per finished episode (for a progress bar).
-/// Returns the episodes in index order, and the policy's load warnings.
+/// Runs the evaluation of a policy resolved once for the run ([`crate::policy::PolicySpec::resolve`],
+/// which checks it against the level before any thread starts); `on_done` is called once
+/// per finished episode (for a progress bar). Returns the episodes in index order.
 pub fn evaluate(
     level: &Level,
-    policy: &PolicySpec,
+    policy: &LoadedPolicy,
     opts: &EvalOptions,
     on_done: &(dyn Fn(&EpisodeResult) + Sync),
-) -> Result<(Vec<EpisodeResult>, Vec<String>), EvalError> {
+) -> Result<Vec<EpisodeResult>, EvalError> {
     evaluate_with(level, policy, opts, on_done, EvalSinks::default())
 }
 
 /// [`evaluate`], recording episodes and/or stopping early.
 pub fn evaluate_with(
     level: &Level,
-    policy: &PolicySpec,
+    policy: &LoadedPolicy,
     opts: &EvalOptions,
     on_done: &(dyn Fn(&EpisodeResult) + Sync),
     sinks: EvalSinks<'_>,
-) -> Result<(Vec<EpisodeResult>, Vec<String>), EvalError> {
+) -> Result<Vec<EpisodeResult>, EvalError> {
     use crate::limits::{MAX_BATCH, MAX_EPISODES, MAX_JOBS};
     EnvError::check_count("the number of episodes", opts.episodes as u64, MAX_EPISODES)?;
     EnvError::check_count("the number of jobs", opts.jobs as u64, MAX_JOBS)?;
     EnvError::check_count("the batch size", opts.batch as u64, MAX_BATCH)?;
-    // Load once up front so a bad model fails before any thread starts.
-    let (_, warnings) = policy.load(&level.config, opts.check_level.then_some(level.name.as_str()))?;
     let next = AtomicUsize::new(0);
     let results = Mutex::new(Vec::with_capacity(opts.episodes));
     let first_error: Mutex<Option<EvalError>> = Mutex::new(None);
@@ -194,20 +191,20 @@ pub fn evaluate_with(
     }
     let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
     results.sort_by_key(|r| r.index);
-    Ok((results, warnings))
+    Ok(results)
 }
 
 fn worker(
     level: &Level,
-    spec: &PolicySpec,
+    spec: &LoadedPolicy,
     opts: &EvalOptions,
     next: &AtomicUsize,
     results: &Mutex<Vec<EpisodeResult>>,
     on_done: &(dyn Fn(&EpisodeResult) + Sync),
     sinks: EvalSinks<'_>,
 ) -> Result<(), EvalError> {
-    let (policy, _) = spec.load(&level.config, opts.check_level.then_some(level.name.as_str()))?;
-    let (policy_name, sha) = spec.identity()?;
+    let policy = spec.instantiate()?;
+    let (policy_name, sha) = spec.identity();
     let mode = if opts.curriculum_final { CurriculumMode::Final } else { CurriculumMode::Progress };
     let take = |slot: &mut Slot| -> Result<(), EvalError> {
         let stopped = sinks.stop.is_some_and(|s| s.load(Ordering::SeqCst));

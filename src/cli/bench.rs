@@ -209,13 +209,13 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
             // `jobs` workers, each stepping b envs in lockstep with one policy call per step.
             // Grow the episode count until a run takes at least the measurement time.
             let spec = crate::policy::PolicySpec::Onnx { path: model.clone(), selection: Selection::Greedy };
-            let mut lvl = level.clone();
-            lvl.name = String::new(); // measure any level, whatever the model's bge.level
+            // Measure on any level, whatever the model's bge.level (its config is checked).
+            let (loaded, _) = spec.resolve(&level.config, None)?;
             let mut episodes = jobs * b;
             let stepped: anyhow::Result<f64> = loop {
-                let opts = crate::eval::EvalOptions { episodes, seed: 11, jobs, batch: b, curriculum_final: true, record_offset: 0, check_level: true };
+                let opts = crate::eval::EvalOptions { episodes, seed: 11, jobs, batch: b, curriculum_final: true, record_offset: 0 };
                 let t = Instant::now();
-                let (results, _) = crate::eval::evaluate(&lvl, &spec, &opts, &|_| {})?;
+                let results = crate::eval::evaluate(&level, &loaded, &opts, &|_| {})?;
                 let secs = t.elapsed().as_secs_f64();
                 let steps: u64 = results.iter().map(|r| r.length as u64).sum();
                 if secs >= a.seconds || episodes > 1_000_000 {

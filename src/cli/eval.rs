@@ -125,7 +125,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: 1, curriculum_final: !a.curriculum_start, record_offset: 0, check_level: !a.any_level };
+    let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: 1, curriculum_final: !a.curriculum_start, record_offset: 0 };
     let recorder = match &a.record {
         Some(p) => {
             let r = crate::record::Recorder::create(p)?;
@@ -143,17 +143,25 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
+    // Every policy read, hashed and checked once, before any episode runs: a bad model fails
+    // at once, and every worker builds its session from these bytes.
+    let mut loaded = Vec::with_capacity(specs.len());
+    for spec in &specs {
+        let (l, warnings) = spec.resolve(&level.config, (!a.any_level).then_some(level.name.as_str())).with_context(|| format!("evaluating {}", spec.label()))?;
+        for w in warnings {
+            bar.suspend(|| eprintln!("warning: {w}"));
+        }
+        loaded.push(l);
+    }
     let mut agents = Vec::new();
     for (k, spec) in specs.iter().enumerate() {
         bar.set_message(spec.label());
         opts.record_offset = (k * a.episodes) as u64;
         opts.batch = a.batch.unwrap_or(if matches!(spec, PolicySpec::Onnx { .. }) { 8 } else { 1 });
-        let res = crate::eval::evaluate_with(&level, spec, &opts, &|_r| bar.inc(1), sinks);
-        let (results, warnings) = res.with_context(|| format!("evaluating {}", spec.label()))?;
-        for w in warnings {
-            bar.suspend(|| eprintln!("warning: {w}"));
-        }
-        let (policy, sha256) = spec.identity()?;
+        let loaded = &loaded[k];
+        let res = crate::eval::evaluate_with(&level, loaded, &opts, &|_r| bar.inc(1), sinks);
+        let results = res.with_context(|| format!("evaluating {}", spec.label()))?;
+        let (policy, sha256) = loaded.identity();
         agents.push(AgentReport { name: spec.label(), policy, sha256, metrics: Metrics::of(&results), episodes: results });
     }
     bar.finish_and_clear();

@@ -73,31 +73,65 @@ impl PolicySpec {
         }
     }
 
-    /// What the policy is, for reports and recordings: `random` or the model's path, and
-    /// the model file's sha256.
-    pub fn identity(&self) -> Result<(String, Option<String>), PolicyError> {
+    /// Resolves the policy once per run: a model file is read, hashed and checked against
+    /// the level here (`level_name` None: against the config only, not the model's
+    /// `bge.level`), so that every worker's [`LoadedPolicy::instantiate`] builds its session
+    /// from the same bytes. Returns it and any warnings (a model without metadata).
+    pub fn resolve(&self, config: &EnvConfig, level_name: Option<&str>) -> Result<(LoadedPolicy, Vec<String>), PolicyError> {
         match self {
-            PolicySpec::Random => Ok(("random".into(), None)),
-            PolicySpec::Expert => Ok(("expert".into(), None)),
-            PolicySpec::Onnx { path, .. } => {
-                let bytes = crate::util::read_bounded(path, crate::limits::MAX_MODEL_BYTES).map_err(|e| PolicyError::Io { path: path.clone(), message: e.to_string() })?;
-                Ok((path.display().to_string(), Some(crate::util::sha256_hex(&bytes))))
+            PolicySpec::Random | PolicySpec::Expert => Ok((LoadedPolicy { spec: self.clone(), model: None }, Vec::new())),
+            PolicySpec::Onnx { path, selection } => {
+                let bytes = onnx::read_model(path)?;
+                let sha256 = crate::util::sha256_hex(&bytes);
+                let warnings = OnnxPolicy::from_bytes(path, &bytes, sha256.clone(), *selection)?.check(config, level_name)?;
+                Ok((LoadedPolicy { spec: self.clone(), model: Some(std::sync::Arc::new((bytes, sha256))) }, warnings))
             }
         }
     }
 
-    /// Loads the policy and checks it against the level before the first step
-    /// (`level_name` None: against the config only, not the model's `bge.level`). Returns
-    /// the policy and any warnings (a model without metadata).
+    /// Resolves and instantiates the policy in one go (one environment's driver).
     pub fn load(&self, config: &EnvConfig, level_name: Option<&str>) -> Result<(Box<dyn Policy>, Vec<String>), PolicyError> {
-        match self {
-            PolicySpec::Random => Ok((Box::new(RandomPolicy), Vec::new())),
-            PolicySpec::Expert => Ok((Box::new(ExpertPolicy::default()), Vec::new())),
-            PolicySpec::Onnx { path, selection } => {
-                let p = OnnxPolicy::load(path, *selection)?;
-                let warnings = p.check(config, level_name)?;
-                Ok((Box::new(p), warnings))
-            }
+        let (loaded, warnings) = self.resolve(config, level_name)?;
+        Ok((loaded.instantiate()?, warnings))
+    }
+}
+
+/// A policy resolved for a run ([`PolicySpec::resolve`]): a model's bytes and sha256 are
+/// held once and shared by every worker.
+#[derive(Clone)]
+pub struct LoadedPolicy {
+    spec: PolicySpec,
+    /// A model's bytes and their sha256.
+    model: Option<std::sync::Arc<(Vec<u8>, String)>>,
+}
+
+impl LoadedPolicy {
+    /// What it was resolved from.
+    pub fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+
+    /// The name shown in reports ([`PolicySpec::label`]).
+    pub fn label(&self) -> String {
+        self.spec.label()
+    }
+
+    /// What the policy is, for reports and recordings: `random`, `expert` or the model's
+    /// path, and the model file's sha256.
+    pub fn identity(&self) -> (String, Option<String>) {
+        match (&self.spec, &self.model) {
+            (PolicySpec::Onnx { path, .. }, Some(m)) => (path.display().to_string(), Some(m.1.clone())),
+            (spec, _) => (spec.label(), None),
+        }
+    }
+
+    /// A policy of its own for one worker (a model's session built from the shared bytes).
+    pub fn instantiate(&self) -> Result<Box<dyn Policy>, PolicyError> {
+        match (&self.spec, &self.model) {
+            (PolicySpec::Onnx { path, selection }, Some(m)) => Ok(Box::new(OnnxPolicy::from_bytes(path, &m.0, m.1.clone(), *selection)?)),
+            (PolicySpec::Onnx { path, .. }, None) => Err(PolicyError::Io { path: path.clone(), message: "the model was not read".into() }),
+            (PolicySpec::Expert, _) => Ok(Box::new(ExpertPolicy::default())),
+            (PolicySpec::Random, _) => Ok(Box::new(RandomPolicy)),
         }
     }
 }

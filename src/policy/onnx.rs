@@ -286,10 +286,22 @@ fn describe(v: &ValueType) -> String {
     }
 }
 
+/// A model file's bytes, read within the size bound.
+pub fn read_model(path: &Path) -> Result<Vec<u8>, PolicyError> {
+    crate::util::read_bounded(path, crate::limits::MAX_MODEL_BYTES).map_err(|e| PolicyError::Io { path: path.to_owned(), message: e.to_string() })
+}
+
 impl OnnxPolicy {
     /// Loads a model and checks its input and outputs against the contract.
     pub fn load(path: &Path, selection: Selection) -> Result<OnnxPolicy, PolicyError> {
-        let bytes = crate::util::read_bounded(path, crate::limits::MAX_MODEL_BYTES).map_err(|e| PolicyError::Io { path: path.to_owned(), message: e.to_string() })?;
+        let bytes = read_model(path)?;
+        let sha256 = crate::util::sha256_hex(&bytes);
+        OnnxPolicy::from_bytes(path, &bytes, sha256, selection)
+    }
+
+    /// A session over a model already read and hashed (`path` names it in messages),
+    /// checked against the contract.
+    pub fn from_bytes(path: &Path, bytes: &[u8], sha256: String, selection: Selection) -> Result<OnnxPolicy, PolicyError> {
         // One decode of the protobuf serves the metadata and the pre-backend check.
         let model = super::onnx_check::decode(path, &bytes)?;
         let meta = meta_of(path, &model)?;
@@ -350,7 +362,7 @@ impl OnnxPolicy {
             output,
             selection,
             meta,
-            sha256: crate::util::sha256_hex(&bytes),
+            sha256,
         })
     }
 

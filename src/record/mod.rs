@@ -18,6 +18,7 @@
 
 pub mod read;
 pub mod schemas;
+pub mod verify;
 
 use crate::config::EnvConfig;
 use crate::env::BodyState;
