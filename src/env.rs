@@ -145,15 +145,7 @@ impl Env {
     pub fn new(level: Level) -> Result<Env, EnvError> {
         level.validate()?;
         let c = &level.config;
-        let fixed_layout = match (&level.layout, c.randomise) {
-            (Some(l), _) => Some(l.clone()),
-            (None, false) => {
-                let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
-                let sides = spawn::clutter_sides(false);
-                Some(spawn::draw_layout(&mut rng, DrawSpec { clutter: c.clutter_items, sides, radius: None })?)
-            }
-            (None, true) => None,
-        };
+        let fixed_layout = Self::fixed_layout_of(&level)?;
         // With bevy's `multi_threaded` feature (on in `window` builds, or in a host app that
         // embeds BGE) some systems (transform propagation) iterate in parallel on the
         // ComputeTaskPool, which a bare World does not set up. If nobody has, an empty pool
@@ -179,6 +171,56 @@ impl Env {
         let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
         Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, recording: None })
+    }
+
+    /// The layout every episode of a level starts from: its own, or for a level that is not
+    /// randomised, the one its seed draws; `None` for a randomised level.
+    fn fixed_layout_of(level: &Level) -> Result<Option<Layout>, EnvError> {
+        let c = &level.config;
+        Ok(match (&level.layout, c.randomise) {
+            (Some(l), _) => Some(l.clone()),
+            (None, false) => {
+                let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
+                let sides = spawn::clutter_sides(false);
+                Some(spawn::draw_layout(&mut rng, DrawSpec { clutter: c.clutter_items, sides, radius: None })?)
+            }
+            (None, true) => None,
+        })
+    }
+
+    /// Replaces the level in place, as if this were `Env::new(level)` (validated first; on
+    /// an error nothing changes): the physics world and its schedules are kept, which is
+    /// what makes the editor's live preview cheap (no new app per edit). The next
+    /// [`Env::reset`] starts the new level's episode, the same as a fresh environment's.
+    pub fn set_level(&mut self, level: Level) -> Result<(), EnvError> {
+        level.validate()?;
+        if level.curriculum.is_some() != self.level.curriculum.is_some() {
+            // Adding or removing the curriculum's resource would give the world's entities
+            // other ids than a fresh environment's, and entity ids order some of rapier's
+            // work: the episode would differ in the last bits. A new app, then.
+            let recording = self.recording.take();
+            *self = Env::new(level)?;
+            self.recording = recording;
+            return Ok(());
+        }
+        let fixed_layout = Self::fixed_layout_of(&level)?;
+        let c = &level.config;
+        let world = &mut self.world;
+        world.insert_resource(SimConfig { env: c.clone(), layout: level.layout.clone(), curriculum: level.curriculum });
+        let pixels = world.resource::<ObsStack>().pixels;
+        let mut stack = ObsStack::new(c.agent_history_len as usize, c.frame_channels());
+        stack.pixels = pixels;
+        world.insert_resource(stack);
+        if let Some(cur) = &level.curriculum {
+            world.insert_resource(CurriculumState::start(cur));
+        }
+        self.rng = ChaCha8Rng::seed_from_u64(c.seed);
+        self.seeded = false;
+        self.fixed_layout = fixed_layout;
+        self.needs_reset = true;
+        self.episode_seed = None;
+        self.level = level;
+        Ok(())
     }
 
     /// An environment for a level file with `key=value` overrides.

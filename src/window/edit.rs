@@ -82,6 +82,9 @@ pub struct EditState {
 /// The agent's view of the level as shown, from an environment reset on it.
 #[derive(Default)]
 struct Obs {
+    /// The preview's environment, made once and given each edited level in place
+    /// ([`Env::set_level`]): no new app per drag frame.
+    env: Option<Env>,
     level: Option<Level>,
     seed: u64,
     frame: Option<(Vec<u8>, usize)>,
@@ -421,13 +424,21 @@ fn show(mut st: ResMut<EditState>, mut table: ResMut<TableScene>) {
         st.obs.frame = None;
         st.obs.scene = None;
         st.obs.error = None;
-        match Env::new(shown.clone()).and_then(|mut env| {
-            env.reset(Some(st.preview_seed))?;
-            Ok(env)
-        }) {
+        let seed = st.preview_seed;
+        let shown_env = match st.obs.env.take() {
+            Some(mut env) => env.set_level(shown.clone()).map(|()| env),
+            None => Env::new(shown.clone()),
+        };
+        match shown_env {
             Ok(mut env) => {
-                st.obs.frame = Some((env.newest_frame(), env.config().frame_channels()));
-                st.obs.scene = env.scene();
+                match env.reset(Some(seed)) {
+                    Ok(_) => {
+                        st.obs.frame = Some((env.newest_frame(), env.config().frame_channels()));
+                        st.obs.scene = env.scene();
+                    }
+                    Err(e) => st.obs.error = Some(e.to_string()),
+                }
+                st.obs.env = Some(env);
             }
             Err(e) => st.obs.error = Some(e.to_string()),
         }

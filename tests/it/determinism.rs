@@ -104,3 +104,41 @@ fn evaluation_is_the_same_for_any_jobs_and_batch() {
     assert_eq!(a.len(), 12);
     assert!(a.windows(2).all(|w| w[0].index + 1 == w[1].index));
 }
+
+#[test]
+fn an_env_given_a_new_level_plays_what_a_fresh_env_plays() {
+    // Env::set_level keeps the app and gives it another level (the editor's preview): the
+    // episodes it then plays are bit for bit those of Env::new on that level.
+    // In place between levels without a curriculum and between curriculum levels; a new
+    // app where the curriculum comes or goes.
+    let levels = ["levels/exp3.ron", "levels/exp6.ron", "levels/exp6.ron", "levels/exp3.ron", "levels/exp2.ron", "levels/default.ron"];
+    let mut reused = bge::env::Env::new(bge::level::Level::load(crate::repo(levels[0])).unwrap()).unwrap();
+    reused.reset(Some(1)).unwrap();
+    for _ in 0..5 {
+        reused.step(0).unwrap();
+    }
+    for path in levels.iter().rev() {
+        let level = bge::level::Level::load(crate::repo(path)).unwrap();
+        reused.set_level(level.clone()).unwrap();
+        let mut fresh = bge::env::Env::new(level).unwrap();
+        for seed in [Some(7), None] {
+            reused.reset(seed).unwrap();
+            fresh.reset(seed).unwrap();
+            assert_eq!(reused.observation(), fresh.observation(), "{path}: the first observation");
+            for t in 0..60 {
+                let (a, b) = (reused.step(t % 4).unwrap(), fresh.step(t % 4).unwrap());
+                assert_eq!(a, b, "{path}: step {t}");
+                assert_eq!(reused.observation(), fresh.observation(), "{path}: step {t}");
+                if a.terminated || a.truncated {
+                    break;
+                }
+            }
+            assert_eq!(reused.body_states(), fresh.body_states(), "{path}");
+        }
+    }
+    // A level that does not validate changes nothing.
+    let mut bad = bge::level::Level::load(crate::repo("levels/exp3.ron")).unwrap();
+    bad.config.agent_act_repeat = 0;
+    assert!(reused.set_level(bad).is_err());
+    assert_eq!(reused.level().name, "exp3");
+}

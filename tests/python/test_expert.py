@@ -192,3 +192,28 @@ def test_demo_starts_collect_and_start_episodes_from_demonstrations(tmp_path):
         ref.restore(0, bad)
     with pytest.raises(ValueError, match="demo_starts must be"):
         BgeVecEnv(2, "exp2", obs_type="state", demo_starts=snaps)  # exp2 has one clutter slot
+
+
+def test_state_dagger_clones_aggregates_and_resumes(tmp_path):
+    """tools/state_dagger.py: round 0 clones expert-driven states, round 1 labels the
+    student's own states; the model is an SB3 PPO MlpPolicy over the state vector (a
+    distill.py teacher), and --resume continues from the saved data."""
+    out = tmp_path / "sd"
+    cmd = [sys.executable, "tools/state_dagger.py", "--level", "exp3", "--out", str(out), "--rounds", "1",
+           "--bc-states", "96", "--round-states", "64", "--envs", "4", "--eval-episodes", "1", "--threads", "1",
+           "--net", "32,32"]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    rounds = json.loads((out / "rounds.json").read_text())["rounds"]
+    assert [x["round"] for x in rounds] == [0, 1] and rounds[0]["driver"] == "expert"
+    assert rounds[1]["states"] == rounds[0]["states"] + rounds[1]["new_states"] >= 96 + 64
+    assert set(rounds[1]["eval"]) == {"success", "failure", "truncated"}
+    with np.load(out / "data.npz") as f:
+        assert len(f["states"]) == len(f["labels"]) == rounds[1]["states"] and set(f["labels"]) <= {0, 1, 2, 3}
+    from stable_baselines3 import PPO
+    model = PPO.load(out / "model.zip", device="cpu")
+    assert model.observation_space.shape == (bge.NativeEnv(str(ROOT / "levels/exp3.ron")).state_len,)
+    r = subprocess.run(cmd[:cmd.index("--rounds") + 1] + ["2"] + cmd[cmd.index("--rounds") + 2:] + ["--resume"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert [x["round"] for x in json.loads((out / "rounds.json").read_text())["rounds"]] == [0, 1, 2]
