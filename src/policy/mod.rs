@@ -8,6 +8,7 @@
 pub mod expert;
 pub mod onnx;
 pub mod onnx_check;
+pub mod select;
 
 use crate::config::EnvConfig;
 use crate::env::Env;

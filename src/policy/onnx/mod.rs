@@ -1,19 +1,27 @@
 //! ONNX policies through `ort`, on the pure-Rust tract backend, or on a real ONNX Runtime
-//! loaded at run time when `ORT_DYLIB_PATH` names a `libonnxruntime.so`. One code path
-//! serves both: the backend only decides which `OrtApi` `ort` is handed.
+//! loaded at run time when `ORT_DYLIB_PATH` names a `libonnxruntime.so` ([`backend`]). One
+//! code path serves both: the backend only decides which `OrtApi` `ort` is handed.
 //!
 //! The model contract is written down in `models/README.md`: one input
 //! `[batch, C, 84, 84]` (uint8 or float32 holding raw 0–255 values), outputs recognised by
-//! name (`logits`, `q_values` or `actions`), and `bge.*` metadata properties checked
-//! against the level before the first step.
+//! name (`logits`, `q_values` or `actions`), and `bge.*` metadata properties ([`meta`])
+//! checked against the level before the first step. The action is chosen from the outputs
+//! by [`super::select`].
+
+pub mod backend;
+pub mod meta;
+
+pub use super::select::{Selection, argmax, sample_softmax};
+pub use backend::{BackendInfo, backend};
+use backend::environment;
+pub use meta::{ModelMeta, ObsMeta, read_meta};
+pub(crate) use meta::meta_of;
 
 use crate::config::EnvConfig;
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 /// Something wrong with a model file, or with running it.
 #[derive(Debug, Clone, thiserror::Error)]
@@ -100,140 +108,6 @@ pub enum PolicyError {
     },
 }
 
-/// How actions are chosen from a model's outputs. Every draw uses the episode's RNG.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub enum Selection {
-    /// argmax (lowest index on ties).
-    #[default]
-    Greedy,
-    /// A draw from softmax(logits).
-    Sample,
-    /// A uniformly random action with probability ε, else argmax.
-    Epsilon(f32),
-}
-
-/// The backend in use.
-#[derive(Debug, Clone)]
-pub struct BackendInfo {
-    /// `tract` or `onnxruntime (PATH)`.
-    pub name: String,
-}
-
-static BACKEND: OnceLock<Result<(BackendInfo, ort::environment::Environment), String>> = OnceLock::new();
-
-/// Sets up the process-wide backend once: ONNX Runtime from `ORT_DYLIB_PATH` when it is
-/// set, else tract.
-pub fn backend() -> Result<&'static BackendInfo, PolicyError> {
-    let r = BACKEND.get_or_init(|| {
-        let info = match std::env::var("ORT_DYLIB_PATH") {
-            Ok(p) if !p.is_empty() => {
-                let api = dylib::load(Path::new(&p))?;
-                ort::set_api(api);
-                BackendInfo { name: format!("onnxruntime ({p})") }
-            }
-            _ => {
-                ort::set_api(ort_tract::api());
-                BackendInfo { name: "tract".into() }
-            }
-        };
-        let env = ort::init().with_name("bge").build().map_err(|e| e.to_string())?;
-        Ok((info, env))
-    });
-    match r {
-        Ok((info, _)) => Ok(info),
-        Err(e) => Err(PolicyError::BackendSetup(e.clone())),
-    }
-}
-
-fn environment() -> Result<&'static ort::environment::Environment, PolicyError> {
-    backend()?;
-    match BACKEND.get() {
-        Some(Ok((_, env))) => Ok(env),
-        Some(Err(e)) => Err(PolicyError::BackendSetup(e.clone())),
-        None => Err(PolicyError::BackendSetup("backend not initialised".into())),
-    }
-}
-
-#[allow(unsafe_code, reason = "loading a C library and calling its entry point is FFI by nature")]
-mod dylib {
-    use std::path::Path;
-
-    /// Loads `libonnxruntime.so` and returns its `OrtApi` for the API version ort was built for.
-    pub fn load(path: &Path) -> Result<ort::sys::OrtApi, String> {
-        // SAFETY: loading ONNX Runtime runs its initialisers, which are sound to run once.
-        let lib = unsafe { libloading::Library::new(path) }.map_err(|e| format!("ORT_DYLIB_PATH={}: {e}", path.display()))?;
-        // SAFETY: `OrtGetApiBase` has this signature in every ONNX Runtime release.
-        let get_base: libloading::Symbol<unsafe extern "C" fn() -> *const ort::sys::OrtApiBase> = unsafe { lib.get(b"OrtGetApiBase") }
-            .map_err(|e| format!("{}: not an ONNX Runtime library: {e}", path.display()))?;
-        // SAFETY: the base pointer is static data owned by the library, which is never unloaded.
-        let api = unsafe {
-            let base = get_base();
-            if base.is_null() {
-                return Err(format!("{}: OrtGetApiBase returned null", path.display()));
-            }
-            let api = ((*base).GetApi)(ort::sys::ORT_API_VERSION);
-            if api.is_null() {
-                return Err(format!(
-                    "{}: this ONNX Runtime does not offer API version {} (too old)",
-                    path.display(),
-                    ort::sys::ORT_API_VERSION
-                ));
-            }
-            std::ptr::read(api)
-        };
-        // The API's function pointers live in the library: keep it loaded for the process.
-        std::mem::forget(lib);
-        Ok(api)
-    }
-}
-
-/// The `bge.*` metadata of a model (SPEC §10, `models/README.md`).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct ModelMeta {
-    /// `bge.algo`: ppo, a2c or dqn.
-    pub algo: Option<String>,
-    /// `bge.obs`, parsed.
-    pub obs: Option<ObsMeta>,
-    /// `bge.level`.
-    pub level: Option<String>,
-    /// Every metadata property, as stored.
-    pub all: Vec<(String, String)>,
-}
-
-/// The observation settings a model was trained with.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
-pub struct ObsMeta {
-    /// `agent_history_len`.
-    pub history_len: u32,
-    /// `grayscale`.
-    pub grayscale: bool,
-    /// `transpose`.
-    pub transpose: bool,
-    /// `agent_act_repeat`.
-    pub act_repeat: u32,
-}
-
-/// Reads the metadata properties straight from the model's protobuf (tract's ort
-/// backend does not expose them), which also tells a non-ONNX file early.
-pub fn read_meta(path: &Path, bytes: &[u8]) -> Result<ModelMeta, PolicyError> {
-    meta_of(path, &super::onnx_check::decode(path, bytes)?)
-}
-
-/// The `bge.*` metadata of a decoded model.
-pub(crate) fn meta_of(path: &Path, m: &super::onnx_check::pb::ModelProto) -> Result<ModelMeta, PolicyError> {
-    let all: Vec<(String, String)> = m.metadata_props.iter().map(|p| (p.key.clone(), p.value.clone())).collect();
-    let get = |k: &str| all.iter().find(|(key, _)| key == k).map(|(_, v)| v.clone());
-    let obs = match get("bge.obs") {
-        Some(text) => Some(serde_json::from_str::<ObsMeta>(&text).map_err(|e| PolicyError::BadOutput {
-            path: path.to_owned(),
-            name: "bge.obs".into(),
-            problem: format!("metadata is not the expected JSON ({e}): {text}"),
-        })?),
-        None => None,
-    };
-    Ok(ModelMeta { algo: get("bge.algo"), obs, level: get("bge.level"), all })
-}
-
 /// What the model's recognised output is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum OutputKind {
@@ -303,9 +177,9 @@ impl OnnxPolicy {
     /// checked against the contract.
     pub fn from_bytes(path: &Path, bytes: &[u8], sha256: String, selection: Selection) -> Result<OnnxPolicy, PolicyError> {
         // One decode of the protobuf serves the metadata and the pre-backend check.
-        let model = super::onnx_check::decode(path, &bytes)?;
+        let model = crate::policy::onnx_check::decode(path, &bytes)?;
         let meta = meta_of(path, &model)?;
-        super::onnx_check::check_model(path, &model)?;
+        crate::policy::onnx_check::check_model(path, &model)?;
         let backend = backend()?.name.clone();
         let be = |message: String| PolicyError::Backend { path: path.to_owned(), backend: backend.clone(), message };
         let session = Session::builder(environment()?)
@@ -528,32 +402,6 @@ impl OnnxPolicy {
     }
 }
 
-/// argmax, lowest index on ties.
-pub fn argmax(xs: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &x) in xs.iter().enumerate() {
-        if x > xs[best] {
-            best = i;
-        }
-    }
-    best
-}
-
-/// A draw from softmax(logits).
-pub fn sample_softmax(logits: &[f32], rng: &mut ChaCha8Rng) -> usize {
-    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let w: Vec<f64> = logits.iter().map(|&l| ((l - m) as f64).exp()).collect();
-    let total: f64 = w.iter().sum();
-    let mut u = rng.random::<f64>() * total;
-    for (i, wi) in w.iter().enumerate() {
-        if u < *wi {
-            return i;
-        }
-        u -= wi;
-    }
-    w.len() - 1
-}
-
 impl super::Policy for OnnxPolicy {
     fn act(&mut self, envs: &[&crate::env::Env], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
         let obs: Vec<&[u8]> = envs.iter().map(|e| e.observation()).collect();
@@ -571,47 +419,10 @@ impl OnnxPolicy {
         for (i, rng) in rngs.iter_mut().take(obs.len()).enumerate() {
             let a = match self.output {
                 OutputKind::Actions => out[i] as usize,
-                _ => {
-                    let row = &out[i * 4..i * 4 + 4];
-                    match self.selection {
-                        Selection::Greedy => argmax(row),
-                        Selection::Sample => sample_softmax(row, rng),
-                        Selection::Epsilon(e) => {
-                            if rng.random::<f32>() < e { rng.random_range(0..4) } else { argmax(row) }
-                        }
-                    }
-                }
+                _ => self.selection.choose(&out[i * 4..i * 4 + 4], rng),
             };
             actions.push(a as u8);
         }
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::SeedableRng;
-
-    #[test]
-    fn argmax_takes_the_first_of_ties() {
-        assert_eq!(argmax(&[1.0, 3.0, 3.0, 0.0]), 1);
-    }
-
-    #[test]
-    fn softmax_sampling_follows_the_weights() {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let mut counts = [0; 4];
-        for _ in 0..4000 {
-            counts[sample_softmax(&[0.0, (3.0f32).ln(), f32::NEG_INFINITY, 0.0], &mut rng)] += 1;
-        }
-        assert_eq!(counts[2], 0);
-        assert!(counts[1] > 2 * counts[0] && counts[1] > 2 * counts[3], "{counts:?}");
-    }
-
-    #[test]
-    fn garbage_is_not_onnx() {
-        let e = read_meta(Path::new("x.onnx"), b"hello, not a model").unwrap_err();
-        assert!(matches!(e, PolicyError::NotOnnx { .. }), "{e}");
     }
 }
