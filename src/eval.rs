@@ -11,8 +11,6 @@ use crate::util::episode_seed;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use bevy::ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
-use bevy::prelude::{IntoScheduleConfigs, Res, ResMut, Resource, Schedule, World};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -231,26 +229,35 @@ fn worker(
             slots.push(slot);
         }
     }
-    // The worker's own ECS world: its environments and the policy are resources, and one
-    // run of the `AgentStep` schedule is one agent step of every active environment, the
-    // policy deciding for all of them in one batched call.
-    let mut world = World::new();
-    world.insert_resource(EvalSlots(slots));
-    world.insert_resource(PolicyDriver(Mutex::new(policy)));
-    world.init_resource::<Decisions>();
-    world.init_resource::<EvalFault>();
-    let mut schedule = Schedule::new(AgentStep);
-    schedule.set_executor(SingleThreadedExecutor::new());
-    schedule.add_systems((decide_actions, advance_envs).chain());
+    // One agent step of every active environment: the policy decides for all of them in
+    // one batched call (each episode's RNG travels with its observation, so every draw
+    // belongs to its episode whatever the batch), then each steps. A plain loop: the
+    // worker's state is its own, nothing here is shared with another system.
+    let mut policy = policy;
+    let (mut active, mut actions, mut rngs, mut finished) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     loop {
-        schedule.run(&mut world);
-        if let Some(e) = world.resource_mut::<EvalFault>().0.take() {
-            return Err(e);
+        active.clear();
+        active.extend((0..slots.len()).filter(|&k| slots[k].episode.is_some()));
+        if active.is_empty() {
+            return Ok(());
         }
-        let finished = std::mem::take(&mut world.resource_mut::<Decisions>().finished);
-        let mut slots = world.resource_mut::<EvalSlots>();
-        for k in finished {
-            let slot = &mut slots.0[k];
+        rngs.clear();
+        rngs.extend(active.iter().map(|&k| slots[k].rng.clone()));
+        {
+            let envs: Vec<&Env> = active.iter().map(|&k| &slots[k].env).collect();
+            policy.act(&envs, &mut rngs, &mut actions)?;
+        }
+        finished.clear();
+        for ((&k, &a), rng) in active.iter().zip(&actions).zip(rngs.drain(..)) {
+            let slot = &mut slots[k];
+            slot.rng = rng;
+            let r = slot.env.step(a as i64)?;
+            if r.terminated || r.truncated {
+                finished.push(k);
+            }
+        }
+        for &k in &finished {
+            let slot = &mut slots[k];
             let (index, seed) = slot.episode.unwrap_or((0, 0));
             let e = slot.env.episode();
             let result = EpisodeResult {
@@ -271,73 +278,6 @@ fn worker(
             results.lock().unwrap_or_else(|p| p.into_inner()).push(result);
             take(slot)?;
         }
-        if slots.0.iter().all(|s| s.episode.is_none()) {
-            return Ok(());
-        }
     }
 }
 
-/// One agent step of every environment a worker runs.
-#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
-pub struct AgentStep;
-
-/// The environments a worker steps together.
-#[derive(Resource)]
-struct EvalSlots(Vec<Slot>);
-
-/// The policy that drives them (one per worker).
-#[derive(Resource)]
-struct PolicyDriver(Mutex<Box<dyn crate::policy::Policy>>);
-
-/// This step's batch: which slots act, their actions, which episodes ended.
-#[derive(Resource, Default)]
-struct Decisions {
-    active: Vec<usize>,
-    actions: Vec<u8>,
-    finished: Vec<usize>,
-}
-
-/// The first error of a step, handed back to the worker's loop.
-#[derive(Resource, Default)]
-struct EvalFault(Option<EvalError>);
-
-/// The policy as an ECS system: one batched call for the observations of every active
-/// environment. Each episode's RNG travels with its observation, so every draw belongs to
-/// its episode whatever the batch.
-fn decide_actions(mut slots: ResMut<EvalSlots>, policy: Res<PolicyDriver>, mut d: ResMut<Decisions>, mut fault: ResMut<EvalFault>) {
-    let d = &mut *d;
-    d.active.clear();
-    d.active.extend((0..slots.0.len()).filter(|&k| slots.0[k].episode.is_some()));
-    if d.active.is_empty() {
-        d.actions.clear();
-        return;
-    }
-    let mut rngs: Vec<ChaCha8Rng> = d.active.iter().map(|&k| slots.0[k].rng.clone()).collect();
-    let result = {
-        let envs: Vec<&Env> = d.active.iter().map(|&k| &slots.0[k].env).collect();
-        policy.0.lock().unwrap_or_else(|p| p.into_inner()).act(&envs, &mut rngs, &mut d.actions)
-    };
-    if let Err(e) = result {
-        fault.0 = Some(e.into());
-        d.active.clear();
-        return;
-    }
-    for (&k, rng) in d.active.iter().zip(rngs) {
-        slots.0[k].rng = rng;
-    }
-}
-
-/// Steps every active environment with its action and notes the episodes that ended.
-fn advance_envs(mut slots: ResMut<EvalSlots>, mut d: ResMut<Decisions>, mut fault: ResMut<EvalFault>) {
-    let d = &mut *d;
-    for (j, &k) in d.active.iter().enumerate() {
-        match slots.0[k].env.step(d.actions[j] as i64) {
-            Ok(r) if r.terminated || r.truncated => d.finished.push(k),
-            Ok(_) => {}
-            Err(e) => {
-                fault.0.get_or_insert(e.into());
-                return;
-            }
-        }
-    }
-}

@@ -28,6 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import train as _train  # noqa: E402  (the state policy's network, as tools/train.py --obs state builds it)
+
 
 def collect(vec, model, n_states: int, *, expert_drives: bool, beta: float, noise: float, rng) -> tuple:
     """`n_states` labelled states from `vec` (a state-only NativeVectorEnv, same_step):
@@ -129,7 +132,8 @@ def main(argv=None) -> int:
     ap.add_argument("--envs", type=int, default=32, help="environments stepped together (default 32)")
     ap.add_argument("--noise", type=float, default=0.2, help="round 0: share of random executed actions (default 0.2)")
     ap.add_argument("--beta", type=float, default=0.5, help="round 1's expert share of the driving; halves each round")
-    ap.add_argument("--net", default="512,512,512", help="actor and critic hidden sizes (default 512,512,512)")
+    ap.add_argument("--net", default="512,512,512",
+                    help="actor and critic hidden sizes (default 512,512,512; ReLU, as tools/train.py --obs state)")
     ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -170,7 +174,8 @@ def main(argv=None) -> int:
         rounds_log = json.loads((a.out / "rounds.json").read_text())["rounds"]
         first = len(rounds_log)
     else:
-        model = PPO("MlpPolicy", spaces, policy_kwargs=dict(net_arch=dict(pi=net, vf=net)), device="cpu", seed=a.seed)
+        kwargs = {**_train.default_policy_kwargs("ppo", "spec", "state"), "net_arch": dict(pi=net, vf=net)}
+        model = PPO("MlpPolicy", spaces, policy_kwargs=kwargs, device="cpu", seed=a.seed)
         x = np.zeros((0, spaces.observation_space.shape[0]), np.float32)
         y = np.zeros(0, np.int64)
         first = 0

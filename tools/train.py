@@ -727,15 +727,22 @@ def train(a) -> int:
                 log(f"resume: no saved replay buffer; refilling it with {refill:,} random steps "
                     f"(learning_starts {model.learning_starts:,})")
     else:
-        model = cls(cfg["policy"], venv, seed=cfg["seed"], device=a.device, verbose=a.verbose,
-                    policy_kwargs={**default_policy_kwargs(algo, cfg["arch"], obs_type),
-                                   **cfg["hyperparameters"].get("policy_kwargs", {})},
-                    **{k: v for k, v in cfg["hyperparameters"].items() if k != "policy_kwargs"})
+        src = None
+        policy_kwargs = {**default_policy_kwargs(algo, cfg["arch"], obs_type),
+                         **cfg["hyperparameters"].get("policy_kwargs", {})}
         if getattr(a, "init_from", None):
             init = Path(a.init_from)
             if not init.is_file():
                 raise TrainError(f"--init-from {init}: no such file")
             src = cls.load(str(init), device=a.device)
+            if "policy_kwargs" not in cfg["hyperparameters"]:
+                # The network is the source's (its sizes and activation), unless --hp says otherwise.
+                policy_kwargs = dict(src.policy_kwargs)
+                cfg["network"] = f"as in {init}: {jsonable(policy_kwargs)}"
+        model = cls(cfg["policy"], venv, seed=cfg["seed"], device=a.device, verbose=a.verbose,
+                    policy_kwargs=policy_kwargs,
+                    **{k: v for k, v in cfg["hyperparameters"].items() if k != "policy_kwargs"})
+        if src is not None:
             try:
                 model.policy.load_state_dict(src.policy.state_dict())
             except RuntimeError as e:
