@@ -417,7 +417,7 @@ impl EnvConfig {
     /// Agent decisions per second of simulated time (a decision holds for
     /// `agent_act_repeat` physics frames of `DT`).
     pub fn decisions_per_second(&self) -> f32 {
-        1.0 / (crate::sim::DT * self.agent_act_repeat.max(1) as f32)
+        1.0 / (crate::DT * self.agent_act_repeat.max(1) as f32)
     }
 
     /// Channels of one observation frame: 1 (gray) or 3 (RGB).

@@ -6,6 +6,7 @@ use crate::observe::{self, ObsStack, Scene};
 use crate::sim::spawn::{self, DrawSpec, SpawnError};
 use crate::record::{BodyInfo, EpisodeMsg, RecordedEpisode, RecordedStep, StateMsg, StepMsg};
 use crate::sim::*;
+pub use crate::state::BodyState;
 use bevy::prelude::*;
 use bevy_rapier2d::prelude::*;
 use rand::SeedableRng;
@@ -93,16 +94,6 @@ pub struct StepResult {
     pub info: Info,
 }
 
-/// A body's state, read from the physics engine.
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
-pub struct BodyState {
-    /// Which body (serialised as its name: `gripper`, `goal` or `clutter N`).
-    pub name: BodyId,
-    /// x, y, angle.
-    pub pose: [f32; 3],
-    /// vx, vy, angular velocity.
-    pub velocity: [f32; 3],
-}
 
 /// How a curriculum level's environment picks its stage.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

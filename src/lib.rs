@@ -26,6 +26,7 @@ pub mod sim;
 pub mod state;
 pub mod util;
 pub mod vector;
+pub mod verify;
 #[cfg(feature = "window")]
 pub mod window;
 #[cfg(feature = "python")]
@@ -34,6 +35,9 @@ pub mod cli;
 
 /// Side of the world square, px: the bounds are [0, 800]².
 pub const WORLD_SIZE: f32 = 800.0;
+
+/// Physics frame length, s (SPEC §1: 50 frames per second of simulated time).
+pub const DT: f32 = 1.0 / 50.0;
 
 /// Whether a point lies in the world square [0, [`WORLD_SIZE`]]² (edges included): where a
 /// body's centre must stay (SPEC §1) and where a layout may put one.

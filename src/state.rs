@@ -6,9 +6,21 @@
 //! [`crate::env::Env::body_states`] by construction.
 
 use crate::config::EnvConfig;
+use crate::sim::BodyId;
 use crate::sim::{Clutter, GoalObject, Gripper, HalfExtents, Target, GOAL_HALF};
 use bevy::prelude::*;
 use bevy_rapier2d::prelude::*;
+
+/// A body's recorded state (the `/bge/state` message's entries; [`crate::env::Env::body_states`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BodyState {
+    /// Which body (serialised as its name: `gripper`, `goal` or `clutter N`).
+    pub name: BodyId,
+    /// x, y, angle.
+    pub pose: [f32; 3],
+    /// vx, vy, angular velocity.
+    pub velocity: [f32; 3],
+}
 
 /// One body as the physics engine has it now.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

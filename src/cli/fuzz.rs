@@ -96,7 +96,7 @@ fn run_one(target: Target, bytes: &[u8], backend: &mut dyn FnMut(&[u8]) -> bool,
             let rec = crate::record::read::Recording::from_bytes(path, bytes).map_err(|e| e.to_string())?;
             let steps: usize = rec.episodes.iter().map(|e| e.steps.len()).sum();
             if steps <= 2_000 {
-                let _ = crate::record::verify::resimulate(&rec).map_err(|e| format!("{e:#}"))?;
+                let _ = crate::verify::resimulate(&rec).map_err(|e| format!("{e:#}"))?;
             }
             for ep in rec.episodes.iter().take(4) {
                 super::record::render_all(ep).map_err(|e| e.to_string())?;

@@ -1,4 +1,4 @@
-//! `bge verify FILE.mcap` (a thin shell over [`crate::record::verify`]) and `bge render
+//! `bge verify FILE.mcap` (a thin shell over [`crate::verify`]) and `bge render
 //! FILE.mcap --episode K --out ep.gif`.
 
 use crate::observe::{View, render_rgb};
@@ -42,7 +42,7 @@ pub struct RenderArgs {
 
 pub fn run_verify(a: VerifyArgs) -> anyhow::Result<ExitCode> {
     let rec = Recording::open(&a.file)?;
-    match crate::record::verify::resimulate(&rec)? {
+    match crate::verify::resimulate(&rec)? {
         Ok(c) => {
             println!(
                 "{}: identical: {} episodes, {} steps re-simulated bit for bit (reward, flags, every body's pose and velocity)",

@@ -18,10 +18,9 @@
 
 pub mod read;
 pub mod schemas;
-pub mod verify;
 
 use crate::config::EnvConfig;
-use crate::env::BodyState;
+use crate::state::BodyState;
 use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette};
 use serde::{Deserialize, Serialize};
 use foxglove::messages::{FrameTransforms, RawImage, SceneUpdate};

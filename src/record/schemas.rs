@@ -12,7 +12,7 @@
 
 use super::{BodyInfo, EpisodeMsg, StateMsg, StepMsg};
 use crate::config::EnvConfig;
-use crate::env::BodyState;
+use crate::state::BodyState;
 use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette};
 use foxglove::Encode;
 use foxglove::messages::{

@@ -29,8 +29,7 @@ pub const GOAL_HALF: f32 = 20.0;
 pub const TARGET_RADIUS: f32 = 30.0;
 /// Gravity of the ground friction model, px/s² (100 px = 1 m).
 pub const G: f32 = 981.0;
-/// Physics frame length, s.
-pub const DT: f32 = 1.0 / 50.0;
+pub use crate::DT;
 /// Gap kept between spawned bounding circles, px.
 pub const SPAWN_GAP: f32 = 5.0;
 /// Spawn centres are drawn in `[SPAWN_MIN, SPAWN_MAX]²`.

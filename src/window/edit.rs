@@ -482,13 +482,13 @@ fn overlay(st: Res<EditState>, mut gizmos: Gizmos) {
         match w {
             Warning::Overlap(a, b) => {
                 for n in [a, b] {
-                    if let Some(t) = n.parse::<Target>().ok() {
+                    if let Ok(t) = n.parse::<Target>() {
                         outline(&mut gizmos, t, Color::srgb(1.0, 0.55, 0.0), 6.0);
                     }
                 }
             }
             Warning::OutOfBounds(n) => {
-                if let Some(t) = n.parse::<Target>().ok() {
+                if let Ok(t) = n.parse::<Target>() {
                     outline(&mut gizmos, t, Color::srgb(1.0, 0.0, 0.3), 9.0);
                 }
             }

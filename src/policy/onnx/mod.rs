@@ -177,7 +177,7 @@ impl OnnxPolicy {
     /// checked against the contract.
     pub fn from_bytes(path: &Path, bytes: &[u8], sha256: String, selection: Selection) -> Result<OnnxPolicy, PolicyError> {
         // One decode of the protobuf serves the metadata and the pre-backend check.
-        let model = crate::policy::onnx_check::decode(path, &bytes)?;
+        let model = crate::policy::onnx_check::decode(path, bytes)?;
         let meta = meta_of(path, &model)?;
         crate::policy::onnx_check::check_model(path, &model)?;
         let backend = backend()?.name.clone();
@@ -188,7 +188,7 @@ impl OnnxPolicy {
             .map_err(|e| be(e.to_string()))?
             .with_inter_threads(1)
             .map_err(|e| be(e.to_string()))?
-            .commit_from_memory(&bytes)
+            .commit_from_memory(bytes)
             .map_err(|e| be(e.to_string()))?;
         let inputs = session.inputs();
         let expected = "one tensor of uint8 or float32 shaped [batch, C, 84, 84]".to_owned();

@@ -1,7 +1,7 @@
 //! Re-simulation of a recording (`bge verify`): every recorded episode replayed from its
 //! level, seed and actions and compared bit for bit with what the file says happened.
 
-use super::read::Recording;
+use crate::record::read::Recording;
 use crate::env::Env;
 use crate::level::Level;
 use anyhow::Context;
