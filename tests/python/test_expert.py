@@ -217,3 +217,28 @@ def test_state_dagger_clones_aggregates_and_resumes(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert [x["round"] for x in json.loads((out / "rounds.json").read_text())["rounds"]] == [0, 1, 2]
+
+
+def test_the_committed_state_teacher_loads_and_solves_half_of_exp3():
+    """models/teachers/exp3_state_teacher.zip is what its card says: an SB3 PPO policy over
+    exp3's state vector that distill.py --teacher and train.py --init-from take, and that
+    succeeds on about half of exp3's fresh episodes (0.56 on the card's 100; the floor
+    here leaves room for other CPUs' rounding)."""
+    import torch
+    from stable_baselines3 import PPO
+    model = PPO.load(ROOT / "models/teachers/exp3_state_teacher.zip", device="cpu")
+    env = bge.GripperEnv(level="exp3", curriculum="final", obs_type="state")
+    assert model.observation_space.shape == env.observation_space.shape
+    wins = 0
+    for i in range(40):
+        s, _ = env.reset(seed=bge.episode_seed(0, i))
+        while True:
+            with torch.no_grad():
+                a = int(model.policy.get_distribution(torch.as_tensor(s[None])).distribution.probs.argmax(1)[0])
+            s, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                wins += bool(term and info["is_success"])
+                break
+    assert wins >= 14, f"{wins}/40 successes"
+    with np.load(ROOT / "models/teachers/exp3_demos.npz") as f:
+        assert f["snapshots"].shape == (33692, bge.NativeVectorEnv(1, str(ROOT / "levels/exp3.ron")).snapshot_len)
