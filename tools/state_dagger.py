@@ -95,7 +95,7 @@ def train(model, x: np.ndarray, y: np.ndarray, epochs: int, batch: int, lr: floa
     return acc
 
 
-def evaluate(level: str, model, episodes: int, seed: int, threads) -> dict:
+def evaluate(level: str, model, episodes: int, seed: int) -> dict:
     """The student alone, greedy, over `episodes` episodes; episode i is reset with
     bge.episode_seed(seed, i), as `bge eval --seed seed` plays them."""
     import bge
@@ -193,7 +193,7 @@ def main(argv=None) -> int:
         acc = train(model, x, y, a.epochs, a.batch, a.lr, rng)
         t_train = time.perf_counter() - t1
         t2 = time.perf_counter()
-        ev = evaluate(level, model, a.eval_episodes, a.eval_seed, a.threads) if a.eval_episodes else {}
+        ev = evaluate(level, model, a.eval_episodes, a.eval_seed) if a.eval_episodes else {}
         t_eval = time.perf_counter() - t2
         n_ep = max(sum(seen.values()), 1)
         row = {"round": r, "driver": "expert" if r == 0 else f"student (expert share {beta:.3f})",
