@@ -331,11 +331,6 @@ params! {
 }
 
 impl Param {
-    /// The row of a key; `None` for an unknown key.
-    pub fn of(key: &str) -> Option<&'static Param> {
-        PARAMS.iter().find(|p| p.name == key)
-    }
-
     /// The meaning, without the doc comment's leading space.
     pub fn meaning(&self) -> &'static str {
         self.doc.trim()

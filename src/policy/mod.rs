@@ -107,11 +107,6 @@ pub struct LoadedPolicy {
 }
 
 impl LoadedPolicy {
-    /// What it was resolved from.
-    pub fn spec(&self) -> &PolicySpec {
-        &self.spec
-    }
-
     /// The name shown in reports ([`PolicySpec::label`]).
     pub fn label(&self) -> String {
         self.spec.label()
