@@ -26,6 +26,7 @@ memory is 1/agent_history_len of storing stacks.
 
 Outputs in OUT: model.zip (+ model.bge.json) loadable by SB3 (so `tools/train.py
 --init-from OUT/model.zip` fine-tunes it) and exported by tools/export_onnx.py;
+model_round<R>.zip (the student after each round, to export an earlier one);
 model.onnx (the engine's contract); rounds.csv (per round: samples, time, student success);
 run.json (settings, timings, throughput); eval.json (`bge eval` of model.onnx, when the
 bge binary is found: $BGE_BIN or the cargo target dir).
@@ -454,6 +455,8 @@ def run(a) -> int:
             w.writeheader()
             w.writerows(rows)
         model.save(out / "model.zip")
+        # Every round's student too: the last round is not always the best one.
+        model.save(out / f"model_round{r}.zip")
 
     obs_meta = {"history_len": hist, "grayscale": bool(cfg["grayscale"]), "transpose": bool(cfg["transpose"]),
                 "act_repeat": int(cfg["agent_act_repeat"])}

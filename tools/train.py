@@ -739,6 +739,7 @@ def train(a) -> int:
                 # The network is the source's (its sizes and activation), unless --hp says otherwise.
                 policy_kwargs = dict(src.policy_kwargs)
                 cfg["network"] = f"as in {init}: {jsonable(policy_kwargs)}"
+                log(f"network (adopted from --init-from): {cfg['network']}")
         model = cls(cfg["policy"], venv, seed=cfg["seed"], device=a.device, verbose=a.verbose,
                     policy_kwargs=policy_kwargs,
                     **{k: v for k, v in cfg["hyperparameters"].items() if k != "policy_kwargs"})
