@@ -4,7 +4,6 @@ use crate::config::{ConfigError, EnvConfig, Value};
 use crate::level::{Layout, Level, LevelError};
 use crate::observe::{self, ObsStack, Scene};
 use crate::sim::spawn::{self, DrawSpec, SpawnError};
-use crate::record::{BodyInfo, EpisodeMsg, RecordedEpisode, RecordedStep, StateMsg, StepMsg};
 use crate::sim::*;
 pub use crate::state::BodyState;
 use bevy::prelude::*;
@@ -80,20 +79,37 @@ pub struct Info {
     pub clutter_items: u32,
 }
 
-/// One step's result (Gymnasium's `(obs, reward, terminated, truncated, info)` minus the
-/// observation, which [`Env::observation`] lends).
+impl Info {
+    /// The info of a step: its record's facts under Gymnasium's names (`steps`,
+    /// `is_success`, `d_total`) and the episode's context.
+    pub fn of(r: &StepRecord, curriculum: Option<CurriculumState>, friction_coeff: f32, clutter_items: u32) -> Info {
+        Info {
+            steps: r.step,
+            frames: r.frames,
+            d_gg: r.d_gg,
+            d_gt: r.d_gt,
+            d_total: r.d_gg + r.d_gt,
+            is_success: r.success,
+            failure: r.failure,
+            left_world: r.left_world,
+            episode_return: r.episode_return,
+            curriculum,
+            friction_coeff,
+            clutter_items,
+        }
+    }
+}
+
+/// One step's result: its record (reward, flags, distances; Gymnasium's `reward`,
+/// `terminated` and `truncated` are `record`'s fields) and the info Gymnasium reports with
+/// it. The observation is lent by [`Env::observation`].
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct StepResult {
-    /// The step's reward.
-    pub reward: f32,
-    /// Success or failure.
-    pub terminated: bool,
-    /// `max_timesteps` reached.
-    pub truncated: bool,
+    /// The step.
+    pub record: StepRecord,
     /// The rest.
     pub info: Info,
 }
-
 
 /// How a curriculum level's environment picks its stage.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -117,17 +133,6 @@ pub struct Env {
     fixed_layout: Option<Layout>,
     needs_reset: bool,
     episode_seed: Option<u64>,
-    recording: Option<EpisodeRecorder>,
-}
-
-/// Buffers the running episode for an MCAP [`crate::record::Recorder`].
-struct EpisodeRecorder {
-    policy: String,
-    policy_sha256: Option<String>,
-    level_ron: String,
-    attachment: String,
-    current: Option<RecordedEpisode>,
-    finished: Option<RecordedEpisode>,
 }
 
 impl Env {
@@ -161,7 +166,7 @@ impl Env {
         app.cleanup();
         let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
-        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, recording: None })
+        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None })
     }
 
     /// The layout every episode of a level starts from: its own, or for a level that is not
@@ -189,9 +194,7 @@ impl Env {
             // Adding or removing the curriculum's resource would give the world's entities
             // other ids than a fresh environment's, and entity ids order some of rapier's
             // work: the episode would differ in the last bits. A new app, then.
-            let recording = self.recording.take();
             *self = Env::new(level)?;
-            self.recording = recording;
             return Ok(());
         }
         let fixed_layout = Self::fixed_layout_of(&level)?;
@@ -294,9 +297,6 @@ impl Env {
         }
         world.run_schedule(ResetEnd);
         self.needs_reset = false;
-        if self.recording.is_some() {
-            self.record_reset(seed);
-        }
         Ok(self.info())
     }
 
@@ -318,34 +318,9 @@ impl Env {
             }
         }
         world.run_schedule(StepEnd);
-        let e = world.resource::<EpisodeState>();
-        let (reward, outcome) = (e.reward, e.outcome);
-        let terminated = matches!(outcome, Some(Outcome::Success | Outcome::Failure));
-        let truncated = outcome == Some(Outcome::Truncated);
-        self.needs_reset = terminated || truncated;
-        let result = StepResult { reward, terminated, truncated, info: self.info() };
-        if self.recording.is_some() {
-            self.record_step(action.index(), &result);
-        }
-        Ok(result)
-    }
-
-    /// Starts buffering every episode for an MCAP recording; `policy` names what drives it.
-    pub fn set_recording(&mut self, policy: &str, policy_sha256: Option<String>) {
-        let level_ron = self.level.to_ron();
-        let attachment = crate::record::level_attachment_name(&self.level.name, &level_ron);
-        self.recording = Some(EpisodeRecorder { policy: policy.to_owned(), policy_sha256, level_ron, attachment, current: None, finished: None });
-    }
-
-    /// The last finished episode's recording (or the running one's, cut off, when a reset
-    /// replaced it), once.
-    pub fn take_recording(&mut self) -> Option<RecordedEpisode> {
-        self.recording.as_mut().and_then(|r| r.finished.take())
-    }
-
-    /// The running episode's recording so far, ended here (for a recorder that stops early).
-    pub fn take_partial_recording(&mut self) -> Option<RecordedEpisode> {
-        self.recording.as_mut().and_then(|r| r.current.take())
+        let record = world.resource::<EpisodeState>().record(Some(action));
+        self.needs_reset = record.done();
+        Ok(StepResult { record, info: self.info() })
     }
 
     /// Sets the curriculum's state (for re-simulating a recorded episode).
@@ -361,128 +336,24 @@ impl Env {
         observe::frame_image(self.observation(), c.agent_history_len as usize - 1, c.frame_channels())
     }
 
-    fn record_reset(&mut self, seed: Option<u64>) {
-        let bodies = self.body_states();
-        let mut halves: Vec<(BodyId, [f32; 2])> = Vec::new();
-        if let Some(mut q) = self.world.try_query::<(Has<Gripper>, Has<GoalObject>, Option<&Clutter>, &HalfExtents)>() {
-            halves = q.iter(&self.world).filter_map(|(g, o, c, h)| Some((BodyId::of(g, o, c)?, [h.0.x, h.0.y]))).collect();
-        }
-        let infos = bodies
-            .iter()
-            .map(|b| BodyInfo {
-                name: b.name,
-                half: halves.iter().find(|(n, _)| *n == b.name).map(|(_, h)| *h).unwrap_or([25.0, 40.0]),
-            })
-            .collect();
-        let target = {
-            let mut q = self.world.query::<(&Transform, &Target)>();
-            q.iter(&self.world).next().map(|(t, tg)| [t.translation.x, t.translation.y, tg.radius]).unwrap_or([0.0; 3])
-        };
-        let palette = self.world.get_resource::<EpisodeParams>().map(|p| p.palette).unwrap_or_default();
-        let curriculum = self.world.get_resource::<CurriculumState>().copied();
-        let frame = self.newest_frame();
-        let e = self.episode().clone();
-        let Some(rec) = self.recording.as_mut() else { return };
-        if let Some(cut) = rec.current.take() {
-            rec.finished = Some(cut);
-        }
-        let header = EpisodeMsg {
-            episode: 0,
-            seed,
-            level: self.level.name.clone(),
-            level_attachment: rec.attachment.clone(),
-            config: self.level.config.clone(),
-            curriculum,
-            policy: rec.policy.clone(),
-            policy_sha256: rec.policy_sha256.clone(),
-            start_time_ns: 0,
-            steps: 0,
-            outcome: None,
-            left_world: None,
-            episode_return: 0.0,
-            palette,
-            bodies: infos,
-            target,
-        };
-        let step = StepMsg {
-            episode: 0,
-            step: 0,
-            action: None,
-            reward: 0.0,
-            episode_return: 0.0,
-            terminated: false,
-            truncated: false,
-            success: false,
-            failure: false,
-            left_world: None,
-            d_gg: e.d_gg,
-            d_gt: e.d_gt,
-            frames: 0,
-        };
-        let state = StateMsg { episode: 0, step: 0, bodies };
-        rec.current = Some(RecordedEpisode { header, steps: vec![RecordedStep { step, state, frame }], level_ron: rec.level_ron.clone() });
-    }
-
-    fn record_step(&mut self, action: u8, r: &StepResult) {
-        let bodies = self.body_states();
-        let frame = self.newest_frame();
-        let outcome = self.episode().outcome;
-        let Some(rec) = self.recording.as_mut() else { return };
-        let Some(cur) = rec.current.as_mut() else { return };
-        let i = &r.info;
-        let step = StepMsg {
-            episode: 0,
-            step: i.steps,
-            action: Some(action),
-            reward: r.reward,
-            episode_return: i.episode_return,
-            terminated: r.terminated,
-            truncated: r.truncated,
-            success: i.is_success,
-            failure: i.failure,
-            left_world: i.left_world,
-            d_gg: i.d_gg,
-            d_gt: i.d_gt,
-            frames: i.frames,
-        };
-        cur.steps.push(RecordedStep { step, state: StateMsg { episode: 0, step: i.steps, bodies }, frame });
-        cur.header.steps = i.steps;
-        cur.header.episode_return = i.episode_return;
-        if r.terminated || r.truncated {
-            cur.header.outcome = outcome;
-            cur.header.left_world = i.left_world;
-            rec.finished = rec.current.take();
-        }
-    }
-
     /// Whether the episode has ended (or never started).
     pub fn needs_reset(&self) -> bool {
         self.needs_reset
     }
 
+    /// The record of the latest step (step 0 after a reset; the action is not kept).
+    pub fn last_record(&self) -> StepRecord {
+        self.episode().record(None)
+    }
+
     /// The current info.
     pub fn info(&self) -> Info {
         let world = &self.world;
-        let e = world.resource::<EpisodeState>();
-        let params = world.get_resource::<EpisodeParams>();
         let mut clutter = 0;
         if let Some(mut q) = world.try_query::<&Clutter>() {
             clutter = q.iter(world).count() as u32;
         }
-        Info {
-            steps: e.steps,
-            frames: e.frames,
-            d_gg: e.d_gg,
-            d_gt: e.d_gt,
-            d_total: e.d_gg + e.d_gt,
-            is_success: e.outcome == Some(Outcome::Success),
-            failure: e.outcome == Some(Outcome::Failure),
-            left_world: e.left_world,
-            episode_return: e.episode_return,
-            curriculum: world.get_resource::<CurriculumState>().copied(),
-            friction_coeff: params.map(|p| p.friction_coeff).unwrap_or(self.level.config.friction_coeff),
-            clutter_items: clutter,
-        }
+        Info::of(&self.last_record(), world.get_resource::<CurriculumState>().copied(), self.friction_coeff(), clutter)
     }
 
     /// The episode's state (distances, bests, counters, outcome).

@@ -6,7 +6,8 @@
 use crate::env::{CurriculumMode, Env, EnvError};
 use crate::level::Level;
 use crate::policy::{LoadedPolicy, PolicyError};
-use crate::sim::{LeftWorld, Outcome};
+use crate::record::EpisodeRecorder;
+use crate::sim::{LeftWorld, Outcome, StepRecord};
 use crate::util::episode_seed;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -52,6 +53,20 @@ pub struct EpisodeResult {
     pub outcome: Outcome,
     /// Which body left the world, for a failure.
     pub left_world: Option<LeftWorld>,
+}
+
+impl EpisodeResult {
+    /// Episode `index` (reset with `seed`) as its last step's record sums it up.
+    pub fn of(index: usize, seed: u64, last: &StepRecord) -> EpisodeResult {
+        EpisodeResult {
+            index,
+            seed,
+            reward: last.episode_return as f64,
+            length: last.step,
+            outcome: last.outcome().unwrap_or(Outcome::Truncated),
+            left_world: last.left_world,
+        }
+    }
 }
 
 /// The metrics of SPEC §9 over a set of episodes.
@@ -142,6 +157,7 @@ struct Slot {
     env: Env,
     rng: ChaCha8Rng,
     episode: Option<(usize, u64)>,
+    recorder: Option<EpisodeRecorder>,
 }
 
 /// Runs the evaluation of a policy resolved once for the run ([`crate::policy::PolicySpec::resolve`],
@@ -214,16 +230,18 @@ fn worker(
         let seed = episode_seed(opts.seed, i as u64);
         slot.env.set_curriculum_mode(mode);
         slot.env.reset(Some(seed))?;
+        if let Some(rec) = &mut slot.recorder {
+            rec.after_reset(&mut slot.env, Some(seed));
+        }
         slot.rng = action_rng(seed);
         slot.episode = Some((i, seed));
         Ok(())
     };
     let mut slots = Vec::with_capacity(opts.batch);
     for _ in 0..opts.batch {
-        let mut slot = Slot { env: Env::new(level.clone())?, rng: action_rng(0), episode: None };
-        if sinks.recorder.is_some() {
-            slot.env.set_recording(&policy_name, sha.clone());
-        }
+        let env = Env::new(level.clone())?;
+        let recorder = sinks.recorder.is_some().then(|| EpisodeRecorder::new(&env, &policy_name, sha.clone()));
+        let mut slot = Slot { env, rng: action_rng(0), episode: None, recorder };
         take(&mut slot)?;
         if slot.episode.is_some() {
             slots.push(slot);
@@ -252,23 +270,18 @@ fn worker(
             let slot = &mut slots[k];
             slot.rng = rng;
             let r = slot.env.step(a as i64)?;
-            if r.terminated || r.truncated {
+            if let Some(rec) = &mut slot.recorder {
+                rec.after_step(&mut slot.env, &r.record);
+            }
+            if r.record.done() {
                 finished.push(k);
             }
         }
         for &k in &finished {
             let slot = &mut slots[k];
             let (index, seed) = slot.episode.unwrap_or((0, 0));
-            let e = slot.env.episode();
-            let result = EpisodeResult {
-                index,
-                seed,
-                reward: e.episode_return as f64,
-                length: e.steps,
-                outcome: e.outcome.unwrap_or(Outcome::Truncated),
-                left_world: e.left_world,
-            };
-            if let (Some(rec), Some(ep)) = (sinks.recorder, slot.env.take_recording()) {
+            let result = EpisodeResult::of(index, seed, &slot.env.last_record());
+            if let (Some(rec), Some(ep)) = (sinks.recorder, slot.recorder.as_mut().and_then(|r| r.take_finished())) {
                 // Serialise here, in parallel; the lock only orders and writes.
                 let k = opts.record_offset + index as u64;
                 let encoded = ep.encode(k);

@@ -186,7 +186,7 @@ impl NativeEnv {
         let a = action_of(action)?;
         let env = &mut self.env;
         let r = py.detach(|| env.step(a)).map_err(to_py_err)?;
-        Ok((self.obs(py)?, r.reward as f64, r.terminated, r.truncated, info_dict(py, &r.info)?))
+        Ok((self.obs(py)?, r.record.reward as f64, r.record.terminated, r.record.truncated, info_dict(py, &r.info)?))
     }
 
     /// A copy of the current observation.
@@ -574,7 +574,7 @@ impl PyRecording {
                 }
             }
         }
-        let actions: Vec<i64> = ep.steps.iter().filter_map(|s| s.action.map(|a| a as i64)).collect();
+        let actions: Vec<i64> = ep.steps.iter().filter_map(|s| s.record.action.map(|a| a as i64)).collect();
         let outcome = ep.header.outcome.map(|o| o.name().to_owned());
         let frames = PyArray1::from_vec(py, planar).reshape([t, c, crate::observe::OBS_SIZE, crate::observe::OBS_SIZE])?;
         Ok((frames, PyArray1::from_vec(py, actions), outcome, ep.header.policy.clone()))

@@ -167,11 +167,11 @@ impl VectorEnv {
                 return Ok(());
             }
             let res = slot.env.step(a)?;
-            **r = res.reward;
-            **te = res.terminated;
-            **tr = res.truncated;
+            **r = res.record.reward;
+            **te = res.record.terminated;
+            **tr = res.record.truncated;
             slot.was_reset = false;
-            if res.terminated || res.truncated {
+            if res.record.done() {
                 match mode {
                     Autoreset::NextStep => {
                         o.copy_from_slice(slot.env.observation());

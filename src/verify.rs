@@ -17,6 +17,9 @@ pub struct Checked {
     /// An episode the file's early end cut off: its index and the steps it has (those
     /// were re-simulated too).
     pub cut_off: Option<(u64, usize)>,
+    /// The cut-off episode was stopped by its recorder (its header has no outcome), not by
+    /// the file ending early.
+    pub stopped: bool,
 }
 
 /// Re-simulates every episode of a recording from its level, seed and actions, every
@@ -37,8 +40,8 @@ pub fn resimulate(rec: &Recording) -> anyhow::Result<Result<Checked, String>> {
             return Ok(Err(format!("episode {k}: {} /bge/step messages but {} /bge/state messages", ep.steps.len(), ep.states.len())));
         }
         for (i, (step, state)) in ep.steps.iter().zip(&ep.states).enumerate() {
-            if step.step as usize != i || state.step as usize != i {
-                return Ok(Err(format!("episode {k}: message {i} is numbered step {} (state {}): a step is missing or repeated", step.step, state.step)));
+            if step.record.step as usize != i || state.step as usize != i {
+                return Ok(Err(format!("episode {k}: message {i} is numbered step {} (state {}): a step is missing or repeated", step.record.step, state.step)));
             }
         }
         let file = rec.path.display();
@@ -59,15 +62,18 @@ pub fn resimulate(rec: &Recording) -> anyhow::Result<Result<Checked, String>> {
                 return Ok(Err(format!("episode {k}: step {i} is recorded after the step that ended the episode")));
             }
             if i > 0 {
-                let a = step.action.with_context(|| format!("{file}: episode {k}: step {i} has no action"))?;
+                let a = step.record.action.with_context(|| format!("{file}: episode {k}: step {i} has no action"))?;
                 let r = env.step(a as i64).map_err(|e| anyhow::anyhow!("{file}: episode {k}: step {i}: {e}"))?;
-                if r.reward.to_bits() != step.reward.to_bits() || r.terminated != step.terminated || r.truncated != step.truncated {
+                // The whole record, bit for bit: reward, flags, distances, frames.
+                if !r.record.same_bits(&step.record) {
+                    let json = |r: &crate::sim::StepRecord| serde_json::to_string(r).unwrap_or_default();
                     return Ok(Err(format!(
-                        "episode {k}: step {i}: reward/flags differ: recorded {} {}/{}, re-simulated {} {}/{}",
-                        step.reward, step.terminated, step.truncated, r.reward, r.terminated, r.truncated
+                        "episode {k}: step {i}: the step record differs: recorded {}, re-simulated {}",
+                        json(&step.record),
+                        json(&r.record)
                     )));
                 }
-                ended = r.terminated || r.truncated;
+                ended = r.record.done();
                 checked.steps += 1;
             }
             let now = env.body_states();
@@ -87,9 +93,11 @@ pub fn resimulate(rec: &Recording) -> anyhow::Result<Result<Checked, String>> {
             }
         }
         if !ended {
-            // Only the file's last episode can stop short, and only where the file does.
-            if rec.truncated && n == last {
+            // Only the file's last episode can stop short: where the file does, or where the
+            // recorder stopped mid-episode and said so (no outcome: `bge play` quit).
+            if n == last && (rec.truncated || h.outcome.is_none()) {
                 checked.cut_off = Some((k, ep.steps.len() - 1));
+                checked.stopped = !rec.truncated;
                 continue;
             }
             return Ok(Err(format!("episode {k}: the recording stops after step {} without the step that ends the episode", ep.steps.len() - 1)));

@@ -21,7 +21,7 @@ fn memory_stays_flat_over_100k_resets() {
         for i in from..from + n {
             env.reset(Some(i)).unwrap();
             let r = env.step((i % 4) as i64).unwrap();
-            assert!(r.terminated || r.truncated);
+            assert!(r.record.terminated || r.record.truncated);
         }
     };
     episodes(10_000, 0);

@@ -60,7 +60,7 @@ fn expert_decisions(level: &crate::level::Level, secs: f64) -> anyhow::Result<(u
         spent += t.elapsed();
         n += 1;
         let r = env.step(a.index() as i64)?;
-        if r.terminated || r.truncated {
+        if r.record.done() {
             episodes += 1;
             wins += r.info.is_success as u64;
             env.reset(Some(crate::util::episode_seed(0, episodes)))?;

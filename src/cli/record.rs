@@ -50,7 +50,9 @@ pub fn run_verify(a: VerifyArgs) -> anyhow::Result<ExitCode> {
                 c.episodes,
                 c.steps
             );
-            if let Some((k, steps)) = c.cut_off {
+            if let (Some((k, steps)), true) = (c.cut_off, c.stopped) {
+                eprintln!("note: {}: episode {k} was stopped by its recorder after step {steps} (its steps were re-simulated too)", a.file.display());
+            } else if let Some((k, steps)) = c.cut_off {
                 eprintln!("warning: {}: the file ends early: episode {k} is cut off after step {steps} (its steps were re-simulated too)", a.file.display());
             } else if rec.truncated {
                 eprintln!("warning: {}: the file ends early (between episodes; every recorded episode was re-simulated)", a.file.display());

@@ -47,19 +47,19 @@ fn soak_one(level: &crate::level::Level, steps: u64, seed: u64) -> anyhow::Resul
         let a = rng.random_range(0..4);
         let r = env.step(a)?;
         t.steps += 1;
-        if !r.reward.is_finite() {
-            bail!("{}: step {} of episode {}: reward {}", level.name, r.info.steps, t.episodes, r.reward);
+        if !r.record.reward.is_finite() {
+            bail!("{}: step {} of episode {}: reward {}", level.name, r.info.steps, t.episodes, r.record.reward);
         }
         for b in env.body_states() {
             if b.pose.iter().chain(&b.velocity).any(|v| !v.is_finite()) {
                 bail!("{}: step {} of episode {}: body `{}` is not finite: {:?} {:?}", level.name, r.info.steps, t.episodes, b.name, b.pose, b.velocity);
             }
             let inside = (0.0..=size).contains(&b.pose[0]) && (0.0..=size).contains(&b.pose[1]);
-            if !inside && !r.terminated {
+            if !inside && !r.record.terminated {
                 bail!("{}: step {} of episode {}: body `{}` at {:?} is outside the world and the episode goes on", level.name, r.info.steps, t.episodes, b.name, b.pose);
             }
         }
-        if r.terminated || r.truncated {
+        if r.record.done() {
             t.episodes += 1;
             t.failures += env.episode().outcome.is_some_and(|o| o == crate::sim::Outcome::Failure) as u64;
             env.reset(Some(rng.random()))?;

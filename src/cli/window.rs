@@ -53,6 +53,10 @@ pub struct PlayArgs {
     /// Drive the window from a script of input events (see `bge::window::script`).
     #[arg(long)]
     pub script: Option<PathBuf>,
+    /// Record every episode played to this MCAP file, as `bge eval --record` does (the
+    /// episode running at the quit is kept, cut off).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// `bge edit`'s arguments.

@@ -230,7 +230,7 @@ fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, repeat
     let mut action = first;
     for t in 0..horizon {
         let Ok(r) = scratch.step(action.index() as i64) else { return f32::NEG_INFINITY };
-        if r.terminated {
+        if r.record.terminated {
             return if r.info.is_success { SUCCESS_SCORE - 100.0 * t as f32 } else { -SUCCESS_SCORE + 100.0 * t as f32 };
         }
         if t + 1 < repeat {

@@ -1,4 +1,4 @@
-//! Episodes recorded to MCAP (the mcap crate): chunked and zstd-compressed, one channel per
+//! Episodes recorded to MCAP (the mcap crate): chunked and LZ4-compressed, one channel per
 //! topic registered once, log time = simulated time, episodes one after another.
 //!
 //! | topic | schema | per |
@@ -16,54 +16,20 @@
 //! `/tf`) still read; see [`read`]. `assets/foxglove-layout.json` opens a recording in
 //! Foxglove or Lichtblick with the scene, the observation and the reward plot arranged.
 
+pub mod episode;
 pub mod read;
 pub mod schemas;
 
+pub use episode::EpisodeRecorder;
+
 use crate::config::EnvConfig;
 use crate::state::BodyState;
-use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette};
+use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette, StepRecord};
 use serde::{Deserialize, Serialize};
 use foxglove::messages::{FrameTransforms, RawImage, SceneUpdate};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-
-/// `left_world` in a message: the body's name as text (`gripper`, `goal`, `clutter N`),
-/// one JSON type whatever the body; the first format's `{"clutter": N}` still reads.
-mod left_world_text {
-    use crate::sim::LeftWorld;
-    use serde::{Deserialize, Deserializer, Serializer};
-
-    pub fn serialize<S: Serializer>(v: &Option<LeftWorld>, s: S) -> Result<S::Ok, S::Error> {
-        match v {
-            Some(w) => s.collect_str(w),
-            None => s.serialize_none(),
-        }
-    }
-
-    /// The first format's clutter item, `{"clutter": N}` (its other bodies were plain text).
-    #[derive(Deserialize)]
-    #[serde(rename_all = "snake_case")]
-    enum Old {
-        Clutter(usize),
-    }
-
-    #[derive(Deserialize)]
-    #[serde(untagged)]
-    enum Either {
-        Text(String),
-        Old(Old),
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<LeftWorld>, D::Error> {
-        use serde::de::Error;
-        Ok(match Option::<Either>::deserialize(d)? {
-            None => None,
-            Some(Either::Old(Old::Clutter(i))) => Some(LeftWorld::Clutter(i)),
-            Some(Either::Text(t)) => Some(t.parse().map_err(|e| D::Error::custom(format!("left_world {e}")))?),
-        })
-    }
-}
 
 /// A recording could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -133,7 +99,7 @@ pub struct EpisodeMsg {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outcome: Option<Outcome>,
     /// Which body left, for a failure.
-    #[serde(default, skip_serializing_if = "Option::is_none", with = "left_world_text")]
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "crate::sim::left_world_text")]
     pub left_world: Option<LeftWorld>,
     /// The episode's return.
     pub episode_return: f32,
@@ -145,37 +111,15 @@ pub struct EpisodeMsg {
     pub target: [f32; 3],
 }
 
-/// `bge.Step`.
+/// `bge.Step`: a step's record and its episode's index in the recording (the JSON is
+/// flat: `episode` next to the record's fields).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StepMsg {
     /// Episode index.
     pub episode: u64,
-    /// Step number (0 = after the reset).
-    pub step: u32,
-    /// The action taken to reach this step (None for step 0).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub action: Option<u8>,
-    /// The step's reward.
-    pub reward: f32,
-    /// Return so far.
-    pub episode_return: f32,
-    /// Success or failure.
-    pub terminated: bool,
-    /// `max_timesteps` reached.
-    pub truncated: bool,
-    /// The goal reached the target.
-    pub success: bool,
-    /// A body left the world.
-    pub failure: bool,
-    /// Which body.
-    #[serde(default, skip_serializing_if = "Option::is_none", with = "left_world_text")]
-    pub left_world: Option<LeftWorld>,
-    /// Distances, px.
-    pub d_gg: f32,
-    /// See `d_gg`.
-    pub d_gt: f32,
-    /// Physics frames since the reset.
-    pub frames: u64,
+    /// The step.
+    #[serde(flatten)]
+    pub record: StepRecord,
 }
 
 /// `bge.State`.
@@ -247,7 +191,7 @@ impl RecordedEpisode {
                 s.step.episode = index;
                 s.state.episode = index;
                 EncodedStep {
-                    frames: s.step.frames,
+                    frames: s.step.record.frames,
                     step: serde_json::to_vec(&s.step).unwrap_or_default(),
                     state: serde_json::to_vec(&s.state).unwrap_or_default(),
                     scene: schemas::scene_update(&header, &s.state),
@@ -289,8 +233,12 @@ impl Recorder {
         let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.to_owned(), message: e.to_string() };
         let file = std::fs::File::create(path).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
         let mut w = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(1)
+            // LZ4, not zstd: on a random-action exp3 evaluation zstd (level 1, its fastest
+            // here) cost +52% CPU time and LZ4 +23%, for files 2.2x larger (no compression:
+            // +29% and 17x larger, the writes dominate). Recordings compressed with zstd
+            // still read: the reader has both codecs.
+            .compression(Some(mcap::Compression::Lz4))
+            .compression_level(0)
             .compression_threads(0)
             .chunk_size(Some(1 << 20))
             .profile("")

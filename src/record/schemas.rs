@@ -13,7 +13,7 @@
 use super::{BodyInfo, EpisodeMsg, StateMsg, StepMsg};
 use crate::config::EnvConfig;
 use crate::state::BodyState;
-use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette};
+use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette, StepRecord};
 use foxglove::Encode;
 use foxglove::messages::{
     Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, FrameTransforms, Pose, Quaternion, RawImage, SceneEntity, SceneUpdate, Timestamp,
@@ -79,8 +79,7 @@ fn sample_episode() -> EpisodeMsg {
 }
 
 fn sample_step() -> StepMsg {
-    StepMsg {
-        episode: 0,
+    let record = StepRecord {
         step: 0,
         action: Some(0),
         reward: 0.5,
@@ -93,7 +92,8 @@ fn sample_step() -> StepMsg {
         d_gg: 0.5,
         d_gt: 0.5,
         frames: 0,
-    }
+    };
+    StepMsg { episode: 0, record }
 }
 
 fn sample_state() -> StateMsg {
@@ -266,17 +266,17 @@ mod tests {
     #[test]
     fn left_world_is_text_and_the_first_format_still_reads() {
         let mut step = sample_step();
-        step.left_world = Some(LeftWorld::Clutter(2));
+        step.record.left_world = Some(LeftWorld::Clutter(2));
         let v = serde_json::to_value(&step).unwrap();
         assert_eq!(v["left_world"], "clutter 2");
         assert_eq!(serde_json::from_value::<StepMsg>(v.clone()).unwrap(), step);
         let mut old = v;
         old["left_world"] = json!({ "clutter": 2 });
-        assert_eq!(serde_json::from_value::<StepMsg>(old.clone()).unwrap().left_world, Some(LeftWorld::Clutter(2)));
+        assert_eq!(serde_json::from_value::<StepMsg>(old.clone()).unwrap().record.left_world, Some(LeftWorld::Clutter(2)));
         old["left_world"] = json!("table");
         assert!(serde_json::from_value::<StepMsg>(old).unwrap_err().to_string().contains("\"table\" names no body"));
-        step.left_world = None;
-        step.action = None;
+        step.record.left_world = None;
+        step.record.action = None;
         let v = serde_json::to_value(&step).unwrap();
         assert!(v.get("left_world").is_none() && v.get("action").is_none(), "absent optional fields are left out: {v}");
         assert_eq!(serde_json::from_value::<StepMsg>(v).unwrap(), step);

@@ -309,6 +309,43 @@ impl<'de> Deserialize<'de> for BodyId {
     }
 }
 
+/// `left_world` in a message: the body's name as text (`gripper`, `goal`, `clutter N`),
+/// one JSON type whatever the body; the first format's `{"clutter": N}` still reads.
+pub(crate) mod left_world_text {
+    use crate::sim::LeftWorld;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Option<LeftWorld>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(w) => s.collect_str(w),
+            None => s.serialize_none(),
+        }
+    }
+
+    /// The first format's clutter item, `{"clutter": N}` (its other bodies were plain text).
+    #[derive(Deserialize)]
+    #[serde(rename_all = "snake_case")]
+    enum Old {
+        Clutter(usize),
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Either {
+        Text(String),
+        Old(Old),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<LeftWorld>, D::Error> {
+        use serde::de::Error;
+        Ok(match Option::<Either>::deserialize(d)? {
+            None => None,
+            Some(Either::Old(Old::Clutter(i))) => Some(LeftWorld::Clutter(i)),
+            Some(Either::Text(t)) => Some(t.parse().map_err(|e| D::Error::custom(format!("left_world {e}")))?),
+        })
+    }
+}
+
 /// The outcome check's verdict after the latest physics frame.
 #[derive(Resource, Debug, Default, Clone, Copy, PartialEq)]
 pub struct FrameOutcome {
@@ -362,6 +399,93 @@ pub struct EpisodeState {
     pub prev_gripper: [f32; 3],
     /// See [`EpisodeState::prev_gripper`].
     pub prev_goal: [f32; 3],
+}
+
+/// The record of one agent step (step 0: the state after a reset), declared once: what
+/// [`crate::env::Env::step`] returns, what a recording's `bge.Step` message carries (with its
+/// episode index), and what `Info`, the eval's episode results and the Python info dicts are
+/// read from. It is a view of [`EpisodeState`], which the step's systems write, plus the
+/// action: not a resource of its own, since resources are entities in bevy 0.19 and one
+/// more would shift the bodies' entity ids, which order some of rapier's work, and so
+/// change every episode in its last bits against the recordings made so far.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Step number (0 = after the reset).
+    pub step: u32,
+    /// The action taken to reach this step (None for step 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action: Option<u8>,
+    /// The step's reward.
+    pub reward: f32,
+    /// Return so far.
+    pub episode_return: f32,
+    /// Success or failure.
+    pub terminated: bool,
+    /// `max_timesteps` reached.
+    pub truncated: bool,
+    /// The goal reached the target.
+    pub success: bool,
+    /// A body left the world.
+    pub failure: bool,
+    /// Which body.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "left_world_text")]
+    pub left_world: Option<LeftWorld>,
+    /// Gripper centre → goal centre, px.
+    pub d_gg: f32,
+    /// Goal centre → target centre, px.
+    pub d_gt: f32,
+    /// Physics frames since the reset (no-ops excluded).
+    pub frames: u64,
+}
+
+impl StepRecord {
+    /// The episode's outcome at this step (None while it runs).
+    pub fn outcome(&self) -> Option<Outcome> {
+        if self.success {
+            Some(Outcome::Success)
+        } else if self.failure {
+            Some(Outcome::Failure)
+        } else if self.truncated {
+            Some(Outcome::Truncated)
+        } else {
+            None
+        }
+    }
+
+    /// Whether the episode ended at this step.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+
+    /// Equal field by field, the floats bit for bit (what `bge verify` asks of a
+    /// re-simulated step).
+    pub fn same_bits(&self, o: &StepRecord) -> bool {
+        let floats = |r: &StepRecord| [r.reward, r.episode_return, r.d_gg, r.d_gt].map(f32::to_bits);
+        floats(self) == floats(o)
+            && (self.step, self.action, self.terminated, self.truncated, self.success, self.failure, self.left_world, self.frames)
+                == (o.step, o.action, o.terminated, o.truncated, o.success, o.failure, o.left_world, o.frames)
+    }
+}
+
+impl EpisodeState {
+    /// The record of the step that led here, taken with `action` (None: the reset).
+    pub fn record(&self, action: Option<Action>) -> StepRecord {
+        let (success, failure) = (self.outcome == Some(Outcome::Success), self.outcome == Some(Outcome::Failure));
+        StepRecord {
+            step: self.steps,
+            action: action.map(|a| a.index()),
+            reward: self.reward,
+            episode_return: self.episode_return,
+            terminated: success || failure,
+            truncated: self.outcome == Some(Outcome::Truncated),
+            success,
+            failure,
+            left_world: self.left_world,
+            d_gg: self.d_gg,
+            d_gt: self.d_gt,
+            frames: self.frames,
+        }
+    }
 }
 
 /// The curriculum's progress (SPEC §6); persists across resets of one environment.

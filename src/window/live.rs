@@ -13,6 +13,7 @@ use crate::eval::action_rng;
 use crate::level::Level;
 use crate::observe::Scene;
 use crate::policy::{Policy, PolicySpec};
+use crate::record::{EpisodeRecorder, Recorder};
 use crate::util::episode_seed;
 use bevy::prelude::*;
 use bevy_egui::egui;
@@ -24,7 +25,7 @@ const ACTIONS: [&str; 4] = ["forward", "backward", "turn left", "turn right"];
 /// A live episode and what drives it.
 pub struct Live {
     env: Env,
-    agent: Option<(Box<dyn Policy>, String)>,
+    agent: Option<Agent>,
     /// The keyboard drives (else the agent does).
     pub keyboard: bool,
     rng: ChaCha8Rng,
@@ -45,6 +46,35 @@ pub struct Live {
     obs_tex: Option<egui::TextureHandle>,
     stack_tex: Vec<Option<egui::TextureHandle>>,
     error: Option<String>,
+    recording: Option<LiveRecording>,
+}
+
+/// A loaded policy and its names.
+pub struct Agent {
+    policy: Box<dyn Policy>,
+    /// Shown in the panel ([`PolicySpec::label`]).
+    label: String,
+    /// What a recording names it: `random`, `expert` or the model's path, and its sha256.
+    identity: (String, Option<String>),
+}
+
+/// Every episode played, written to an MCAP file as `bge eval --record` writes them (so
+/// `bge verify` re-simulates and `bge replay` opens them).
+struct LiveRecording {
+    episodes: EpisodeRecorder,
+    file: Recorder,
+    written: u64,
+}
+
+impl LiveRecording {
+    /// Writes the episode the recorder has finished, if any.
+    fn flush(&mut self) -> Result<(), crate::record::RecordError> {
+        if let Some(ep) = self.episodes.take_finished() {
+            self.file.submit(self.written, ep)?;
+            self.written += 1;
+        }
+        Ok(())
+    }
 }
 
 impl Live {
@@ -55,16 +85,16 @@ impl Live {
     }
 
     /// Loads a policy and checks it against a level (warnings go to stderr).
-    pub fn load_agent(spec: &PolicySpec, level: &Level) -> anyhow::Result<(Box<dyn Policy>, String)> {
-        let (p, warnings) = spec.load(&level.config, Some(&level.name))?;
+    pub fn load_agent(spec: &PolicySpec, level: &Level) -> anyhow::Result<Agent> {
+        let (loaded, warnings) = spec.resolve(&level.config, Some(&level.name))?;
         for w in warnings {
             eprintln!("warning: {w}");
         }
-        Ok((p, spec.label()))
+        Ok(Agent { policy: loaded.instantiate()?, label: loaded.label(), identity: loaded.identity() })
     }
 
     /// A live environment driven by an already loaded agent (or the keyboard).
-    pub fn with_agent(level: Level, agent: Option<(Box<dyn Policy>, String)>, seed: u64) -> anyhow::Result<Live> {
+    pub fn with_agent(level: Level, agent: Option<Agent>, seed: u64) -> anyhow::Result<Live> {
         let env = Env::new(level)?;
         let keyboard = agent.is_none();
         let mut live = Live {
@@ -87,15 +117,58 @@ impl Live {
             obs_tex: None,
             stack_tex: Vec::new(),
             error: None,
+            recording: None,
         };
         live.reset()?;
         Ok(live)
+    }
+
+    /// Records every episode from the current one on to `path` (MCAP). The running
+    /// episode restarts so that its recording is whole.
+    pub fn record_to(&mut self, path: &std::path::Path) -> anyhow::Result<()> {
+        let file = Recorder::create(path)?;
+        let (name, sha) = self.driver();
+        let episodes = EpisodeRecorder::new(&self.env, &name, sha);
+        self.recording = Some(LiveRecording { episodes, file, written: 0 });
+        self.reset()
+    }
+
+    /// Writes what is still buffered (the running episode, cut off) and closes the
+    /// recording; returns the file and the episodes it holds. Also done on drop.
+    pub fn finish_recording(&mut self) -> Option<Result<(std::path::PathBuf, u64), crate::record::RecordError>> {
+        let mut rec = self.recording.take()?;
+        let result = (|| {
+            rec.flush()?;
+            // The running episode, cut off, unless it has not taken a step yet.
+            if let Some(ep) = rec.episodes.take_partial().filter(|ep| ep.steps.len() > 1) {
+                rec.file.submit(rec.written, ep)?;
+                rec.written += 1;
+            }
+            rec.file.finish()?;
+            Ok((rec.file.path().to_owned(), rec.written))
+        })();
+        Some(result)
+    }
+
+    /// What drives now, as a recording names it: the agent (and its model's sha256) or
+    /// `keyboard`.
+    fn driver(&self) -> (String, Option<String>) {
+        match &self.agent {
+            Some(a) if !self.keyboard => a.identity.clone(),
+            _ => ("keyboard".into(), None),
+        }
     }
 
     /// Starts the next episode.
     pub fn reset(&mut self) -> anyhow::Result<()> {
         let seed = episode_seed(self.run_seed, self.episode);
         let info = self.env.reset(Some(seed))?;
+        let (name, sha) = self.driver();
+        if let Some(rec) = &mut self.recording {
+            rec.episodes.set_policy(&name, sha);
+            rec.episodes.after_reset(&mut self.env, Some(seed));
+            rec.flush()?;
+        }
         self.rng = action_rng(seed);
         self.last = None;
         self.last_action = None;
@@ -111,15 +184,21 @@ impl Live {
     }
 
     fn done(&self) -> bool {
-        self.last.as_ref().is_some_and(|r| r.terminated || r.truncated)
+        self.last.as_ref().is_some_and(|r| r.record.done())
     }
 
     fn step(&mut self, action: u8) {
         match self.env.step(action as i64) {
             Ok(r) => {
-                self.rewards.push(r.reward);
+                if let Some(rec) = &mut self.recording {
+                    rec.episodes.after_step(&mut self.env, &r.record);
+                    if let Err(e) = rec.flush() {
+                        self.error = Some(e.to_string());
+                    }
+                }
+                self.rewards.push(r.record.reward);
                 self.returns.push(r.info.episode_return);
-                if r.terminated || r.truncated {
+                if r.record.done() {
                     let text = crate::sim::Outcome::describe(self.env.episode().outcome, r.info.left_world);
                     self.history.push((text, r.info.steps, r.info.episode_return));
                 }
@@ -131,7 +210,7 @@ impl Live {
     }
 
     fn agent_action(&mut self) -> Option<u8> {
-        let (p, _) = self.agent.as_mut()?;
+        let p = &mut self.agent.as_mut()?.policy;
         let mut out = Vec::with_capacity(1);
         match p.act(&[&self.env], std::slice::from_mut(&mut self.rng), &mut out) {
             Ok(()) => out.first().copied(),
@@ -242,7 +321,7 @@ impl Live {
         ui.heading(format!("Episode {} · seed {}", self.episode, self.env.episode_seed().map_or("—".into(), |s| s.to_string())));
         ui.horizontal(|ui| {
             ui.label("driver:");
-            let agent = self.agent.as_ref().map(|a| a.1.clone());
+            let agent = self.agent.as_ref().map(|a| a.label.clone());
             ui.selectable_value(&mut self.keyboard, true, "keyboard");
             if let Some(name) = agent {
                 ui.selectable_value(&mut self.keyboard, false, name);
@@ -271,7 +350,7 @@ impl Live {
             ui.label(self.last_action.map_or("—".into(), |a| format!("{a} {}", ACTIONS[a as usize % 4])));
             ui.end_row();
             ui.label("reward / return");
-            ui.label(format!("{:.3} / {:.3}", self.last.as_ref().map_or(0.0, |r| r.reward), info.episode_return));
+            ui.label(format!("{:.3} / {:.3}", self.last.as_ref().map_or(0.0, |r| r.record.reward), info.episode_return));
             ui.end_row();
             ui.label("d_gg / d_gt");
             ui.label(format!("{:.1} / {:.1}", info.d_gg, info.d_gt));
@@ -282,7 +361,7 @@ impl Live {
                 ui.end_row();
             }
         });
-        if let Some(r) = self.last.as_ref().filter(|r| r.terminated || r.truncated) {
+        if let Some(r) = self.last.as_ref().filter(|r| r.record.done()) {
             ui.colored_label(egui::Color32::YELLOW, format!("episode over: {}", crate::sim::Outcome::describe(self.env.episode().outcome, r.info.left_world)));
         }
         if let Some(e) = &self.error {
@@ -311,3 +390,11 @@ impl Live {
     }
 }
 
+
+impl Drop for Live {
+    fn drop(&mut self) {
+        if let Some(Err(e)) = self.finish_recording() {
+            eprintln!("error: {e}");
+        }
+    }
+}

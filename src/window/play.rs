@@ -36,10 +36,13 @@ pub fn run(a: PlayArgs) -> anyhow::Result<ExitCode> {
     // The app before the environment: its task pools are the process's (the env uses them).
     let mut app = base_app(&format!("bge play — {}", a.level.display()), script);
     let mut live = Live::with_agent(level, agent, a.seed)?;
+    if let Some(path) = &a.record {
+        live.record_to(path)?;
+    }
     live.paused = a.paused;
     app.insert_resource(Playing(std::sync::Mutex::new(live)));
     app.world_mut().resource_mut::<TableScene>().agent_view = a.agent_view;
-    app.add_systems(Update, (advance, super::quit_on_request).chain());
+    app.add_systems(Update, (advance, finish_recording_on_quit, super::quit_on_request).chain());
     app.add_systems(EguiPrimaryContextPass, ui);
     Ok(run_app(app))
 }
@@ -55,6 +58,19 @@ fn advance(time: Res<Time>, keys: Res<ButtonInput<KeyCode>>, focus: Res<UiFocus>
     }
     p.live().update(time.delta_secs(), &keys, focus.keyboard);
     table.scene = p.live().scene();
+}
+
+/// Closes the recording before the app exits (dropping the session would too; this says
+/// where it went).
+fn finish_recording_on_quit(quit: Res<QuitRequested>, mut p: ResMut<Playing>) {
+    if !quit.0 {
+        return;
+    }
+    match p.live().finish_recording() {
+        Some(Ok((path, n))) => eprintln!("recorded {n} episodes to {}", path.display()),
+        Some(Err(e)) => eprintln!("error: {e}"),
+        None => {}
+    }
 }
 
 fn ui(

@@ -50,8 +50,8 @@ impl Replay {
     }
 
     fn series(&mut self) {
-        self.rewards = self.data.steps.iter().map(|s| s.reward).collect();
-        self.returns = self.data.steps.iter().map(|s| s.episode_return).collect();
+        self.rewards = self.data.steps.iter().map(|s| s.record.reward).collect();
+        self.returns = self.data.steps.iter().map(|s| s.record.episode_return).collect();
     }
 
     fn last(&self) -> usize {
@@ -235,7 +235,7 @@ fn ui(
             ui.label(format!("outcome {} · return {:.2}", outcome_text(h), h.episode_return));
             ui.label(format!("read through the MCAP index in {:.1} ms", r.load_ms));
             ui.separator();
-            if let Some(s) = r.data.steps.get(r.step) {
+            if let Some(s) = r.data.steps.get(r.step).map(|m| &m.record) {
                 let action = match s.action {
                     None => "— (reset)".to_string(),
                     Some(a) => format!("{a} {}", ["forward", "backward", "turn left", "turn right"].get(a as usize).unwrap_or(&"?")),

@@ -19,7 +19,7 @@ fn trace_hash(level: &str, sets: &[&str], seed: u64, steps: usize) -> String {
             env.reset(Some(seed + episode)).unwrap();
         }
         let r = env.step(rng.random_range(0..4)).unwrap();
-        h.update(r.reward.to_bits().to_le_bytes());
+        h.update(r.record.reward.to_bits().to_le_bytes());
         for b in env.body_states() {
             for x in b.pose.iter().chain(&b.velocity) {
                 h.update(x.to_bits().to_le_bytes());
@@ -129,7 +129,7 @@ fn an_env_given_a_new_level_plays_what_a_fresh_env_plays() {
                 let (a, b) = (reused.step(t % 4).unwrap(), fresh.step(t % 4).unwrap());
                 assert_eq!(a, b, "{path}: step {t}");
                 assert_eq!(reused.observation(), fresh.observation(), "{path}: step {t}");
-                if a.terminated || a.truncated {
+                if a.record.terminated || a.record.truncated {
                     break;
                 }
             }

@@ -10,7 +10,7 @@ fn run_expert(env: &mut bge::env::Env, seed: u64) -> (Outcome, u32) {
     loop {
         let a = expert.action(env);
         let r = env.step(a.index() as i64).unwrap();
-        if r.terminated || r.truncated {
+        if r.record.terminated || r.record.truncated {
             return (env.episode().outcome.unwrap(), r.info.steps);
         }
     }
@@ -118,7 +118,7 @@ fn state_only_envs_skip_the_raster_and_run_the_same_episode() {
         assert_eq!(act, eb.action(&b));
         let (ra, rb) = (a.step(act.index() as i64).unwrap(), b.step(act.index() as i64).unwrap());
         assert_eq!(ra, rb);
-        if ra.terminated || ra.truncated {
+        if ra.record.terminated || ra.record.truncated {
             break;
         }
     }
@@ -157,7 +157,7 @@ fn restored_snapshots_continue_like_the_original() {
         let (s1, s2) = (env.snapshot().unwrap(), scratch.snapshot().unwrap());
         worst = worst.max((s1.gripper.pos - s2.gripper.pos).length()).max((s1.goal.pos - s2.goal.pos).length());
         println!("step {t}: gripper {:?} vs {:?}, goal {:?} vs {:?}", s1.gripper.pos, s2.gripper.pos, s1.goal.pos, s2.goal.pos);
-        if r1.terminated || r2.terminated {
+        if r1.record.terminated || r2.record.terminated {
             break;
         }
     }

@@ -4,24 +4,26 @@
 use crate::{env_for, repo};
 use bge::eval::action_rng;
 use bge::record::read::Recording;
-use bge::record::{RecordedEpisode, Recorder};
+use bge::record::{EpisodeRecorder, RecordedEpisode, Recorder};
 use rand::Rng;
 use std::process::Command;
 
 fn record_episodes(level: &str, n: u64, max_steps: usize) -> Vec<RecordedEpisode> {
     let mut env = env_for(level, &[]);
-    env.set_recording("random", None);
+    let mut rec = EpisodeRecorder::new(&env, "random", None);
     let mut out = Vec::new();
     for e in 0..n {
         env.reset(Some(40 + e)).unwrap();
+        rec.after_reset(&mut env, Some(40 + e));
         let mut rng = action_rng(40 + e);
         for _ in 0..max_steps {
             if env.needs_reset() {
                 break;
             }
-            env.step(rng.random_range(0..4)).unwrap();
+            let r = env.step(rng.random_range(0..4)).unwrap();
+            rec.after_step(&mut env, &r.record);
         }
-        out.push(env.take_recording().or_else(|| env.take_partial_recording()).unwrap());
+        out.push(rec.take_finished().or_else(|| rec.take_partial()).unwrap());
     }
     out
 }
@@ -70,9 +72,9 @@ fn round_trip_keeps_every_state_and_step() {
     // Log times are simulated time: 20 ms per physics frame, episodes one after another.
     let bytes = std::fs::read(&path).unwrap();
     let h1 = &rec.episodes[1].header;
-    let last0 = rec.episodes[0].steps.last().unwrap().frames * 20_000_000;
+    let last0 = rec.episodes[0].steps.last().unwrap().record.frames * 20_000_000;
     assert!(h1.start_time_ns > last0);
-    let at = bge::record::read::messages_at(&bytes, h1.start_time_ns + 20_000_000 * rec.episodes[1].steps[2].frames).unwrap();
+    let at = bge::record::read::messages_at(&bytes, h1.start_time_ns + 20_000_000 * rec.episodes[1].steps[2].record.frames).unwrap();
     assert!(at.iter().any(|(t, _)| t == "/bge/state"), "seeking through the chunk index finds the step");
 }
 
@@ -170,6 +172,20 @@ fn verify_fails_on_what_it_cannot_check_and_on_damage() {
     let (code, out) = run("short.mcap", &eps);
     assert_eq!(code, Some(1), "{out}");
     assert!(out.contains("episode 2: the recording stops after step 19"), "{out}");
+    // The last episode stopped by its recorder (no outcome: `bge play` quit mid-episode)
+    // is re-simulated as far as it goes; an earlier one so marked is not accepted.
+    let mut eps = full.clone();
+    eps[2].steps.truncate(20);
+    eps[2].header.outcome = None;
+    let (code, out) = run("stopped.mcap", &eps);
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("identical: 2 episodes") && out.contains("episode 2 was stopped by its recorder after step 19"), "{out}");
+    let mut eps = full.clone();
+    eps[1].steps.truncate(20);
+    eps[1].header.outcome = None;
+    let (code, out) = run("stopped-early.mcap", &eps);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("episode 1: the recording stops after step 19"), "{out}");
     // A step missing from the middle.
     let mut eps = full.clone();
     eps[0].steps.remove(7);

@@ -12,16 +12,16 @@ fn driving_straight_pushes_the_goal_onto_the_target() {
     let mut last = None;
     for step in 1..=100 {
         let r = env.step(0).unwrap();
-        if r.terminated || r.truncated {
+        if r.record.terminated || r.record.truncated {
             last = Some((step, r));
             break;
         }
-        assert_eq!(r.reward, 0.0, "sparse pays nothing before the end");
+        assert_eq!(r.record.reward, 0.0, "sparse pays nothing before the end");
     }
     let (step, r) = last.expect("the episode ended");
-    assert!(r.terminated && !r.truncated);
+    assert!(r.record.terminated && !r.record.truncated);
     assert!(r.info.is_success, "{:?}", r.info);
-    assert_eq!(r.reward, 1.0, "sparse success is +1");
+    assert_eq!(r.record.reward, 1.0, "sparse success is +1");
     assert!(r.info.d_gt <= 30.0);
     // 100 px to reach the goal, then 170 px of pushing, at 24 px per step.
     assert!((10..=14).contains(&step), "success at step {step}");
@@ -36,12 +36,12 @@ fn shaped_reward_pays_100_on_the_same_success() {
     let mut total = 0.0;
     loop {
         let r = env.step(0).unwrap();
-        total += r.reward;
-        if r.terminated {
-            assert_eq!(r.reward, 100.0);
+        total += r.record.reward;
+        if r.record.terminated {
+            assert_eq!(r.record.reward, 100.0);
             break;
         }
-        assert!(r.reward >= 0.0, "shaped_budget never pays below 0 before the end");
+        assert!(r.record.reward >= 0.0, "shaped_budget never pays below 0 before the end");
     }
     // The budget pays at most 100 for progress before the final +100.
     assert!(total > 100.0 && total <= 200.0 + 1e-3, "{total}");
@@ -53,13 +53,13 @@ fn backing_out_of_the_world_fails_at_the_fifth_step() {
     env.reset(Some(0)).unwrap();
     for step in 1..=4 {
         let r = env.step(1).unwrap();
-        assert!(!r.terminated && !r.truncated, "ended early at step {step}");
+        assert!(!r.record.terminated && !r.record.truncated, "ended early at step {step}");
     }
     let r = env.step(1).unwrap();
-    assert!(r.terminated && !r.truncated);
+    assert!(r.record.terminated && !r.record.truncated);
     assert!(r.info.failure && !r.info.is_success);
     assert_eq!(r.info.left_world, Some(LeftWorld::Gripper));
-    assert_eq!(r.reward, -100.0);
+    assert_eq!(r.record.reward, -100.0);
     // The step stopped at the frame the gripper's centre crossed x = 0: 100 px at 6 px per
     // frame is 17 frames, the 1st frame of the 5th step.
     assert_eq!(r.info.frames, 17, "{:?}", r.info);
@@ -73,9 +73,9 @@ fn turning_in_place_truncates_at_max_timesteps() {
     loop {
         let r = env.step(2).unwrap();
         n += 1;
-        assert_eq!(r.reward, -1.0, "sparse_step pays -1 per step");
-        if r.truncated {
-            assert!(!r.terminated);
+        assert_eq!(r.record.reward, -1.0, "sparse_step pays -1 per step");
+        if r.record.truncated {
+            assert!(!r.record.terminated);
             break;
         }
         assert!(n < 25);
@@ -176,7 +176,7 @@ fn curriculum_radius_and_clutter_follow_the_successes() {
         assert_eq!(info.clutter_items, wins / 10, "episode {ep}: the spawned clutter is the stage's");
         loop {
             let r = env.step(expert.action(&env).index() as i64).unwrap();
-            if r.terminated || r.truncated {
+            if r.record.terminated || r.record.truncated {
                 wins += r.info.is_success as u32;
                 break;
             }

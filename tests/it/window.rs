@@ -116,7 +116,7 @@ fn replay_opens_a_recording_seeks_and_shows_the_scene() {
     // Episode 2 at a step where the gripper is clear of the goal; reached with the keys:
     // open at step 0, End, then back with Left until the step.
     let ep = &recording.episodes[2];
-    let k = (1..ep.states.len()).find(|&k| ep.steps[k].d_gg > 90.0).expect("a step with the gripper away from the goal");
+    let k = (1..ep.states.len()).find(|&k| ep.steps[k].record.d_gg > 90.0).expect("a step with the gripper away from the goal");
     let back = ep.states.len() - 1 - k;
     let mut s = String::from("wait 15\nkey ArrowDown\nwait 2\nkey ArrowDown\nwait 2\nkey End\nwait 2\n");
     for _ in 0..back / 10 {
@@ -246,12 +246,22 @@ fn play_shows_a_policy_acting_live() {
     let dir = scratch("window-play");
     let shot = dir.join("play.png");
     let sc = script(&dir, "play.txt", &format!("wait 40\nkey KeyV\nwait 5\nscreenshot {}\nexit\n", shot.display()));
-    let out = bge_x(&dir, &["play", "levels/exp3.ron", "--policy", "tests/fixtures/ppo_gray.onnx", "--script", sc.to_str().unwrap()]);
+    let mcap = dir.join("play.mcap");
+    let out = bge_x(&dir, &["play", "levels/exp3.ron", "--policy", "tests/fixtures/ppo_gray.onnx", "--script", sc.to_str().unwrap(), "--record", mcap.to_str().unwrap()]);
     let img = Shot::load(&shot);
     // The agent view (V): the gripper is on screen, drawn by the live environment.
     let all = (0.0, img.w as f32, 0.0, img.h as f32);
     let (_, red) = img.centroid([255, 0, 0], all).unwrap_or_else(|| panic!("no gripper on screen\n{out}"));
     assert!(red > 200, "the gripper is drawn ({red} px)");
+    // The policy acted: the recording holds its steps, each with an action, and they
+    // re-simulate bit for bit.
+    let rec = Recording::open(&mcap).unwrap();
+    let ep = rec.episode(0).unwrap();
+    assert_eq!(ep.header.policy, "tests/fixtures/ppo_gray.onnx", "{out}");
+    assert!(ep.steps.len() > 3 && ep.steps[1..].iter().all(|s| s.record.action.is_some()), "{} steps\n{out}", ep.steps.len());
+    let v = Command::new(env!("CARGO_BIN_EXE_bge")).args(["verify", mcap.to_str().unwrap()]).current_dir(repo("")).output().unwrap();
+    let text = String::from_utf8_lossy(&v.stdout).into_owned() + &String::from_utf8_lossy(&v.stderr);
+    assert!(v.status.success() && text.contains("identical"), "{text}");
 }
 
 #[test]
