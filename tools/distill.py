@@ -26,7 +26,8 @@ memory is 1/agent_history_len of storing stacks.
 
 Outputs in OUT: model.zip (+ model.bge.json) loadable by SB3 (so `tools/train.py
 --init-from OUT/model.zip` fine-tunes it) and exported by tools/export_onnx.py;
-model_round<R>.zip (the student after each round, to export an earlier one);
+model_round<R>.zip (the student after each round, to export an earlier one, or to continue
+from with --init-from);
 model.onnx (the engine's contract); rounds.csv (per round: samples, time, student success);
 run.json (settings, timings, throughput); eval.json (`bge eval` of model.onnx, when the
 bge binary is found: $BGE_BIN or the cargo target dir).
@@ -186,6 +187,24 @@ def make_student(algo: str, level: Path, overrides: dict, lr: float, seed: int):
         model = sb3.DQN("CnnPolicy", env, policy_kwargs=kwargs, learning_rate=lr, buffer_size=1, learning_starts=0,
                         seed=seed, device="cpu", verbose=0)
     return model, env
+
+
+def init_student(model, algo: str, path: Path) -> None:
+    """Loads the network of an earlier student (`model.zip`, `model_round<R>.zip`) into
+    `model`, whose optimizer starts afresh."""
+    import stable_baselines3 as sb3
+
+    if not path.is_file():
+        raise DistillError(f"--init-from {path}: no such file")
+    cls = sb3.PPO if algo == "ppo" else sb3.DQN
+    try:
+        src = cls.load(str(path), device="cpu")
+    except Exception as e:  # noqa: BLE001 - SB3 raises many kinds for a foreign file
+        raise DistillError(f"--init-from {path}: not an SB3 {cls.__name__} model ({e})") from e
+    try:
+        model.policy.load_state_dict(src.policy.state_dict())
+    except RuntimeError as e:
+        raise DistillError(f"--init-from {path}: its network does not match the student's: {e}") from e
 
 
 def student_logits(algo: str, policy, obs):
@@ -375,6 +394,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-seed", type=int, default=1000, help="seed of the per-round evaluations")
     ap.add_argument("--final-episodes", type=int, default=100, help="episodes of the closing `bge eval`")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init-from", type=Path, metavar="MODEL.zip",
+                    help="start the student from this model's network (an earlier run's model.zip or "
+                         "model_round<R>.zip, of the same algorithm) instead of from scratch")
     ap.add_argument("--torch-threads", type=int, default=None)
     ap.add_argument("--threads", type=int, default=None, help="env threads (default: all cores)")
     ap.add_argument("--max-frames", type=int, default=None, help="frame store size (default: what the plan needs)")
@@ -425,6 +447,9 @@ def run(a) -> int:
     teacher = ExpertTeacher() if a.teacher == "expert" else StateTeacher(Path(a.teacher), vec.state_len)
     log(f"teacher: {teacher.name}")
     model, _env = make_student(a.algo, level, overrides, a.lr, a.seed)
+    if a.init_from is not None:
+        init_student(model, a.algo, a.init_from)
+        log(f"student starts from {a.init_from}")
     rows = []
     for path in a.demos:
         k = load_demos(path, data, channels)
@@ -495,4 +520,8 @@ def run(a) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except (DistillError, _train.TrainError) as e:
+        print(f"distill.py: error: {e}", file=sys.stderr)
+        sys.exit(2)

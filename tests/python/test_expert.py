@@ -108,6 +108,17 @@ def test_short_distillation_trains_exports_and_evaluates(tmp_path, algo):
     info = run_bge("model", "info", out / "model.onnx", "--level", "levels/exp2.ron")
     assert info.returncode == 0, info.stderr
     assert ("q_values" if algo == "dqn" else "logits") in info.stdout
+    # A later run starts from a round's student; a file that is not one is refused.
+    base = cmd[:cmd.index("--rounds")] + ["--rounds", "0", "--bc-steps", "64", "--epochs", "0.5", "--n-envs", "4",
+                                          "--batch-size", "32", "--eval-episodes", "0", "--final-episodes", "0",
+                                          "--torch-threads", "1"]
+    base[base.index("--out") + 1] = str(tmp_path / "again")
+    r = subprocess.run(base + ["--init-from", str(out / "model_round1.zip")], cwd=ROOT, capture_output=True,
+                       text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "student starts from" in r.stdout
+    r = subprocess.run(base + ["--init-from", "Cargo.toml"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode != 0 and "--init-from Cargo.toml: not an SB3" in r.stdout + r.stderr, r.stdout + r.stderr
 
 
 def test_vector_expert_scores():
