@@ -149,19 +149,7 @@ impl Env {
         // app's own pool is used as it is.
         bevy::tasks::ComputeTaskPool::get_or_init(|| bevy::tasks::TaskPoolBuilder::new().num_threads(0).build());
         let mut app = App::new();
-        app.add_plugins((crate::sim::plugin, crate::reward::plugin, crate::observe::plugin));
-        // bevy_rapier propagates transforms with bevy_transform's systems; their parallel
-        // variant (`multi_threaded`) reads this resource, which TransformPlugin would
-        // otherwise insert. Disabled: always propagate, as the serial variant does. It is
-        // inserted in every build, so the world (and so the episode: resources are entities
-        // in bevy 0.19, and entity ids order some of rapier's work) is the same whatever
-        // bevy's features.
-        app.insert_resource(bevy::transform::StaticTransformOptimizations::Disabled);
-        app.insert_resource(SimConfig { env: c.clone(), layout: level.layout.clone(), curriculum: level.curriculum });
-        app.insert_resource(ObsStack::new(c.agent_history_len as usize, c.frame_channels()));
-        if let Some(cur) = &level.curriculum {
-            app.insert_resource(CurriculumState::start(cur));
-        }
+        app.add_plugins(crate::plugin::SimPlugin { config: c.clone(), curriculum: level.curriculum });
         app.finish();
         app.cleanup();
         let world = std::mem::take(app.world_mut());
@@ -200,7 +188,7 @@ impl Env {
         let fixed_layout = Self::fixed_layout_of(&level)?;
         let c = &level.config;
         let world = &mut self.world;
-        world.insert_resource(SimConfig { env: c.clone(), layout: level.layout.clone(), curriculum: level.curriculum });
+        world.insert_resource(SimConfig { env: c.clone(), curriculum: level.curriculum });
         let pixels = world.resource::<ObsStack>().pixels;
         let mut stack = ObsStack::new(c.agent_history_len as usize, c.frame_channels());
         stack.pixels = pixels;
@@ -318,7 +306,7 @@ impl Env {
             }
         }
         world.run_schedule(StepEnd);
-        let record = world.resource::<EpisodeState>().record(Some(action));
+        let record = world.resource::<EpisodeState>().last;
         self.needs_reset = record.done();
         Ok(StepResult { record, info: self.info() })
     }
@@ -341,9 +329,9 @@ impl Env {
         self.needs_reset
     }
 
-    /// The record of the latest step (step 0 after a reset; the action is not kept).
+    /// The record of the latest step (step 0 after a reset), as [`SimSystems::Record`] wrote it.
     pub fn last_record(&self) -> StepRecord {
-        self.episode().record(None)
+        self.episode().last
     }
 
     /// The current info.

@@ -8,8 +8,8 @@
 //! |---|---|
 //! | *(default)* | the headless simulator, ONNX policies (tract, or ONNX Runtime at run time), batch evaluation, the CLI |
 //!
-//! The pieces: [`level`] (RON levels) → [`env::Env`] (one headless Bevy app; the
-//! systems of [`sim`], [`reward`] and [`observe`]) → [`eval`] (parallel batch evaluation
+//! The pieces: [`level`] (RON levels) → [`env::Env`] (one headless Bevy app built from
+//! [`plugin::SimPlugin`]: the systems of [`sim`], [`reward`] and [`observe`]) → [`eval`] (parallel batch evaluation
 //! with the metrics of SPEC §9) driven by a [`policy`].
 
 pub mod config;
@@ -19,6 +19,7 @@ pub mod eval;
 pub mod level;
 pub mod limits;
 pub mod observe;
+pub mod plugin;
 pub mod policy;
 pub mod record;
 pub mod reward;

@@ -70,6 +70,10 @@ pub struct EditArgs {
     /// Drive the window from a script of input events (see `bge::window::script`).
     #[arg(long)]
     pub script: Option<PathBuf>,
+    /// Record each test run to this MCAP file (the editor's "record to" field, preset):
+    /// a new run replaces the file; stopping the run closes it (`bge verify` reads it).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// What a headless build says to a window command (exit code 2).

@@ -82,6 +82,8 @@ pub enum SimSystems {
     Reward,
     /// Rendering the observation frame.
     Observe,
+    /// Writing the step's [`StepRecord`] (into [`EpisodeState::last`]).
+    Record,
 }
 
 /// The gripper: a kinematic U-shaped body.
@@ -126,8 +128,6 @@ pub struct EpisodeEntity;
 pub struct SimConfig {
     /// The parameters of SPEC §7.
     pub env: EnvConfig,
-    /// The level's fixed layout, if any.
-    pub layout: Option<Layout>,
     /// The level's curriculum, if any.
     pub curriculum: Option<Curriculum>,
 }
@@ -399,16 +399,21 @@ pub struct EpisodeState {
     pub prev_gripper: [f32; 3],
     /// See [`EpisodeState::prev_gripper`].
     pub prev_goal: [f32; 3],
+    /// The record of the latest step (or of the reset), written by [`SimSystems::Record`]
+    /// at the end of each step.
+    #[serde(default)]
+    pub last: StepRecord,
 }
 
 /// The record of one agent step (step 0: the state after a reset), declared once: what
 /// [`crate::env::Env::step`] returns, what a recording's `bge.Step` message carries (with its
 /// episode index), and what `Info`, the eval's episode results and the Python info dicts are
 /// read from. It is a view of [`EpisodeState`], which the step's systems write, plus the
-/// action: not a resource of its own, since resources are entities in bevy 0.19 and one
-/// more would shift the bodies' entity ids, which order some of rapier's work, and so
-/// change every episode in its last bits against the recordings made so far.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// action, written by [`SimSystems::Record`] into [`EpisodeState::last`]: not a resource of
+/// its own, since resources are entities in bevy 0.19 and one more would shift the bodies'
+/// entity ids, which order some of rapier's work, and so change every episode in its last
+/// bits against the recordings made so far.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StepRecord {
     /// Step number (0 = after the reset).
     pub step: u32,

@@ -7,6 +7,8 @@
 //! Keys: Ctrl+Z undo · Ctrl+Y or Ctrl+Shift+Z redo · Ctrl+S save · Ctrl+Shift+S save as ·
 //! A add clutter at the pointer · Ctrl+D duplicate · Delete remove clutter · Esc deselect
 //! (or stop a test run) · F5 test run · Ctrl+Q quit (unsaved changes are asked about).
+//! A test run is recorded to MCAP when the panel's "record to" box is ticked (or with
+//! `bge edit --record FILE.mcap`); stopping the run closes the file.
 
 use super::live::Live;
 use super::script::{QuitRequested, Script};
@@ -73,6 +75,8 @@ pub struct EditState {
     save_as: Option<String>,
     quit_dialog: bool,
     driver: Driver,
+    /// Record test runs to this file (None: off).
+    record: Option<String>,
     test: Option<Mutex<Live>>,
     obs: Obs,
     /// Shift is held: snap to the grid and angle steps.
@@ -239,6 +243,7 @@ pub fn run(a: EditArgs) -> anyhow::Result<ExitCode> {
         save_as: None,
         quit_dialog: false,
         driver: Driver::Keyboard,
+        record: a.record.as_ref().map(|p| p.display().to_string()),
         test: None,
         obs: Obs::default(),
         snapping: false,
@@ -326,7 +331,7 @@ fn shortcuts(mut st: ResMut<EditState>, keys: Res<ButtonInput<KeyCode>>, focus: 
     let st = &mut *st;
     if st.test.is_some() {
         if keys.just_pressed(KeyCode::Escape) {
-            st.test = None;
+            stop_test(st);
         }
         return;
     }
@@ -393,14 +398,32 @@ fn start_test(st: &mut EditState) {
         Driver::Expert => Some(PolicySpec::Expert),
         Driver::Onnx(p) => Some(PolicySpec::Onnx { path: PathBuf::from(p), selection: Selection::Greedy }),
     };
-    match Live::new(st.ed.level().clone(), spec.as_ref(), st.preview_seed) {
+    let started = Live::new(st.ed.level().clone(), spec.as_ref(), st.preview_seed).and_then(|mut live| {
+        if let Some(p) = &st.record {
+            live.record_to(std::path::Path::new(p)).map_err(|e| e.context(format!("cannot record to {p}")))?;
+        }
+        Ok(live)
+    });
+    match started {
         Ok(live) => {
             st.test = Some(Mutex::new(live));
             st.selected = None;
-            st.status = Some((true, "test run: Esc returns to editing".into()));
+            let rec = st.record.as_ref().map_or(String::new(), |p| format!(", recording to {p}"));
+            st.status = Some((true, format!("test run{rec}: Esc returns to editing")));
         }
         Err(e) => st.status = Some((false, format!("cannot start the test run: {e:#}"))),
     }
+}
+
+/// Ends the test run; a recording is closed and its file reported.
+fn stop_test(st: &mut EditState) {
+    let Some(live) = st.test.take() else { return };
+    let mut live = live.into_inner().unwrap_or_else(|e| e.into_inner());
+    st.status = match live.finish_recording() {
+        Some(Ok((path, n))) => Some((true, format!("recorded {n} episode(s) to {}", path.display()))),
+        Some(Err(e)) => Some((false, format!("the recording failed: {e}"))),
+        None => None,
+    };
 }
 
 fn advance_test(time: Res<Time>, keys: Res<ButtonInput<KeyCode>>, focus: Res<UiFocus>, mut st: ResMut<EditState>) {
@@ -673,7 +696,7 @@ fn ui(
                     live.panel(ui, &mut agent_view);
                     table.agent_view = agent_view;
                     if ui.button("stop (Esc): back to editing").clicked() {
-                        st.test = None;
+                        stop_test(st);
                     }
                     return;
                 }
@@ -724,6 +747,16 @@ fn ui(
                 if let Driver::Onnx(p) = &mut st.driver {
                     ui.add(egui::TextEdit::singleline(p).hint_text("model.onnx"));
                 }
+                ui.horizontal(|ui| {
+                    let mut on = st.record.is_some();
+                    if ui.checkbox(&mut on, "record to").changed() {
+                        let name = &st.ed.level().name;
+                        st.record = on.then(|| format!("{}-test.mcap", if name.is_empty() { "level" } else { name }));
+                    }
+                    if let Some(p) = &mut st.record {
+                        ui.add(egui::TextEdit::singleline(p).hint_text("run.mcap"));
+                    }
+                });
                 if ui.button("▶ test run (F5)").clicked() {
                     start_test(st);
                 }

@@ -242,6 +242,29 @@ fn editor_asks_before_quitting_with_unsaved_changes() {
 }
 
 #[test]
+fn editor_test_run_records_the_keyboard_steps_to_mcap() {
+    let dir = scratch("window-edit-record");
+    let mcap = dir.join("test-run.mcap");
+    // F5 starts the test run (keyboard driver), five single key presses step it, Esc
+    // stops it and closes the recording.
+    let mut s = String::from("wait 10\nkey F5\nwait 5\n");
+    for k in ["ArrowUp", "ArrowUp", "ArrowLeft", "ArrowUp", "ArrowRight"] {
+        s += &format!("key {k}\nwait 3\n");
+    }
+    s += "key Escape\nwait 3\nexit\n";
+    let sc = script(&dir, "record.txt", &s);
+    let out = bge_x(&dir, &["edit", "levels/exp1.ron", "--script", sc.to_str().unwrap(), "--record", mcap.to_str().unwrap()]);
+    let rec = Recording::open(&mcap).unwrap_or_else(|e| panic!("{e}\n{out}"));
+    let ep = rec.episode(0).unwrap();
+    assert_eq!(ep.header.policy, "keyboard", "{out}");
+    let actions: Vec<_> = ep.steps[1..].iter().map(|s| s.record.action).collect();
+    assert_eq!(actions, [0, 0, 2, 0, 3].map(Some), "the keys' actions, in order\n{out}");
+    let v = Command::new(env!("CARGO_BIN_EXE_bge")).args(["verify", mcap.to_str().unwrap()]).current_dir(repo("")).output().unwrap();
+    let text = String::from_utf8_lossy(&v.stdout).into_owned() + &String::from_utf8_lossy(&v.stderr);
+    assert!(v.status.success() && text.contains("identical"), "{text}");
+}
+
+#[test]
 fn play_shows_a_policy_acting_live() {
     let dir = scratch("window-play");
     let shot = dir.join("play.png");
