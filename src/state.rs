@@ -102,10 +102,11 @@ pub fn to_frame(angle: f32, v: Vec2) -> Vec2 {
 /// Length scale of the state vector's positions and sizes: half the view, px.
 pub const POS_SCALE: f32 = 400.0;
 
-/// Values per clutter slot: mask, x, y, cos, sin, half width, half height, in view.
-pub const CLUTTER_FIELDS: usize = 8;
+/// Values per clutter slot: mask, x, y, cos, sin, half width, half height, in view,
+/// velocity x, y, world x, y.
+pub const CLUTTER_FIELDS: usize = 12;
 /// Values before the clutter slots (see [`state_vector`]).
-pub const HEAD_FIELDS: usize = 17;
+pub const HEAD_FIELDS: usize = 21;
 
 /// Length of the state vector for a config: [`HEAD_FIELDS`] + [`CLUTTER_FIELDS`] per
 /// possible clutter item (`clutter_items` slots).
@@ -141,7 +142,12 @@ fn in_view(c: &EnvConfig, rel: Vec2, world: Vec2) -> f32 {
 /// | 13 | goal in view (1 or 0) |
 /// | 14, 15 | target position, gripper frame, / 400 |
 /// | 16 | target in view |
-/// | 17 + 8k … | clutter slot k: present (1/0), x, y (/ 400), cos, sin, half width, half height (/ 400), in view; all 0 when absent |
+/// | 17, 18 | goal position in the world, / 800 (0..1) |
+/// | 19, 20 | target position in the world, / 800 (0..1) |
+/// | 21 + 12k … | clutter slot k: present (1/0), x, y (/ 400), cos, sin, half width, half height (/ 400), in view, velocity x, y (gripper frame, / `agent_speed`), position in the world x, y (/ 800); all 0 when absent |
+///
+/// The world positions and the clutter's velocities make the edges (what a failure is
+/// about) and a pushed item's slide readable without rotating the relative positions back.
 pub fn state_vector(c: &EnvConfig, s: &Snapshot, out: &mut [f32]) {
     out.fill(0.0);
     let g = &s.gripper;
@@ -159,10 +165,13 @@ pub fn state_vector(c: &EnvConfig, s: &Snapshot, out: &mut [f32]) {
     out[7..14].copy_from_slice(&goal);
     let rel_t = to_local(s.target - g.pos);
     out[14..17].copy_from_slice(&[rel_t.x / POS_SCALE, rel_t.y / POS_SCALE, in_view(c, rel_t, s.target)]);
+    let w = crate::WORLD_SIZE;
+    out[17..HEAD_FIELDS].copy_from_slice(&[s.goal.pos.x / w, s.goal.pos.y / w, s.target.x / w, s.target.y / w]);
     let slots = c.clutter_items as usize;
     for (k, b) in s.clutter.iter().take(slots).enumerate() {
         let rel = to_local(b.pos - g.pos);
         let da = b.angle - g.angle;
+        let v = to_local(b.vel) / speed;
         let o = HEAD_FIELDS + CLUTTER_FIELDS * k;
         out[o..o + CLUTTER_FIELDS].copy_from_slice(&[
             1.0,
@@ -173,6 +182,10 @@ pub fn state_vector(c: &EnvConfig, s: &Snapshot, out: &mut [f32]) {
             b.half.x / POS_SCALE,
             b.half.y / POS_SCALE,
             in_view(c, rel, b.pos),
+            v.x,
+            v.y,
+            b.pos.x / w,
+            b.pos.y / w,
         ]);
     }
 }

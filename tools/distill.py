@@ -65,8 +65,11 @@ def log(msg: str) -> None:
 class FrameData:
     """Frames stored once; samples are (indices of their stacked frames, expert label)."""
 
-    def __init__(self, max_frames: int, max_samples: int, history: int, frame_shape):
+    def __init__(self, max_frames: int, max_samples: int, history: int, frame_shape, state_len: int = 0):
         self.frames = np.zeros((max_frames, *frame_shape), np.uint8)
+        # The privileged state vector of each sample (the auxiliary target; NaN where unknown,
+        # as for recorded demonstrations).
+        self.states = np.full((max_samples, state_len), np.nan, np.float32)
         self.idx = np.zeros((max_samples, history), np.int64)
         self.labels = np.zeros(max_samples, np.int64)
         # The teacher's action distribution (one-hot for the expert's single choice).
@@ -84,13 +87,16 @@ class FrameData:
         self.n_frames += k
         return ids
 
-    def add_samples(self, idx: np.ndarray, labels: np.ndarray, probs: np.ndarray | None = None) -> None:
+    def add_samples(self, idx: np.ndarray, labels: np.ndarray, probs: np.ndarray | None = None,
+                    states: np.ndarray | None = None) -> None:
         k = len(labels)
         if self.n + k > len(self.labels):
             raise DistillError(f"the sample store is full ({len(self.labels)} samples): raise --max-samples")
         self.idx[self.n:self.n + k] = idx
         self.labels[self.n:self.n + k] = labels
         self.probs[self.n:self.n + k] = np.eye(4, dtype=np.float16)[labels] if probs is None else probs
+        if states is not None and self.states.shape[1]:
+            self.states[self.n:self.n + k] = states
         self.n += k
 
     def batch(self, rows: np.ndarray) -> np.ndarray:
@@ -99,7 +105,8 @@ class FrameData:
         return f.reshape(len(rows), -1, *f.shape[-2:])
 
     def nbytes(self) -> int:
-        return self.frames[:self.n_frames].nbytes + self.idx[:self.n].nbytes + self.probs[:self.n].nbytes
+        return (self.frames[:self.n_frames].nbytes + self.idx[:self.n].nbytes + self.probs[:self.n].nbytes
+                + self.states[:self.n].nbytes)
 
 
 # --------------------------------------------------------------------------- teachers
@@ -117,11 +124,20 @@ class StateTeacher:
     """A policy over the privileged state vector (`tools/train.py --obs state`, SB3 PPO/A2C
     MlpPolicy): its action distribution for every environment's `vec.states()`. A network
     teacher is smooth in the state, so a pixel student can imitate it far more closely than
-    the rollout expert, whose near-tied choices look random from the pixels."""
+    the rollout expert, whose near-tied choices look random from the pixels. Since each
+    sample keeps its state vector, the whole data set can be relabelled when the teacher
+    improves (`relabel`)."""
 
     def __init__(self, path: Path, state_len: int):
+        self.path = path
+        self.state_len = state_len
+        self.mtime = path.stat().st_mtime if path.is_file() else None
+        self._load(path)
+
+    def _load(self, path: Path) -> None:
         import stable_baselines3 as sb3
 
+        state_len = self.state_len
         if not path.is_file():
             raise DistillError(f"--teacher {path}: no such file")
         model = None
@@ -140,13 +156,45 @@ class StateTeacher:
         self.policy.set_training_mode(False)
         self.name = str(path)
 
-    def label(self, vec) -> tuple[np.ndarray, np.ndarray]:
+    def reload_if_changed(self) -> bool:
+        """Loads the teacher's file again if it was rewritten (a PPO run still improving
+        it, e.g. its best.zip); True when it did."""
+        try:
+            mtime = self.path.stat().st_mtime
+        except OSError:
+            return False
+        if mtime == self.mtime:
+            return False
+        self._load(self.path)
+        self.mtime = mtime
+        return True
+
+    def probs(self, states: np.ndarray, batch: int = 8192) -> np.ndarray:
         import torch
 
+        out = np.empty((len(states), 4), np.float32)
         with torch.no_grad():
-            obs = torch.from_numpy(np.asarray(vec.states(), dtype=np.float32))
-            probs = self.policy.get_distribution(obs).distribution.probs.numpy()
+            for k in range(0, len(states), batch):
+                obs = torch.from_numpy(np.ascontiguousarray(states[k:k + batch], dtype=np.float32))
+                out[k:k + batch] = self.policy.get_distribution(obs).distribution.probs.numpy()
+        return out
+
+    def label(self, vec) -> tuple[np.ndarray, np.ndarray]:
+        probs = self.probs(np.asarray(vec.states()))
         return probs.argmax(1), probs.astype(np.float16)
+
+    def relabel(self, data: "FrameData") -> int:
+        """Labels every sample that kept its state vector again; returns how many labels
+        changed their argmax."""
+        rows = np.flatnonzero(~np.isnan(data.states[:data.n]).any(1))
+        if len(rows) == 0:
+            return 0
+        probs = self.probs(data.states[rows])
+        labels = probs.argmax(1)
+        changed = int((labels != data.labels[rows]).sum())
+        data.labels[rows] = labels
+        data.probs[rows] = probs.astype(np.float16)
+        return changed
 
 
 def load_demos(path: Path, data: FrameData, channels: int) -> int:
@@ -207,33 +255,69 @@ def init_student(model, algo: str, path: Path) -> None:
         raise DistillError(f"--init-from {path}: its network does not match the student's: {e}") from e
 
 
-def student_logits(algo: str, policy, obs):
-    """Action scores of the student for a float batch in [0, 255] (the network divides)."""
+def student_forward(algo: str, policy, obs):
+    """Action scores of the student for a float batch in [0, 255] (the network divides),
+    and the features of its convolutional trunk (what the auxiliary head reads)."""
     if algo == "dqn":
-        return policy.q_net(obs)
+        q = policy.q_net
+        features = q.extract_features(obs, q.features_extractor)
+        return q.q_net(features), features
     features = policy.extract_features(obs, policy.pi_features_extractor)
     latent_pi = policy.mlp_extractor.forward_actor(features)
-    return policy.action_net(latent_pi)
+    return policy.action_net(latent_pi), features
 
 
-def random_shift(x, pad: int):
-    """DrQ augmentation: each image shifted by up to `pad` px (edges replicated)."""
-    import torch
-    import torch.nn.functional as F
+def student_logits(algo: str, policy, obs):
+    return student_forward(algo, policy, obs)[0]
 
+
+def features_dim(algo: str, policy) -> int:
+    return int((policy.q_net.features_extractor if algo == "dqn" else policy.pi_features_extractor).features_dim)
+
+
+class AuxHead:
+    """An auxiliary head on the student's trunk that regresses the privileged state vector
+    (Learning by Cheating, asymmetric targets): dense supervision that teaches the convs
+    where the goal, the target, the clutter and the edges are far faster than 2 bits of
+    action label per sample. Training only: it is not part of the exported network."""
+
+    def __init__(self, in_dim: int, state_len: int, lr: float, weight: float):
+        import torch
+        from torch import nn
+
+        self.net = nn.Sequential(nn.Linear(in_dim, 256), nn.ReLU(), nn.Linear(256, state_len))
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=lr)
+        self.weight = weight
+
+    def loss(self, features, targets):
+        import torch
+
+        known = ~torch.isnan(targets).any(1)
+        if not bool(known.any()):
+            return None
+        pred = self.net(features[known].float())
+        return ((pred - targets[known].clamp(-4.0, 4.0)) ** 2).mean()
+
+
+def random_shift(frames: np.ndarray, pad: int, rng) -> np.ndarray:
+    """DrQ augmentation on uint8 stacks [B, C, H, W]: each stack shifted by a whole number
+    of pixels, up to `pad` in each direction, edges replicated (an integer crop of the
+    edge-padded image; a quarter of the training step's time went to torch's grid_sample
+    for the same result)."""
     if pad <= 0:
-        return x
-    n, _, h, w = x.shape
-    padded = F.pad(x, (pad, pad, pad, pad), mode="replicate")
-    eps = 1.0 / (h + 2 * pad)
-    arange = torch.linspace(-1.0 + eps, 1.0 - eps, h + 2 * pad)[:h]
-    arange = arange.unsqueeze(0).repeat(h, 1).unsqueeze(2)
-    base = torch.cat([arange, arange.transpose(1, 0)], dim=2).unsqueeze(0).repeat(n, 1, 1, 1)
-    shift = torch.randint(0, 2 * pad + 1, size=(n, 1, 1, 2)).float() * (2.0 / (h + 2 * pad))
-    return F.grid_sample(padded, base + shift, padding_mode="zeros", align_corners=False, mode="nearest")
+        return frames
+    n, _, h, w = frames.shape
+    padded = np.pad(frames, ((0, 0), (0, 0), (pad, pad), (pad, pad)), mode="edge")
+    out = np.empty_like(frames)
+    dy = rng.integers(0, 2 * pad + 1, n)
+    dx = rng.integers(0, 2 * pad + 1, n)
+    for i in range(n):
+        out[i] = padded[i, :, dy[i]:dy[i] + h, dx[i]:dx[i] + w]
+    return out
 
 
-def train_round(algo, model, data: FrameData, epochs: float, batch_size: int, bf16: bool, shift: int, rng) -> dict:
+def train_round(algo, model, data: FrameData, epochs: float, batch_size: int, bf16: bool, shift: int, rng,
+                aux: AuxHead | None = None) -> dict:
     import torch
     import torch.nn.functional as F
 
@@ -244,29 +328,53 @@ def train_round(algo, model, data: FrameData, epochs: float, batch_size: int, bf
     n = data.n
     steps = max(1, int(epochs * n / batch_size))
     t0 = time.time()
-    losses, correct, seen = [], 0, 0
+    losses, aux_losses, correct, seen = [], [], 0, 0
     for _ in range(steps):
         rows = rng.integers(0, n, batch_size)
-        obs = torch.from_numpy(data.batch(rows)).float()
-        obs = random_shift(obs, shift).contiguous(memory_format=torch.channels_last)
+        obs = torch.from_numpy(random_shift(data.batch(rows), shift, rng)).float()
+        obs = obs.contiguous(memory_format=torch.channels_last)
         labels = torch.from_numpy(data.labels[rows])
         targets = torch.from_numpy(data.probs[rows].astype(np.float32))
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            logits = student_logits(algo, policy, obs)
+            logits, features = student_forward(algo, policy, obs)
         logits = logits.float()
         # Cross-entropy against the teacher's distribution (one-hot for the expert).
         loss = -(targets * F.log_softmax(logits, 1)).sum(1).mean()
+        losses.append(float(loss.detach()))
+        aux_loss = None
+        if aux is not None:
+            aux_loss = aux.loss(features, torch.from_numpy(data.states[rows].astype(np.float32)))
         opt.zero_grad(set_to_none=True)
+        if aux_loss is not None:
+            aux.opt.zero_grad(set_to_none=True)
+            loss = loss + aux.weight * aux_loss
+            aux_losses.append(float(aux_loss.detach()))
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
         opt.step()
-        losses.append(float(loss.detach()))
+        if aux_loss is not None:
+            aux.opt.step()
         correct += int((logits.argmax(1) == labels).sum())
         seen += batch_size
     policy.set_training_mode(False)
     dt = time.time() - t0
     return {"grad_steps": steps, "train_s": dt, "samples_per_s": steps * batch_size / max(dt, 1e-9),
-            "loss": float(np.mean(losses[-max(1, steps // 10):])), "train_acc": correct / max(seen, 1)}
+            "loss": float(np.mean(losses[-max(1, steps // 10):])), "train_acc": correct / max(seen, 1),
+            "aux_loss": float(np.mean(aux_losses[-max(1, steps // 10):])) if aux_losses else None}
+
+
+def accuracy_on(algo, model, data: FrameData, start: int, bf16: bool, batch: int = 512) -> float | None:
+    """The student's agreement with the teacher's choice on samples start..n: measured on a
+    round's new samples before training on them, it is a held-out accuracy on the states the
+    student itself visits."""
+    if data.n <= start:
+        return None
+    rows = np.arange(start, data.n)
+    correct = 0
+    for k in range(0, len(rows), batch):
+        r = rows[k:k + batch]
+        correct += int((act_student(algo, model, data.batch(r), bf16) == data.labels[r]).sum())
+    return correct / len(rows)
 
 
 def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
@@ -298,7 +406,8 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
         labels, probs = teacher.label(vec)
         t_expert += time.time() - t
         live = ~pending
-        data.add_samples(stacks[live], labels[live], None if probs is None else probs[live])
+        data.add_samples(stacks[live], labels[live], None if probs is None else probs[live],
+                         np.asarray(vec.states())[live])
         if drive == "expert":
             actions = labels.copy()
         else:
@@ -375,6 +484,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--teacher", default="expert",
                     help="who labels: expert (the engine's privileged controller, default) or a state "
                          "policy MODEL.zip from tools/train.py --obs state (soft targets)")
+    ap.add_argument("--teacher-reload", action="store_true",
+                    help="before each round, load a state teacher's file again if it changed (a PPO run "
+                         "improving it meanwhile) and relabel every sample with it")
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning (default 4)")
     ap.add_argument("--bc-steps", type=int, default=60000, help="expert-driven labelled steps (default 60,000)")
     ap.add_argument("--dagger-steps", type=int, default=40000, help="student-driven labelled steps per round")
@@ -384,6 +496,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--bf16", action="store_true",
                     help="bf16 autocast (faster only where the CPU has AMX; measured 2x slower on AVX-512 alone)")
+    ap.add_argument("--aux", type=float, default=0.0, metavar="WEIGHT",
+                    help="weight of an auxiliary loss regressing the state vector from the student's "
+                         "trunk (training only; 0: none, the default)")
     ap.add_argument("--shift", type=int, default=4, help="random-shift augmentation, px (0: none)")
     ap.add_argument("--noise", type=float, default=0.1, help="probability of a random executed action")
     ap.add_argument("--beta", type=float, default=0.5, help="expert's share of driving in round r is beta**r")
@@ -440,7 +555,7 @@ def run(a) -> int:
     steps_total = a.bc_steps + a.rounds * a.dagger_steps
     max_samples = steps_total + a.n_envs * (a.rounds + 1) + 200_000 * len(a.demos)
     max_frames = a.max_frames or (max_samples + a.n_envs * (a.rounds + 2))
-    data = FrameData(max_frames, max_samples, hist, (channels, 84, 84))
+    data = FrameData(max_frames, max_samples, hist, (channels, 84, 84), vec.state_len)
     log(f"{level_name}: {a.algo} student, {steps_total} labelled steps planned, "
         f"frame store {data.frames.nbytes / 2**30:.2f} GiB")
 
@@ -450,12 +565,14 @@ def run(a) -> int:
     if a.init_from is not None:
         init_student(model, a.algo, a.init_from)
         log(f"student starts from {a.init_from}")
+    aux = AuxHead(features_dim(a.algo, model.policy), vec.state_len, a.lr, a.aux) if a.aux > 0 else None
     rows = []
     for path in a.demos:
         k = load_demos(path, data, channels)
         log(f"{path}: {k} demonstration samples")
     for r in range(a.rounds + 1):
         t_round = time.time()
+        start = data.n
         if r == 0:
             c = collect(vec, data, a.bc_steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, a.seed, channels,
                         teacher)
@@ -463,7 +580,12 @@ def run(a) -> int:
             beta = a.beta ** r
             c = collect(vec, data, a.dagger_steps, "student", model, a.algo, a.noise * 0.5, beta, bf16, rng,
                         a.seed + 7919 * r, channels, teacher)
-        tr = train_round(a.algo, model, data, a.epochs, a.batch_size, bf16, a.shift, rng)
+        relabelled = None
+        if a.teacher_reload and isinstance(teacher, StateTeacher) and teacher.reload_if_changed():
+            relabelled = teacher.relabel(data)
+            log(f"teacher {teacher.name} changed: relabelled the data ({relabelled} of {data.n} choices changed)")
+        new_acc = accuracy_on(a.algo, model, data, start, bf16) if r > 0 or a.init_from is not None else None
+        tr = train_round(a.algo, model, data, a.epochs, a.batch_size, bf16, a.shift, rng, aux)
         succ = None
         if a.eval_episodes > 0:
             succ = evaluate_student(bge, a.algo, model, level, overrides, a.eval_episodes, a.eval_seed, bf16)
@@ -471,7 +593,9 @@ def run(a) -> int:
                "collect_success": round(c["success_rate"], 3), "collect_s": round(c["collect_s"], 1),
                "expert_label_s": round(c["expert_s"], 2), "train_s": round(tr["train_s"], 1),
                "bc_samples_per_s": round(tr["samples_per_s"]), "loss": round(tr["loss"], 4),
-               "train_acc": round(tr["train_acc"], 3), "student_success": succ,
+               "train_acc": round(tr["train_acc"], 3),
+               "new_acc": None if new_acc is None else round(new_acc, 3), "relabelled": relabelled,
+               "aux_loss": None if tr["aux_loss"] is None else round(tr["aux_loss"], 4), "student_success": succ,
                "round_s": round(time.time() - t_round, 1)}
         rows.append(row)
         log(json.dumps(row))
@@ -505,7 +629,7 @@ def run(a) -> int:
     _train.write_json(out / "run.json", run_info)
     # What tools/model_card.py reads.
     hp = {k: getattr(a, k) for k in ("rounds", "bc_steps", "dagger_steps", "epochs", "n_envs", "batch_size", "lr",
-                                     "shift", "noise", "beta", "curriculum")}
+                                     "aux", "shift", "noise", "beta", "curriculum")}
     hp["bf16"] = bf16
     hp["teacher"] = teacher.name
     _train.write_json(out / "config.json", {

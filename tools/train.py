@@ -283,6 +283,55 @@ def describe_arch(algo: str, arch: str, obs_type: str = "pixels") -> str:
     return "SPEC §10: shared Nature convs (3136) -> FC 512 ReLU actor -> 4 logits, FC 512 ReLU critic -> 1"
 
 
+# --------------------------------------------------------------------------- state layouts
+
+# The state vector's layouts (levels/README.md): (values before the clutter slots, values per
+# slot). Version 2 added the goal's and the target's world positions to the head and each
+# clutter item's velocity and world position to its slot; the earlier fields kept their order.
+STATE_LAYOUT_V1 = (17, 8)
+STATE_LAYOUT_V2 = (21, 12)
+
+
+def state_column_map(old_dim: int, new_dim: int):
+    """Where each input of a version-1 state vector sits in version 2 (same clutter slots),
+    as an index array, or None when the two lengths are not such a pair."""
+    import numpy as np
+
+    (h1, c1), (h2, c2) = STATE_LAYOUT_V1, STATE_LAYOUT_V2
+    if (old_dim - h1) % c1 or old_dim < h1:
+        return None
+    k = (old_dim - h1) // c1
+    if new_dim != h2 + c2 * k:
+        return None
+    return np.array(list(range(h1)) + [h2 + c2 * (i // c1) + i % c1 for i in range(c1 * k)])
+
+
+def adopt_state_dict(src, model, init: Path) -> dict:
+    """The source model's weights for `model`. A state policy trained on the version-1
+    layout is widened to version 2: its first layers' columns move to the same fields' new
+    places and the new fields get zero weights, so the widened network computes exactly what
+    the source did until training makes use of them."""
+    sd = src.policy.state_dict()
+    old = src.observation_space.shape
+    new = model.observation_space.shape
+    if old == new or len(old) != 1 or len(new) != 1:
+        return sd
+    cols = state_column_map(old[0], new[0])
+    if cols is None:
+        raise TrainError(f"--init-from {init}: it observes {old}, this run {new}")
+    import torch
+
+    out = {}
+    for name, w in sd.items():
+        if w.ndim == 2 and w.shape[1] == old[0]:
+            wide = torch.zeros((w.shape[0], new[0]), dtype=w.dtype)
+            wide[:, torch.from_numpy(cols)] = w
+            w = wide
+        out[name] = w
+    log(f"--init-from {init}: state layout v1 {old} widened to v2 {new} (new inputs start at zero weight)")
+    return out
+
+
 # --------------------------------------------------------------------------- evaluation
 
 class Evaluator:
@@ -388,7 +437,11 @@ class Run:
         write_json(zip_path.with_name(zip_path.name[:-4] + ".bge.json"), d)
 
     def save_model(self, model, path: Path) -> None:
-        model.save(str(path))
+        # Written whole, then moved into place: a reader (tools/distill.py --teacher-reload)
+        # never sees half a file.
+        tmp = path.with_name(path.stem + ".part.zip")
+        model.save(str(tmp))
+        os.replace(tmp, path)
         self.sidecar(path, model.num_timesteps)
 
     def checkpoint(self, model) -> Path:
@@ -745,7 +798,7 @@ def train(a) -> int:
                     **{k: v for k, v in cfg["hyperparameters"].items() if k != "policy_kwargs"})
         if src is not None:
             try:
-                model.policy.load_state_dict(src.policy.state_dict())
+                model.policy.load_state_dict(adopt_state_dict(src, model, init))
             except RuntimeError as e:
                 raise TrainError(f"--init-from {init}: its network does not fit this run's ({e})") from e
             if algo == "dqn":

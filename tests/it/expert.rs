@@ -59,6 +59,7 @@ fn state_vector_agrees_with_body_states_and_its_layout() {
     }
     let n = env.state_len();
     assert_eq!(n, bge::state::HEAD_FIELDS + bge::state::CLUTTER_FIELDS * 3);
+    assert_eq!((bge::state::HEAD_FIELDS, bge::state::CLUTTER_FIELDS), (21, 12), "the layout in levels/README.md");
     let mut s = vec![f32::NAN; n];
     env.write_state(&mut s);
     let bodies = env.body_states();
@@ -86,6 +87,10 @@ fn state_vector_agrees_with_body_states_and_its_layout() {
     let (tx, ty) = local(snap.target.x - g.pose[0], snap.target.y - g.pose[1]);
     close(s[14], tx / 400.0, "target x");
     close(s[15], ty / 400.0, "target y");
+    close(s[17], goal.pose[0] / 800.0, "goal world x");
+    close(s[18], goal.pose[1] / 800.0, "goal world y");
+    close(s[19], snap.target.x / 800.0, "target world x");
+    close(s[20], snap.target.y / 800.0, "target world y");
     for (k, c) in bodies[2..].iter().enumerate() {
         let o = bge::state::HEAD_FIELDS + bge::state::CLUTTER_FIELDS * k;
         assert_eq!(s[o], 1.0, "clutter {k} present");
@@ -93,6 +98,11 @@ fn state_vector_agrees_with_body_states_and_its_layout() {
         close(s[o + 1], cx / 400.0, "clutter x");
         close(s[o + 2], cy / 400.0, "clutter y");
         close(s[o + 5], snap.clutter[k].half.x / 400.0, "clutter half width");
+        let (cvx, cvy) = local(c.velocity[0], c.velocity[1]);
+        close(s[o + 8], cvx / speed, "clutter vx");
+        close(s[o + 9], cvy / speed, "clutter vy");
+        close(s[o + 10], c.pose[0] / 800.0, "clutter world x");
+        close(s[o + 11], c.pose[1] / 800.0, "clutter world y");
     }
     // Fewer clutter items than slots: the rest are zero, mask included.
     let mut env = env_for("levels/exp6.ron", &[]);

@@ -22,7 +22,7 @@ def test_obs_types_and_their_spaces():
         assert env.observation_space.contains(obs), obs_type
     env = bge.GripperEnv("levels/exp3.ron", obs_type="state")
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (17 + 8 * 3,) and obs.dtype == np.float32
+    assert obs.shape == (21 + 12 * 3,) and obs.dtype == np.float32
     with pytest.raises(ValueError, match="obs_type"):
         bge.GripperEnv("levels/exp3.ron", obs_type="voxels")
 
@@ -47,7 +47,7 @@ def test_state_obs_gives_the_same_episode_as_pixels():
 def test_vector_env_states_and_expert_labels():
     vec = bge.VectorEnv(4, "levels/exp3.ron", obs_type="both")
     obs, _ = vec.reset(seed=0)
-    assert obs["pixels"].shape == (4, 4, 84, 84) and obs["state"].shape == (4, 41)
+    assert obs["pixels"].shape == (4, 4, 84, 84) and obs["state"].shape == (4, 57)
     singles = [bge.GripperEnv("levels/exp3.ron") for _ in range(4)]
     for i, e in enumerate(singles):
         e.reset(seed=i)
