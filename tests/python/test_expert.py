@@ -1,5 +1,6 @@
 """State observations, expert labels, recorded demonstrations and a short distillation run."""
 
+import csv
 import json
 import subprocess
 import sys
@@ -153,10 +154,13 @@ def test_state_teacher_trains_and_distils_into_a_pixel_student(tmp_path):
     cmd = [sys.executable, "tools/distill.py", "--level", "levels/exp2.ron", "--out", str(out),
            "--teacher", str(teacher / "best.zip"), "--rounds", "1", "--bc-steps", "128", "--dagger-steps", "64",
            "--epochs", "1", "--n-envs", "4", "--batch-size", "32", "--eval-episodes", "1", "--final-episodes", "2",
-           "--torch-threads", "1"]
+           "--torch-threads", "1", "--aux", "1", "--teacher-reload"]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert json.loads((out / "config.json").read_text())["hyperparameters"]["teacher"] == str(teacher / "best.zip")
+    rounds = list(csv.DictReader((out / "rounds.csv").open()))
+    assert [float(r["aux_loss"]) > 0 for r in rounds] == [True, True], rounds  # the auxiliary head trained
+    assert rounds[0]["new_acc"] == "" and 0.0 <= float(rounds[1]["new_acc"]) <= 1.0, rounds
     ev = json.loads((out / "eval.json").read_text())
     assert [a["name"] for a in ev["agents"]] == ["model", "expert", "random"]
     # A teacher that observes something else is refused, naming the file.
@@ -253,3 +257,69 @@ def test_the_committed_state_teacher_loads_and_solves_half_of_exp3():
     assert wins >= 14, f"{wins}/40 successes"
     with np.load(ROOT / "models/teachers/exp3_demos.npz") as f:
         assert f["snapshots"].shape == (33692, bge.NativeVectorEnv(1, str(ROOT / "levels/exp3.ron")).snapshot_len)
+
+
+def test_a_state_teacher_relabels_the_data_when_its_file_changes(tmp_path):
+    """distill.py --teacher-reload: samples keep their state vector, so a teacher that was
+    rewritten (a PPO run still improving it) labels every stored sample again."""
+    import os
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import distill
+
+    teacher_zip = ROOT / "models/teachers/exp3_state_teacher.zip"
+    path = tmp_path / "teacher.zip"
+    path.write_bytes(teacher_zip.read_bytes())
+    vec = bge.NativeVectorEnv(4, str(ROOT / "levels/exp3.ron"), {}, "final", 1, "next_step")
+    teacher = distill.StateTeacher(path, vec.state_len)
+    data = distill.FrameData(64, 64, 4, (1, 84, 84), vec.state_len)
+    vec.reset(0)
+    labels, probs = teacher.label(vec)
+    data.add_samples(np.zeros((4, 4), np.int64), labels, probs, np.asarray(vec.states()))
+    data.add_samples(np.zeros((1, 4), np.int64), np.array([2]))  # a demonstration: no state vector
+    assert not teacher.reload_if_changed()
+    data.labels[:4] = (labels + 1) % 4  # stale labels
+    os.utime(path, (1, 1))
+    assert teacher.reload_if_changed()
+    assert teacher.relabel(data) == 4
+    assert list(data.labels[:5]) == list(labels) + [2]
+
+
+def test_init_from_widens_a_version_1_state_policy_exactly():
+    """train.py --init-from: a policy over the 41-value (v1) exp3 state vector, widened to the
+    57-value v2 layout, chooses exactly as before on the same fields (new fields at zero weight)."""
+    import gymnasium as gym
+    import stable_baselines3 as sb3
+    import torch
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import train
+
+    class Box(gym.Env):
+        def __init__(self, n):
+            self.observation_space = gym.spaces.Box(-5, 5, (n,), np.float32)
+            self.action_space = gym.spaces.Discrete(4)
+
+        def reset(self, seed=None, options=None):
+            return np.zeros(self.observation_space.shape, np.float32), {}
+
+        def step(self, a):
+            return np.zeros(self.observation_space.shape, np.float32), 0.0, True, False, {}
+
+    kw = dict(net_arch=dict(pi=[32, 32], vf=[32, 32]))
+    v1 = sb3.PPO("MlpPolicy", Box(41), policy_kwargs=kw, device="cpu", seed=1)
+    v2 = sb3.PPO("MlpPolicy", Box(57), policy_kwargs=kw, device="cpu", seed=2)
+    v2.policy.load_state_dict(train.adopt_state_dict(v1, v2, ROOT / "v1.zip"))
+    cols = train.state_column_map(41, 57)
+    assert list(cols[:17]) == list(range(17)) and list(cols[17:25]) == list(range(21, 29))
+    rng = np.random.default_rng(0)
+    x1 = rng.normal(size=(64, 41)).astype(np.float32)
+    x2 = rng.normal(size=(64, 57)).astype(np.float32)  # the new fields: anything
+    x2[:, cols] = x1
+    with torch.no_grad():
+        p1 = v1.policy.get_distribution(torch.from_numpy(x1)).distribution.probs
+        p2 = v2.policy.get_distribution(torch.from_numpy(x2)).distribution.probs
+        np.testing.assert_allclose(p1.numpy(), p2.numpy(), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(v1.policy.predict_values(torch.from_numpy(x1)).numpy(),
+                                   v2.policy.predict_values(torch.from_numpy(x2)).numpy(), rtol=1e-5, atol=1e-5)
+    assert train.state_column_map(41, 50) is None
