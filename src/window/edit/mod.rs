@@ -10,6 +10,8 @@
 //! A test run is recorded to MCAP when the panel's "record to" box is ticked (or with
 //! `bge edit --record FILE.mcap`); stopping the run closes the file.
 
+mod panels;
+
 use super::live::Live;
 use super::script::{QuitRequested, Script};
 use super::table::{TableScene, WorldCamera, scene_of_layout};
@@ -68,19 +70,31 @@ pub struct EditState {
     drag: Option<Drag>,
     cursor: Option<Vec2>,
     preview_seed: u64,
-    /// Text being typed into a config field, and the message for a refused value.
-    texts: BTreeMap<&'static str, String>,
-    errors: BTreeMap<&'static str, String>,
+    fields: ConfigFields,
     status: Option<(bool, String)>,
     save_as: Option<String>,
     quit_dialog: bool,
-    driver: Driver,
-    /// Record test runs to this file (None: off).
-    record: Option<String>,
-    test: Option<Mutex<Live>>,
+    test: TestRun,
     obs: Obs,
     /// Shift is held: snap to the grid and angle steps.
     snapping: bool,
+}
+
+/// The config rows' editing state.
+#[derive(Default)]
+struct ConfigFields {
+    /// Text being typed into a field, by key.
+    texts: BTreeMap<&'static str, String>,
+    /// The message for a refused value, by key.
+    errors: BTreeMap<&'static str, String>,
+}
+
+/// The test run: who drives it, where it is recorded, and the run itself while it lasts.
+struct TestRun {
+    driver: Driver,
+    /// Record test runs to this file (None: off).
+    record: Option<String>,
+    live: Option<Mutex<Live>>,
 }
 
 /// The agent's view of the level as shown, from an environment reset on it.
@@ -99,7 +113,7 @@ struct Obs {
 
 impl EditState {
     fn live(&mut self) -> Option<&mut Live> {
-        self.test.as_mut().map(|m| m.get_mut().unwrap_or_else(|e| e.into_inner()))
+        self.test.live.as_mut().map(|m| m.get_mut().unwrap_or_else(|e| e.into_inner()))
     }
 
     fn apply(&mut self, e: Edit) {
@@ -237,20 +251,17 @@ pub fn run(a: EditArgs) -> anyhow::Result<ExitCode> {
         drag: None,
         cursor: None,
         preview_seed: 0,
-        texts: BTreeMap::new(),
-        errors: BTreeMap::new(),
+        fields: ConfigFields::default(),
         status: None,
         save_as: None,
         quit_dialog: false,
-        driver: Driver::Keyboard,
-        record: a.record.as_ref().map(|p| p.display().to_string()),
-        test: None,
+        test: TestRun { driver: Driver::Keyboard, record: a.record.as_ref().map(|p| p.display().to_string()), live: None },
         obs: Obs::default(),
         snapping: false,
     });
     app.add_systems(Update, (pointer, shortcuts, advance_test, show, quit).chain());
     app.add_systems(Update, overlay);
-    app.add_systems(EguiPrimaryContextPass, ui);
+    app.add_systems(EguiPrimaryContextPass, panels::ui);
     Ok(run_app(app))
 }
 
@@ -277,7 +288,7 @@ fn pointer(
     let st = &mut *st;
     st.cursor = world_cursor(win, &camera);
     st.snapping = keys.any_pressed([KeyCode::ShiftLeft, KeyCode::ShiftRight]);
-    if st.test.is_some() || st.save_as.is_some() || st.quit_dialog {
+    if st.test.live.is_some() || st.save_as.is_some() || st.quit_dialog {
         st.drag = None;
         return;
     }
@@ -329,7 +340,7 @@ fn pointer(
 /// Keyboard shortcuts (not while a text field has the keyboard, or during a test run).
 fn shortcuts(mut st: ResMut<EditState>, keys: Res<ButtonInput<KeyCode>>, focus: Res<UiFocus>, mut quit: ResMut<QuitRequested>) {
     let st = &mut *st;
-    if st.test.is_some() {
+    if st.test.live.is_some() {
         if keys.just_pressed(KeyCode::Escape) {
             stop_test(st);
         }
@@ -392,23 +403,23 @@ fn save(st: &mut EditState, to: Option<PathBuf>) {
 }
 
 fn start_test(st: &mut EditState) {
-    let spec = match &st.driver {
+    let spec = match &st.test.driver {
         Driver::Keyboard => None,
         Driver::Random => Some(PolicySpec::Random),
         Driver::Expert => Some(PolicySpec::Expert),
         Driver::Onnx(p) => Some(PolicySpec::Onnx { path: PathBuf::from(p), selection: Selection::Greedy }),
     };
     let started = Live::new(st.ed.level().clone(), spec.as_ref(), st.preview_seed).and_then(|mut live| {
-        if let Some(p) = &st.record {
+        if let Some(p) = &st.test.record {
             live.record_to(std::path::Path::new(p)).map_err(|e| e.context(format!("cannot record to {p}")))?;
         }
         Ok(live)
     });
     match started {
         Ok(live) => {
-            st.test = Some(Mutex::new(live));
+            st.test.live = Some(Mutex::new(live));
             st.selected = None;
-            let rec = st.record.as_ref().map_or(String::new(), |p| format!(", recording to {p}"));
+            let rec = st.test.record.as_ref().map_or(String::new(), |p| format!(", recording to {p}"));
             st.status = Some((true, format!("test run{rec}: Esc returns to editing")));
         }
         Err(e) => st.status = Some((false, format!("cannot start the test run: {e:#}"))),
@@ -417,7 +428,7 @@ fn start_test(st: &mut EditState) {
 
 /// Ends the test run; a recording is closed and its file reported.
 fn stop_test(st: &mut EditState) {
-    let Some(live) = st.test.take() else { return };
+    let Some(live) = st.test.live.take() else { return };
     let mut live = live.into_inner().unwrap_or_else(|e| e.into_inner());
     st.status = match live.finish_recording() {
         Some(Ok((path, n))) => Some((true, format!("recorded {n} episode(s) to {}", path.display()))),
@@ -487,7 +498,7 @@ fn quit(mut st: ResMut<EditState>, mut req: ResMut<QuitRequested>, mut exit: Mes
 
 /// Selection, handles and warnings, drawn over the table.
 fn overlay(st: Res<EditState>, mut gizmos: Gizmos) {
-    if st.test.is_some() {
+    if st.test.live.is_some() {
         return;
     }
     let mut level = st.ed.level().clone();
@@ -528,308 +539,4 @@ fn overlay(st: Res<EditState>, mut gizmos: Gizmos) {
             gizmos.rect_2d(Isometry2d::new(h, Rot2::radians(a)), Vec2::splat(2.0 * HANDLE), sel);
         }
     }
-}
-
-fn config_row(ui: &mut egui::Ui, st: &mut EditState, p: &'static Param, value: String) {
-    let key = p.name;
-    let range = p.kind.range();
-    ui.label(key).on_hover_text(format!("{}\nrange: {range}", p.meaning()));
-    let mut edit: Option<Value> = None;
-    match p.kind {
-        Kind::Bool => {
-            let mut b = value == "true";
-            if ui.checkbox(&mut b, "").changed() {
-                edit = Some(Value::Bool(b));
-            }
-        }
-        Kind::Choice(names) => {
-            let mut v = value.clone();
-            egui::ComboBox::from_id_salt(key).selected_text(&v).show_ui(ui, |ui| {
-                for n in names {
-                    ui.selectable_value(&mut v, n.to_string(), *n);
-                }
-            });
-            if v != value {
-                edit = Some(Value::Str(v));
-            }
-        }
-        _ => {
-            let text = st.texts.entry(key).or_insert_with(|| value.clone());
-            let bad = st.errors.contains_key(key);
-            let mut te = egui::TextEdit::singleline(text).desired_width(90.0).id_salt(key);
-            if bad {
-                te = te.text_color(egui::Color32::LIGHT_RED);
-            }
-            let r = ui.add(te);
-            if r.lost_focus() && *text != value {
-                edit = Some(Value::parse(text.trim()));
-            } else if !r.has_focus() && !bad && *text != value {
-                *text = value.clone(); // follow undo/redo
-            }
-        }
-    }
-    ui.label(egui::RichText::new(range).small().weak());
-    ui.end_row();
-    if let Some(v) = edit {
-        match st.ed.apply(Edit::Set(key.to_string(), v)) {
-            Ok(()) => {
-                st.errors.remove(key);
-                st.texts.remove(key);
-            }
-            Err(e) => {
-                st.errors.insert(key, e.to_string());
-            }
-        }
-    }
-    if let Some(e) = st.errors.get(key) {
-        ui.label("");
-        // Wrapped to the field's column, so that a long message does not widen the panel.
-        ui.scope(|ui| {
-            ui.set_max_width(240.0);
-            ui.add(egui::Label::new(egui::RichText::new(e).color(egui::Color32::LIGHT_RED)).wrap());
-        });
-        ui.label("");
-        ui.end_row();
-    }
-}
-
-fn ui(
-    mut st: ResMut<EditState>,
-    mut table: ResMut<TableScene>,
-    mut exit: MessageWriter<AppExit>,
-    mut pass: UiPass,
-) -> Result {
-    let (ctx, mut root) = pass.begin("edit")?;
-    let st = &mut *st;
-
-    let top = egui::Panel::top("file")
-        .show(&mut root, |ui| {
-            ui.horizontal(|ui| {
-                let name = st.ed.path().map_or("untitled".into(), |p| p.display().to_string());
-                ui.strong(format!("{name}{}", if st.ed.is_dirty() { " •" } else { "" }));
-                ui.separator();
-                let testing = st.test.is_some();
-                ui.add_enabled_ui(!testing, |ui| {
-                    if ui.add_enabled(st.ed.can_undo(), egui::Button::new("undo")).on_hover_text("Ctrl+Z").clicked() {
-                        st.ed.undo();
-                    }
-                    if ui.add_enabled(st.ed.can_redo(), egui::Button::new("redo")).on_hover_text("Ctrl+Y").clicked() {
-                        st.ed.redo();
-                    }
-                    if ui.button("save").on_hover_text("Ctrl+S").clicked() {
-                        if st.ed.path().is_some() {
-                            save(st, None);
-                        } else {
-                            st.save_as = Some("levels/untitled.ron".into());
-                        }
-                    }
-                    if ui.button("save as…").on_hover_text("Ctrl+Shift+S").clicked() {
-                        st.save_as = Some(st.ed.path().map_or("levels/untitled.ron".into(), |p| p.display().to_string()));
-                    }
-                    ui.separator();
-                    if ui.button("add clutter").on_hover_text("A (at the pointer)").clicked() {
-                        st.apply(Edit::AddClutter(ClutterItem { x: 400.0, y: 400.0, angle: 0.0, w: 40.0, h: 40.0, mass: None }));
-                    }
-                    let clutter_sel = matches!(st.selected, Some(Target::Clutter(_)));
-                    if ui.add_enabled(clutter_sel, egui::Button::new("duplicate")).on_hover_text("Ctrl+D").clicked()
-                        && let Some(Target::Clutter(i)) = st.selected
-                    {
-                        st.apply(Edit::DuplicateClutter(i));
-                    }
-                    if ui.add_enabled(clutter_sel, egui::Button::new("delete")).on_hover_text("Delete").clicked()
-                        && let Some(Target::Clutter(i)) = st.selected
-                    {
-                        st.apply(Edit::DeleteClutter(i));
-                        st.selected = None;
-                    }
-                });
-                ui.separator();
-                ui.label("Shift: snap to 10 px / 15°");
-            });
-        })
-        .response
-        .rect
-        .height();
-
-    let left = egui::Panel::left("config")
-        .resizable(true)
-        .default_size(390.0)
-        .show(&mut root, |ui| {
-            egui::ScrollArea::vertical().show(ui, |ui| {
-                ui.heading("Level");
-                ui.label(format!("name: {}", st.ed.level().name));
-                ui.separator();
-                ui.heading("Config (SPEC §7)");
-                ui.add_enabled_ui(st.test.is_none(), |ui| {
-                    egui::Grid::new("config").num_columns(3).striped(true).show(ui, |ui| {
-                        for (p, (_, v)) in PARAMS.iter().zip(st.ed.level().config.pairs()) {
-                            config_row(ui, st, p, v);
-                        }
-                    });
-                });
-                if st.ed.level().config.randomise {
-                    ui.separator();
-                    ui.label("Randomised: every episode draws its own layout.");
-                    ui.horizontal(|ui| {
-                        if ui.button("roll").on_hover_text("preview the next episode seed").clicked() {
-                            st.preview_seed = crate::util::splitmix64(st.preview_seed);
-                        }
-                        ui.label(format!("preview seed {}", st.preview_seed));
-                    });
-                }
-                ui.separator();
-                ui.label(egui::RichText::new("Values take effect on Enter or when the field loses focus; a refused value stays red with the reason.").small());
-            });
-        })
-        .response
-        .rect
-        .width();
-
-    let right = egui::Panel::right("side")
-        .resizable(true)
-        .default_size(320.0)
-        .show(&mut root, |ui| {
-            egui::ScrollArea::vertical().show(ui, |ui| {
-                if let Some(live) = st.live() {
-                    ui.heading("Test run");
-                    let mut agent_view = table.agent_view;
-                    live.panel(ui, &mut agent_view);
-                    table.agent_view = agent_view;
-                    if ui.button("stop (Esc): back to editing").clicked() {
-                        stop_test(st);
-                    }
-                    return;
-                }
-                ui.heading("Agent's view");
-                ui.label(format!("after reset and no-ops, episode seed {}", st.obs.seed));
-                let img = st.obs.frame.as_ref().and_then(|(f, c)| super::color_image(f, *c));
-                show_frame(ui, &mut st.obs.tex, "edit-obs", img, 252.0);
-                if let Some(e) = &st.obs.error {
-                    ui.colored_label(egui::Color32::LIGHT_RED, e);
-                }
-                ui.separator();
-                ui.heading("Selection");
-                match st.selected.and_then(|t| body(st.ed.level(), t).map(|b| (t, b))) {
-                    Some((t, (c, a, w, h))) => {
-                        ui.label(format!("{}: x {:.1}, y {:.1}, angle {:.1}°", t, c.x, c.y, a.to_degrees()));
-                        if let Target::Clutter(_) = t {
-                            ui.label(format!("size {w:.1} × {h:.1} px"));
-                        }
-                    }
-                    None => {
-                        ui.label("none: click a body");
-                    }
-                }
-                ui.separator();
-                ui.heading("Warnings");
-                let warnings = st.ed.warnings();
-                if warnings.is_empty() {
-                    ui.label("none");
-                }
-                for w in warnings {
-                    let text = match w {
-                        Warning::Overlap(a, b) => format!("{a} overlaps {b}"),
-                        Warning::OutOfBounds(n) => format!("{n} is outside the world (saving is refused)"),
-                    };
-                    ui.colored_label(egui::Color32::from_rgb(255, 170, 60), text);
-                }
-                ui.separator();
-                ui.heading("Test run");
-                ui.horizontal(|ui| {
-                    ui.selectable_value(&mut st.driver, Driver::Keyboard, "keyboard");
-                    ui.selectable_value(&mut st.driver, Driver::Random, "random");
-                    ui.selectable_value(&mut st.driver, Driver::Expert, "expert");
-                    let onnx = matches!(st.driver, Driver::Onnx(_));
-                    if ui.selectable_label(onnx, "ONNX").clicked() && !onnx {
-                        st.driver = Driver::Onnx("models/".into());
-                    }
-                });
-                if let Driver::Onnx(p) = &mut st.driver {
-                    ui.add(egui::TextEdit::singleline(p).hint_text("model.onnx"));
-                }
-                ui.horizontal(|ui| {
-                    let mut on = st.record.is_some();
-                    if ui.checkbox(&mut on, "record to").changed() {
-                        let name = &st.ed.level().name;
-                        st.record = on.then(|| format!("{}-test.mcap", if name.is_empty() { "level" } else { name }));
-                    }
-                    if let Some(p) = &mut st.record {
-                        ui.add(egui::TextEdit::singleline(p).hint_text("run.mcap"));
-                    }
-                });
-                if ui.button("▶ test run (F5)").clicked() {
-                    start_test(st);
-                }
-            });
-        })
-        .response
-        .rect
-        .width();
-
-    let bottom = egui::Panel::bottom("status")
-        .show(&mut root, |ui| {
-            ui.horizontal(|ui| {
-                match &st.status {
-                    Some((true, m)) => ui.colored_label(egui::Color32::LIGHT_GREEN, m),
-                    Some((false, m)) => ui.colored_label(egui::Color32::LIGHT_RED, m),
-                    None => ui.label(""),
-                };
-                if let Some(p) = st.cursor {
-                    ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| ui.monospace(format!("x {:6.1}  y {:6.1}", p.x, p.y)));
-                }
-            });
-        })
-        .response
-        .rect
-        .height();
-
-    if let Some(mut path) = st.save_as.take() {
-        let mut keep = true;
-        egui::Modal::new(egui::Id::new("save-as")).show(&ctx, |ui| {
-            ui.heading("Save as");
-            let r = ui.add(egui::TextEdit::singleline(&mut path).desired_width(360.0));
-            r.request_focus();
-            ui.horizontal(|ui| {
-                if ui.button("save").clicked() || (r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter))) {
-                    save(st, Some(PathBuf::from(path.trim())));
-                    keep = false;
-                }
-                if ui.button("cancel").clicked() || ui.input(|i| i.key_pressed(egui::Key::Escape)) {
-                    keep = false;
-                }
-            });
-        });
-        if keep {
-            st.save_as = Some(path);
-        }
-    }
-
-    if st.quit_dialog {
-        egui::Modal::new(egui::Id::new("quit")).show(&ctx, |ui| {
-            ui.heading("Unsaved changes");
-            ui.label(format!("{} has changes that are not saved.", st.ed.path().map_or("The level".into(), |p| p.display().to_string())));
-            ui.horizontal(|ui| {
-                if ui.button("save and quit").clicked() {
-                    if st.ed.path().is_some() {
-                        save(st, None);
-                        if !st.ed.is_dirty() {
-                            exit.write(AppExit::Success);
-                        }
-                    } else {
-                        st.save_as = Some("levels/untitled.ron".into());
-                    }
-                    st.quit_dialog = false;
-                }
-                if ui.button("discard changes and quit").clicked() {
-                    exit.write(AppExit::Success);
-                }
-                if ui.button("cancel").clicked() {
-                    st.quit_dialog = false;
-                }
-            });
-        });
-    }
-
-    pass.end(&ctx, left, right, top, bottom);
-    Ok(())
 }
