@@ -237,13 +237,52 @@ def make_student(algo: str, level: Path, overrides: dict, lr: float, seed: int):
     return model, env
 
 
+def onnx_state_dict(policy, path: Path) -> dict:
+    """The weights of an engine model (`tools/export_onnx.py`'s ONNX: the traced SB3 policy,
+    its initializers named `policy.<parameter>`) as a state dict for `policy`, so that a
+    shipped model is a starting point on a machine that has only the repository. The shared
+    convolutional trunk is stored once, under any of its names; a bias the exporter left
+    out (a Gemm without its C input: the critic's never-trained zero biases) is zero."""
+    import onnx
+    import torch
+    from onnx import numpy_helper
+
+    try:
+        graph = onnx.load(str(path)).graph
+    except Exception as e:  # noqa: BLE001 - onnx raises several kinds for a foreign file
+        raise DistillError(f"--init-from {path}: not an ONNX model ({e})") from e
+    weights = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
+    trunks = ("features_extractor.", "pi_features_extractor.", "vf_features_extractor.")
+    out = {}
+    for key, ref in policy.state_dict().items():
+        names = ["policy." + key]
+        if key.startswith(trunks):
+            rest = key.split(".", 1)[1]
+            names += ["policy." + t + rest for t in trunks]
+        if key.startswith("q_net_target."):  # DQN: the target network starts as the Q-network
+            names.append("policy.q_net." + key.split(".", 1)[1])
+        found = next((weights[n] for n in names if n in weights), None)
+        if found is None and key.endswith(".bias") and ("policy." + key[:-4] + "weight") in weights:
+            found = np.zeros(tuple(ref.shape), np.float32)
+        if found is None:
+            raise DistillError(f"--init-from {path}: it has no weights for {key}: not this student's network")
+        if tuple(found.shape) != tuple(ref.shape):
+            raise DistillError(f"--init-from {path}: {key} is {tuple(found.shape)}, the student's {tuple(ref.shape)}")
+        out[key] = torch.from_numpy(np.array(found, dtype=np.float32))
+    return out
+
+
 def init_student(model, algo: str, path: Path) -> None:
-    """Loads the network of an earlier student (`model.zip`, `model_round<R>.zip`) into
-    `model`, whose optimizer starts afresh."""
+    """Loads the network of an earlier student (`model.zip`, `model_round<R>.zip`, or an
+    exported `model.onnx` such as a shipped model) into `model`, whose optimizer starts
+    afresh."""
     import stable_baselines3 as sb3
 
     if not path.is_file():
         raise DistillError(f"--init-from {path}: no such file")
+    if path.suffix == ".onnx":
+        model.policy.load_state_dict(onnx_state_dict(model.policy, path))
+        return
     cls = sb3.PPO if algo == "ppo" else sb3.DQN
     try:
         src = cls.load(str(path), device="cpu")
@@ -509,9 +548,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-seed", type=int, default=1000, help="seed of the per-round evaluations")
     ap.add_argument("--final-episodes", type=int, default=100, help="episodes of the closing `bge eval`")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--init-from", type=Path, metavar="MODEL.zip",
+    ap.add_argument("--init-from", type=Path, metavar="MODEL.zip|MODEL.onnx",
                     help="start the student from this model's network (an earlier run's model.zip or "
-                         "model_round<R>.zip, of the same algorithm) instead of from scratch")
+                         "model_round<R>.zip, of the same algorithm, or an exported model.onnx such as "
+                         "models/exp3_distilled.onnx) instead of from scratch")
     ap.add_argument("--torch-threads", type=int, default=None)
     ap.add_argument("--threads", type=int, default=None, help="env threads (default: all cores)")
     ap.add_argument("--max-frames", type=int, default=None, help="frame store size (default: what the plan needs)")

@@ -323,3 +323,26 @@ def test_init_from_widens_a_version_1_state_policy_exactly():
         np.testing.assert_allclose(v1.policy.predict_values(torch.from_numpy(x1)).numpy(),
                                    v2.policy.predict_values(torch.from_numpy(x2)).numpy(), rtol=1e-5, atol=1e-5)
     assert train.state_column_map(41, 50) is None
+
+
+def test_a_shipped_onnx_model_is_a_starting_point_for_distillation():
+    """distill.py --init-from MODEL.onnx: the exported engine model's weights load into the
+    student, which then computes the logits ONNX Runtime computes from the file."""
+    import onnxruntime as ort
+    import torch
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import distill
+
+    model, _env = distill.make_student("ppo", ROOT / "levels/exp3.ron", {}, 1e-4, 0)
+    path = ROOT / "models/exp3_distilled.onnx"
+    distill.init_student(model, "ppo", path)
+    obs = np.random.default_rng(0).integers(0, 256, (8, 4, 84, 84), dtype=np.uint8)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    want = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {sess.get_inputs()[0].name: obs})))["logits"]
+    with torch.no_grad():
+        got = distill.student_logits("ppo", model.policy, torch.from_numpy(obs).float()).numpy()
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    # Another network's file is refused, naming it and what is missing.
+    with pytest.raises(distill.DistillError, match="exp2_dqn.onnx: it has no weights for"):
+        distill.init_student(model, "ppo", ROOT / "models/exp2_dqn.onnx")
