@@ -6,8 +6,8 @@
 //!
 //! | schedule | sets, in order | what happens |
 //! |---|---|---|
-//! | [`StepStart`] | [`SimSystems::ApplyAction`] | the pending action becomes the gripper's velocity; rapier's backend sync |
-//! | [`PhysicsFrame`] × `agent_act_repeat` | [`SimSystems::Physics`] → [`SimSystems::Outcome`] | ground friction, the rapier step; success / failure after the frame (the caller stops at the first frame that ends the episode) |
+//! | [`StepStart`](crate::sim::StepStart) | [`SimSystems::ApplyAction`] | the pending action becomes the gripper's velocity; rapier's backend sync |
+//! | [`PhysicsFrame`](crate::sim::PhysicsFrame) × `agent_act_repeat` | [`SimSystems::Physics`] → [`SimSystems::Outcome`] | ground friction, the rapier step; success / failure after the frame (the caller stops at the first frame that ends the episode) |
 //! | [`StepEnd`] | [`SimSystems::Measure`] → [`SimSystems::Reward`] → [`SimSystems::Observe`] → [`SimSystems::Record`] | rapier's writeback, distances and motion, the reward (SPEC §5), the observation frame (SPEC §4), the step's [`StepRecord`] |
 //! | [`ResetEnd`] | the same chain | after a reset's spawn and no-op frames: the episode's first observation and its step-0 record |
 //!
@@ -18,8 +18,6 @@ use crate::config::EnvConfig;
 use crate::level::Curriculum;
 use crate::observe::ObsStack;
 use crate::sim::{CurriculumState, EpisodeState, PendingAction, ResetEnd, SimConfig, SimSystems, StepEnd, StepRecord};
-#[allow(unused_imports)] // the module doc's links
-use crate::sim::{PhysicsFrame, StepStart};
 use bevy::ecs::schedule::ScheduleLabel;
 use bevy::prelude::*;
 

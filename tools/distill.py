@@ -316,9 +316,10 @@ def features_dim(algo: str, policy) -> int:
 
 class AuxHead:
     """An auxiliary head on the student's trunk that regresses the privileged state vector
-    (Learning by Cheating, asymmetric targets): dense supervision that teaches the convs
-    where the goal, the target, the clutter and the edges are far faster than 2 bits of
-    action label per sample. Training only: it is not part of the exported network."""
+    (Learning by Cheating, asymmetric targets): dense supervision meant to teach the convs
+    where the goal, the target, the clutter and the edges are, beside 2 bits of action label
+    per sample. Measured on exp3 it helps a little (a 30k-sample probe: round-1 loss 1.143
+    against 1.177 without it). Training only: it is not part of the exported network."""
 
     def __init__(self, in_dim: int, state_len: int, lr: float, weight: float):
         import torch
