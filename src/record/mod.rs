@@ -7,8 +7,8 @@
 //! | `/bge/step` | `bge.Step` (JSON) | agent step: action, reward, return, flags, distances |
 //! | `/bge/state` | `bge.State` (JSON) | agent step: every body's pose and velocity |
 //! | `/bge/obs` | `foxglove.RawImage` (protobuf) | agent step: the newest observation frame (mono8 / rgb8), frame `agent` |
-//! | `/bge/scene` | `foxglove.SceneUpdate` (protobuf) | agent step: the table from above, for Foxglove / Lichtblick's 3-D panel |
-//! | `/tf` | `foxglove.FrameTransforms` (protobuf) | agent step: `world → gripper` (its pose) and `gripper → agent` |
+//! | `/bge/scene` | `foxglove.SceneUpdate` (protobuf) | episode: the table from above for Foxglove / Lichtblick's 3-D panel, each body an entity locked to its own frame |
+//! | `/tf` | `foxglove.FrameTransforms` (protobuf) | agent step: `world → gripper` (its pose), `gripper → agent`, `world → goal`, `world → clutter N`: what moves the scene's bodies |
 //!
 //! The level's RON text is an attachment. Step 0 of an episode is the state after the
 //! reset's no-ops (it has no action). Optional fields are left out when they have no value.
@@ -157,16 +157,18 @@ pub struct RecordedEpisode {
 
 const NS_PER_FRAME: u64 = 20_000_000;
 
-/// One step serialised, but for the viewer messages' timestamps, which the writer sets
-/// (it alone knows the step's place in time) before encoding them.
+/// One step serialised: its place in the episode's time (physics frames since its reset),
+/// where its `bge.Step` and `bge.State` JSON lie in the episode's buffer and its bodies'
+/// poses in the episode's pose list, and its observation frame. The viewer messages carry
+/// the log time, which only the writer knows (episodes are laid one after another), so the
+/// writer encodes them, from templates ([`schemas::ViewerMessages`]).
 #[derive(Debug, Clone)]
-pub struct EncodedStep {
+struct EncodedStep {
     frames: u64,
-    step: Vec<u8>,
-    state: Vec<u8>,
-    obs: RawImage,
-    scene: SceneUpdate,
-    tf: FrameTransforms,
+    step: std::ops::Range<usize>,
+    state: std::ops::Range<usize>,
+    poses: std::ops::Range<usize>,
+    frame: Vec<u8>,
 }
 
 /// An episode serialised (in the worker that ran it, in parallel with the others), but for
@@ -174,6 +176,10 @@ pub struct EncodedStep {
 #[derive(Debug, Clone)]
 pub struct EncodedEpisode {
     header: EpisodeMsg,
+    /// Every step's `bge.Step` and `bge.State` JSON, one after another.
+    json: Vec<u8>,
+    /// Every step's body poses, in the header's order.
+    poses: Vec<[f32; 3]>,
     steps: Vec<EncodedStep>,
     level_ron: String,
 }
@@ -182,25 +188,23 @@ impl RecordedEpisode {
     /// Serialises the episode as episode `index` of its recording.
     pub fn encode(mut self, index: u64) -> EncodedEpisode {
         self.header.episode = index;
-        let channels = self.header.config.frame_channels();
-        let header = self.header;
-        let steps = self
-            .steps
-            .into_iter()
-            .map(|mut s| {
-                s.step.episode = index;
-                s.state.episode = index;
-                EncodedStep {
-                    frames: s.step.record.frames,
-                    step: serde_json::to_vec(&s.step).unwrap_or_default(),
-                    state: serde_json::to_vec(&s.state).unwrap_or_default(),
-                    scene: schemas::scene_update(&header, &s.state),
-                    tf: schemas::frame_transforms(&s.state),
-                    obs: schemas::raw_image(s.frame, channels),
-                }
-            })
-            .collect();
-        EncodedEpisode { header, steps, level_ron: self.level_ron }
+        let n = self.steps.len();
+        let mut json = Vec::with_capacity(n * 1024);
+        let mut poses = Vec::with_capacity(n * self.header.bodies.len());
+        let mut steps = Vec::with_capacity(n);
+        for mut s in self.steps {
+            s.step.episode = index;
+            s.state.episode = index;
+            let a = json.len();
+            // Serialising these plain structs into a Vec cannot fail.
+            let _ = serde_json::to_writer(&mut json, &s.step);
+            let b = json.len();
+            let _ = serde_json::to_writer(&mut json, &s.state);
+            let p = poses.len();
+            poses.extend(s.state.bodies.iter().map(|b| b.pose));
+            steps.push(EncodedStep { frames: s.step.record.frames, step: a..b, state: b..json.len(), poses: p..poses.len(), frame: s.frame });
+        }
+        EncodedEpisode { header: self.header, json, poses, steps, level_ron: self.level_ron }
     }
 }
 
@@ -327,20 +331,20 @@ impl Recorder {
             w.write_to_known_channel(&mcap::records::MessageHeader { channel_id, sequence: seq, log_time: t, publish_time: t }, data).map_err(mcap_err)
         };
         put(w, self.ch.episode, t0, &serde_json::to_vec(&ep.header).unwrap_or_default())?;
-        let mut last_t = t0;
         let mut buf = Vec::new();
+        schemas::encode_into(&schemas::scene_update(&ep.header, t0), &mut buf);
+        put(w, self.ch.scene, t0, &buf)?;
+        let mut viewer = schemas::ViewerMessages::new(&ep.header, ep.header.config.frame_channels());
+        let mut last_t = t0;
         for s in &mut ep.steps {
             let t = t0 + s.frames * NS_PER_FRAME;
             last_t = t;
-            put(w, self.ch.step, t, &s.step)?;
-            put(w, self.ch.state, t, &s.state)?;
-            schemas::stamp(t, &mut s.obs, &mut s.scene, &mut s.tf);
-            schemas::encode_into(&s.tf, &mut buf);
+            put(w, self.ch.step, t, &ep.json[s.step.clone()])?;
+            put(w, self.ch.state, t, &ep.json[s.state.clone()])?;
+            schemas::encode_into(viewer.tf(t, &ep.poses[s.poses.clone()]), &mut buf);
             put(w, self.ch.tf, t, &buf)?;
-            schemas::encode_into(&s.obs, &mut buf);
+            schemas::encode_into(viewer.obs(t, std::mem::take(&mut s.frame)), &mut buf);
             put(w, self.ch.obs, t, &buf)?;
-            schemas::encode_into(&s.scene, &mut buf);
-            put(w, self.ch.scene, t, &buf)?;
         }
         self.sequence = seq;
         // The next episode starts after this one's last frame and the next reset's no-ops.

@@ -146,11 +146,15 @@ fn check_attachment_records(bytes: &[u8]) -> Result<(), String> {
 }
 
 /// Every message of the file in order, through the sans-io reader with each chunk's CRC
-/// checked before any of its messages is handed out and every record's length bounded.
-/// Returns whether the file stops early; damage is an error.
+/// checked before any of its messages is handed out, the whole data section's CRC checked
+/// at its end (a flipped byte between chunks, in a message index, is damage too) and every
+/// record's length bounded. Returns whether the file stops early; damage is an error.
 fn each_streamed_message(path: &Path, bytes: &[u8], mut f: impl FnMut(&str, &str, &[u8]) -> Result<(), RecordError>) -> Result<bool, RecordError> {
     use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
-    let options = LinearReaderOptions::default().with_prevalidate_chunk_crcs(true).with_record_length_limit(MAX_RECORD_BYTES);
+    let options = LinearReaderOptions::default()
+        .with_prevalidate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_record_length_limit(MAX_RECORD_BYTES);
     let mut reader = MessageReader::new_with_options(options);
     let (mut n, mut rest) = (0usize, bytes);
     while let Some(event) = reader.next_event() {

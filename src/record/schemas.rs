@@ -16,8 +16,8 @@ use crate::state::BodyState;
 use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette, StepRecord};
 use foxglove::Encode;
 use foxglove::messages::{
-    Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, FrameTransforms, Pose, Quaternion, RawImage, SceneEntity, SceneUpdate, Timestamp,
-    Vector3,
+    Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, FrameTransforms, Pose, Quaternion, RawImage, SceneEntity, SceneEntityDeletion,
+    SceneUpdate, Timestamp, Vector3, scene_entity_deletion,
 };
 use serde_json::{Map, Value, json};
 
@@ -134,20 +134,6 @@ pub fn timestamp(t_ns: u64) -> Timestamp {
     Timestamp::new((t_ns / 1_000_000_000).min(u32::MAX as u64) as u32, (t_ns % 1_000_000_000) as u32)
 }
 
-/// The newest observation frame (interleaved 84 × 84 × channels) as a `foxglove.RawImage`
-/// in the agent's frame; the writer sets the timestamp.
-pub fn raw_image(frame: Vec<u8>, channels: usize) -> RawImage {
-    RawImage {
-        timestamp: None,
-        frame_id: AGENT_FRAME.into(),
-        width: 84,
-        height: 84,
-        encoding: if channels == 1 { "mono8" } else { "rgb8" }.into(),
-        step: (84 * channels) as u32,
-        data: frame.into(),
-    }
-}
-
 fn colour(c: [u8; 3]) -> Option<Color> {
     Some(Color { r: c[0] as f64 / 255.0, g: c[1] as f64 / 255.0, b: c[2] as f64 / 255.0, a: 1.0 })
 }
@@ -157,7 +143,12 @@ fn yaw(angle: f64) -> Option<Quaternion> {
     Some(Quaternion { x: 0.0, y: 0.0, z: h.sin(), w: h.cos() })
 }
 
-/// A box: centre (world px), rotation, height of its centre, size (m) and colour.
+fn translation(p: [f32; 3]) -> Option<Vector3> {
+    Some(Vector3 { x: p[0] as f64 * M, y: p[1] as f64 * M, z: 0.0 })
+}
+
+/// A box: centre (px, in its entity's frame), rotation, height of its centre, size (m) and
+/// colour.
 fn cube(x: f32, y: f32, angle: f32, z: f64, size: [f64; 3], c: [u8; 3]) -> CubePrimitive {
     CubePrimitive {
         pose: Some(Pose { position: Some(Vector3 { x: x as f64 * M, y: y as f64 * M, z }), orientation: yaw(angle as f64) }),
@@ -166,23 +157,18 @@ fn cube(x: f32, y: f32, angle: f32, z: f64, size: [f64; 3], c: [u8; 3]) -> CubeP
     }
 }
 
-/// The table seen from above as a `foxglove.SceneUpdate` (the table, the target disc, the
-/// clutter and goal boxes, the gripper's three parts) in the world frame; the writer sets
-/// the timestamps (the message's entities').
-pub fn scene_update(ep: &EpisodeMsg, state: &StateMsg) -> SceneUpdate {
+/// The frame a body's scene entity hangs in (its name: `gripper`, `goal`, `clutter N`).
+pub fn body_frame(name: crate::sim::BodyId) -> String {
+    name.to_string()
+}
+
+/// The table seen from above, once per episode, as a `foxglove.SceneUpdate` at `t_ns`: it
+/// first deletes the last episode's entities, then adds the table and the target disc in
+/// the world frame and one box entity per body (the gripper's three parts) in the body's
+/// own frame, frame-locked, so that the per-step `/tf` moves them ([`ViewerMessages::tf`]).
+pub fn scene_update(ep: &EpisodeMsg, t_ns: u64) -> SceneUpdate {
+    let ts = Some(timestamp(t_ns));
     let pal = &ep.palette;
-    let mut cubes = vec![cube(400.0, 400.0, 0.0, -0.01, [8.0, 8.0, 0.01], pal.background)];
-    for (b, info) in state.bodies.iter().zip(&ep.bodies) {
-        let [x, y, a] = b.pose;
-        if b.name == crate::sim::BodyId::Gripper {
-            for ([wx, wy, wa], [hx, hy]) in crate::sim::gripper_parts_at(b.pose) {
-                cubes.push(cube(wx, wy, wa, 0.2, [2.0 * hx as f64 * M, 2.0 * hy as f64 * M, 0.4], pal.gripper));
-            }
-        } else {
-            let c = if b.name == crate::sim::BodyId::Goal { pal.goal } else { pal.clutter };
-            cubes.push(cube(x, y, a, 0.1, [2.0 * info.half[0] as f64 * M, 2.0 * info.half[1] as f64 * M, 0.2], c));
-        }
-    }
     let [tx, ty, tr] = ep.target;
     let d = 2.0 * tr as f64 * M;
     let target = CylinderPrimitive {
@@ -192,45 +178,96 @@ pub fn scene_update(ep: &EpisodeMsg, state: &StateMsg) -> SceneUpdate {
         top_scale: 1.0,
         color: colour(pal.target),
     };
-    SceneUpdate {
-        deletions: vec![],
-        entities: vec![SceneEntity {
-            timestamp: None,
-            frame_id: WORLD_FRAME.into(),
-            id: "table".into(),
-            lifetime: Some(Duration::default()),
-            frame_locked: false,
-            cubes,
-            cylinders: vec![target],
-            ..Default::default()
-        }],
-    }
-}
-
-/// `world → gripper` (the gripper's pose, so the 3-D panel can follow it) and
-/// `gripper → agent` (the observation's frame: the same pose); the writer sets the
-/// timestamps.
-pub fn frame_transforms(state: &StateMsg) -> FrameTransforms {
-    let pose = state.bodies.iter().find(|b| b.name == crate::sim::BodyId::Gripper).map(|b| b.pose).unwrap_or([0.0; 3]);
-    let t = |parent: &str, child: &str, p: [f32; 3]| FrameTransform {
-        timestamp: None,
-        parent_frame_id: parent.into(),
-        child_frame_id: child.into(),
-        translation: Some(Vector3 { x: p[0] as f64 * M, y: p[1] as f64 * M, z: 0.0 }),
-        rotation: yaw(p[2] as f64),
+    let entity = |frame_id: String, id: String, frame_locked: bool, cubes: Vec<CubePrimitive>, cylinders: Vec<CylinderPrimitive>| SceneEntity {
+        timestamp: ts,
+        frame_id,
+        id,
+        lifetime: Some(Duration::default()),
+        frame_locked,
+        cubes,
+        cylinders,
+        ..Default::default()
     };
-    FrameTransforms { transforms: vec![t(WORLD_FRAME, GRIPPER_FRAME, pose), t(GRIPPER_FRAME, AGENT_FRAME, [0.0; 3])] }
+    let table = vec![cube(400.0, 400.0, 0.0, -0.01, [8.0, 8.0, 0.01], pal.background)];
+    let mut entities = vec![entity(WORLD_FRAME.into(), "table".into(), false, table, vec![target])];
+    for b in &ep.bodies {
+        let cubes = if b.name == crate::sim::BodyId::Gripper {
+            crate::sim::gripper_parts_at([0.0; 3])
+                .into_iter()
+                .map(|([x, y, a], [hx, hy])| cube(x, y, a, 0.2, [2.0 * hx as f64 * M, 2.0 * hy as f64 * M, 0.4], pal.gripper))
+                .collect()
+        } else {
+            let c = if b.name == crate::sim::BodyId::Goal { pal.goal } else { pal.clutter };
+            vec![cube(0.0, 0.0, 0.0, 0.1, [2.0 * b.half[0] as f64 * M, 2.0 * b.half[1] as f64 * M, 0.2], c)]
+        };
+        entities.push(entity(body_frame(b.name), b.name.to_string(), true, cubes, vec![]));
+    }
+    let deletions = vec![SceneEntityDeletion { timestamp: ts, r#type: scene_entity_deletion::Type::All as i32, id: String::new() }];
+    SceneUpdate { deletions, entities }
 }
 
-/// Sets every timestamp of a step's viewer messages.
-pub fn stamp(t_ns: u64, obs: &mut RawImage, scene: &mut SceneUpdate, tf: &mut FrameTransforms) {
-    let ts = Some(timestamp(t_ns));
-    obs.timestamp = ts;
-    for e in &mut scene.entities {
-        e.timestamp = ts;
+/// The per-step viewer messages of one episode, kept as templates whose strings are made
+/// once: each step only sets the numbers (poses, time) and the frame, so writing a step
+/// allocates nothing but the encoded bytes' reused buffer.
+pub struct ViewerMessages {
+    tf: FrameTransforms,
+    /// For each transform, the index of its body in a step's poses (`None`: fixed).
+    tf_body: Vec<Option<usize>>,
+    obs: RawImage,
+}
+
+impl ViewerMessages {
+    /// The templates for `ep`'s bodies and observation (`channels` per pixel).
+    pub fn new(ep: &EpisodeMsg, channels: usize) -> ViewerMessages {
+        let t = |parent: &str, child: String| FrameTransform {
+            timestamp: None,
+            parent_frame_id: parent.into(),
+            child_frame_id: child,
+            translation: translation([0.0; 3]),
+            rotation: yaw(0.0),
+        };
+        // `world → gripper` first (the 3-D panel follows it) and `gripper → agent` (the
+        // observation's frame: the same pose), then `world → body` for the other bodies.
+        let gripper = ep.bodies.iter().position(|b| b.name == crate::sim::BodyId::Gripper);
+        let mut transforms = vec![t(WORLD_FRAME, GRIPPER_FRAME.into()), t(GRIPPER_FRAME, AGENT_FRAME.into())];
+        let mut tf_body = vec![gripper, None];
+        for (i, b) in ep.bodies.iter().enumerate().filter(|(i, _)| Some(*i) != gripper) {
+            transforms.push(t(WORLD_FRAME, body_frame(b.name)));
+            tf_body.push(Some(i));
+        }
+        let obs = RawImage {
+            timestamp: None,
+            frame_id: AGENT_FRAME.into(),
+            width: 84,
+            height: 84,
+            encoding: if channels == 1 { "mono8" } else { "rgb8" }.into(),
+            step: (84 * channels) as u32,
+            data: Default::default(),
+        };
+        ViewerMessages { tf: FrameTransforms { transforms }, tf_body, obs }
     }
-    for t in &mut tf.transforms {
-        t.timestamp = ts;
+
+    /// The step's `foxglove.FrameTransforms` at `t_ns`, from its bodies' poses (in the
+    /// header's order).
+    pub fn tf(&mut self, t_ns: u64, poses: &[[f32; 3]]) -> &FrameTransforms {
+        let ts = Some(timestamp(t_ns));
+        for (tr, body) in self.tf.transforms.iter_mut().zip(&self.tf_body) {
+            tr.timestamp = ts;
+            if let Some(p) = body.and_then(|i| poses.get(i)) {
+                tr.translation = translation(*p);
+                tr.rotation = yaw(p[2] as f64);
+            }
+        }
+        &self.tf
+    }
+
+    /// The step's newest observation frame (interleaved 84 × 84 × channels) as a
+    /// `foxglove.RawImage` at `t_ns` in the agent's frame (the frame's bytes are moved in,
+    /// not copied).
+    pub fn obs(&mut self, t_ns: u64, frame: Vec<u8>) -> &RawImage {
+        self.obs.timestamp = Some(timestamp(t_ns));
+        self.obs.data = frame.into();
+        &self.obs
     }
 }
 
@@ -285,16 +322,31 @@ mod tests {
     #[test]
     fn viewer_messages_round_trip_through_protobuf() {
         use prost::Message;
-        let mut img = raw_image(vec![1, 2, 3], 3);
-        let mut scene = SceneUpdate::default();
-        let mut tf = frame_transforms(&sample_state());
-        stamp(1_500_000_000, &mut img, &mut scene, &mut tf);
+        let mut ep = sample_episode();
+        ep.bodies.push(BodyInfo { name: crate::sim::BodyId::Goal, half: [10.0, 10.0] });
+        let mut v = ViewerMessages::new(&ep, 3);
         let mut buf = Vec::new();
-        encode_into(&img, &mut buf);
+        encode_into(v.obs(1_500_000_000, vec![1, 2, 3]), &mut buf);
         let back = RawImage::decode(buf.as_slice()).unwrap();
         assert_eq!(back.encoding, "rgb8");
         assert_eq!(&back.data[..], &[1, 2, 3]);
         assert_eq!(back.timestamp, Some(Timestamp::new(1, 500_000_000)));
+        // Each step sets the poses and the time of every transform, the agent's fixed.
+        encode_into(v.tf(2_000_000_000, &[[100.0, 200.0, 0.5], [300.0, 400.0, 1.0]]), &mut buf);
+        let back = FrameTransforms::decode(buf.as_slice()).unwrap();
+        let pairs: Vec<_> = back.transforms.iter().map(|t| (t.parent_frame_id.as_str(), t.child_frame_id.as_str())).collect();
+        assert_eq!(pairs, [("world", "gripper"), ("gripper", "agent"), ("world", "goal")]);
+        assert!(back.transforms.iter().all(|t| t.timestamp == Some(Timestamp::new(2, 0))));
+        let [g, a, o] = [0, 1, 2].map(|i| back.transforms[i].translation.unwrap());
+        assert_eq!((g.x, g.y, a.x, a.y, o.x, o.y), (1.0, 2.0, 0.0, 0.0, 3.0, 4.0));
+        assert_eq!(back.transforms[2].rotation, yaw(1.0));
+        // The scene: the last episode's entities deleted, the table and one frame-locked
+        // entity per body.
+        let scene = scene_update(&ep, 7);
+        assert_eq!(scene.deletions.len(), 1);
+        let ids: Vec<_> = scene.entities.iter().map(|e| (e.id.as_str(), e.frame_id.as_str(), e.frame_locked)).collect();
+        assert_eq!(ids, [("table", "world", false), ("gripper", "gripper", true), ("goal", "goal", true)]);
+        assert_eq!(scene.entities[1].cubes.len(), 3);
         assert_eq!(foxglove_schema::<RawImage>().name, "foxglove.RawImage");
         assert_eq!(foxglove_schema::<RawImage>().encoding, "protobuf");
     }

@@ -192,18 +192,21 @@ fn verify_fails_on_what_it_cannot_check_and_on_damage() {
     let (code, out) = run("gap.mcap", &eps);
     assert_eq!(code, Some(1), "{out}");
     assert!(out.contains("episode 0: message 7 is numbered step 8"), "{out}");
-    // One byte flipped inside a chunk is damage (the chunk CRC), not an early end.
+    // One byte flipped in the data section is damage (inside a chunk: the chunk's CRC;
+    // between chunks, in a message index: the data section's CRC), not an early end.
     let path = dir.join("whole.mcap");
     write(&path, &full);
-    let mut bytes = std::fs::read(&path).unwrap();
-    let mid = bytes.len() / 2;
-    bytes[mid] ^= 0x55;
-    let flipped = dir.join("flipped.mcap");
-    std::fs::write(&flipped, &bytes).unwrap();
-    let o = bge(&["verify", flipped.to_str().unwrap()]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && !String::from_utf8_lossy(&o.stdout).contains("identical"), "{err}");
-    assert!(err.contains("flipped.mcap") && err.contains("corrupt"), "{err}");
+    let whole = std::fs::read(&path).unwrap();
+    for at in [whole.len() * 3 / 10, whole.len() / 2, whole.len() * 7 / 10] {
+        let mut bytes = whole.clone();
+        bytes[at] ^= 0x55;
+        let flipped = dir.join("flipped.mcap");
+        std::fs::write(&flipped, &bytes).unwrap();
+        let o = bge(&["verify", flipped.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && !String::from_utf8_lossy(&o.stdout).contains("identical"), "byte {at}: {err}");
+        assert!(err.contains("flipped.mcap") && err.contains("corrupt"), "byte {at}: {err}");
+    }
 }
 
 #[test]

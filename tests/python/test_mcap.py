@@ -4,6 +4,7 @@ Foxglove schemas (`foxglove-schemas-protobuf`); the JSON channels' embedded sche
 reader as strict as Lichtblick's and every message validates against them (`jsonschema`)."""
 
 import json
+import math
 import pathlib
 
 import jsonschema
@@ -112,17 +113,26 @@ def test_every_channel_decodes_and_validates(recording):
                 assert len(official.data) == 84 * 84 and official.frame_id == "agent"
                 assert (official.timestamp.seconds, official.timestamp.nanos) == (sec, nsec)
             elif channel.topic == "/bge/scene":
-                (entity,) = official.entities
-                assert len(entity.cubes) == 1 + 3 + 1 + 3  # table, gripper parts, goal, clutter
-                assert len(entity.cylinders) == 1 and entity.frame_id == "world"
-                assert (entity.timestamp.seconds, entity.timestamp.nanos) == (sec, nsec)
+                # Once per episode: the last episode's entities deleted, then the table
+                # and one entity per body, locked to the body's frame.
+                assert [d.type for d in official.deletions] == [1]  # ALL
+                entities = {e.id: e for e in official.entities}
+                assert list(entities) == ["table", "gripper", "goal", "clutter 0", "clutter 1", "clutter 2"]
+                assert len(entities["table"].cubes) == 1 and len(entities["table"].cylinders) == 1
+                assert entities["table"].frame_id == "world" and not entities["table"].frame_locked
+                assert len(entities["gripper"].cubes) == 3
+                for name, e in entities.items():
+                    assert (e.timestamp.seconds, e.timestamp.nanos) == (sec, nsec)
+                    if name != "table":
+                        assert e.frame_id == name and e.frame_locked
             elif channel.topic == "/tf":
                 pairs = [(t.parent_frame_id, t.child_frame_id) for t in official.transforms]
-                assert pairs == [("world", "gripper"), ("gripper", "agent")]
+                assert pairs == [("world", "gripper"), ("gripper", "agent"), ("world", "goal"),
+                                 ("world", "clutter 0"), ("world", "clutter 1"), ("world", "clutter 2")]
                 assert all((t.timestamp.seconds, t.timestamp.nanos) == (sec, nsec) for t in official.transforms)
-        assert counts["/bge/episode"] == 3
+        assert counts["/bge/episode"] == 3 and counts["/bge/scene"] == 3
         n = counts["/bge/step"]
-        assert n > 3 and all(counts[t] == n for t in ("/bge/state", "/bge/obs", "/bge/scene", "/tf"))
+        assert n > 3 and all(counts[t] == n for t in ("/bge/state", "/bge/obs", "/tf"))
         attachments = list(reader.iter_attachments())
         assert len(attachments) == 1 and attachments[0].media_type == "text/x-ron"
         assert b"exp3" in attachments[0].data
@@ -139,9 +149,15 @@ def test_the_gripper_transform_is_its_recorded_pose(recording):
                 tfs[message.log_time] = FrameTransforms.FromString(message.data)
     assert states.keys() == tfs.keys()
     for t, st in list(states.items())[:20]:
-        x, y, _a = st["bodies"][0]["pose"]
-        tr = tfs[t].transforms[0].translation
-        assert tr.x == pytest.approx(x * 0.01, abs=1e-6) and tr.y == pytest.approx(y * 0.01, abs=1e-6)
+        # Every body's transform is its recorded pose (the scene's entities hang in them).
+        by_child = {tr.child_frame_id: tr for tr in tfs[t].transforms}
+        for body in st["bodies"]:
+            x, y, a = body["pose"]
+            tr = by_child[body["name"]]
+            assert tr.parent_frame_id == "world"
+            assert tr.translation.x == pytest.approx(x * 0.01, abs=1e-6) and tr.translation.y == pytest.approx(y * 0.01, abs=1e-6)
+            yaw = 2 * math.atan2(tr.rotation.z, tr.rotation.w)  # the same heading, modulo 2π
+            assert (math.cos(yaw), math.sin(yaw)) == pytest.approx((math.cos(a), math.sin(a)), abs=1e-5)
 
 
 def test_the_layout_file_names_channels_a_recording_has(recording):
