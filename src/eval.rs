@@ -6,7 +6,7 @@
 use crate::env::{CurriculumMode, Env, EnvError};
 use crate::level::Level;
 use crate::policy::{LoadedPolicy, PolicyError};
-use crate::record::EpisodeRecorder;
+use crate::record::{EncodedEpisode, EpisodeRecorder};
 use crate::sim::{LeftWorld, Outcome, StepRecord};
 use crate::util::episode_seed;
 use rand::SeedableRng;
@@ -190,15 +190,37 @@ pub fn evaluate_with(
     let jobs = opts.jobs.min(opts.episodes);
     // No more environments per worker than it can have episodes for.
     let opts = &EvalOptions { jobs, batch: opts.batch.min(opts.episodes.div_ceil(jobs)), ..opts.clone() };
+    let fail = |e: EvalError| {
+        first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+        next.store(usize::MAX / 2, Ordering::SeqCst);
+    };
     std::thread::scope(|s| {
-        for _ in 0..jobs {
-            s.spawn(|| {
-                if let Err(e) = worker(level, policy, opts, &next, &results, on_done, sinks) {
-                    first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
-                    next.store(usize::MAX / 2, Ordering::SeqCst);
+        // Recording: the workers serialise their episodes and hand them to one writer
+        // thread (compression and file writes), so no worker waits for another's writes;
+        // the channel's bound keeps what waits in memory to a few episodes.
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(u64, EncodedEpisode)>(2 * jobs);
+        if let Some(rec) = sinks.recorder {
+            let fail = &fail;
+            s.spawn(move || {
+                for (k, ep) in rx {
+                    if let Err(e) = rec.lock().unwrap_or_else(|p| p.into_inner()).submit_encoded(k, ep) {
+                        fail(e.into());
+                        return;
+                    }
                 }
             });
         }
+        for _ in 0..jobs {
+            let tx = sinks.recorder.is_some().then(|| tx.clone());
+            let fail = &fail;
+            let (next, results) = (&next, &results);
+            s.spawn(move || {
+                if let Err(e) = worker(level, policy, opts, next, results, on_done, sinks, tx) {
+                    fail(e);
+                }
+            });
+        }
+        drop(tx);
     });
     if let Some(e) = first_error.into_inner().unwrap_or_else(|p| p.into_inner()) {
         return Err(e);
@@ -216,6 +238,7 @@ fn worker(
     results: &Mutex<Vec<EpisodeResult>>,
     on_done: &(dyn Fn(&EpisodeResult) + Sync),
     sinks: EvalSinks<'_>,
+    recording: Option<std::sync::mpsc::SyncSender<(u64, EncodedEpisode)>>,
 ) -> Result<(), EvalError> {
     let policy = spec.instantiate()?;
     let (policy_name, sha) = spec.identity();
@@ -281,11 +304,12 @@ fn worker(
             let slot = &mut slots[k];
             let (index, seed) = slot.episode.unwrap_or((0, 0));
             let result = EpisodeResult::of(index, seed, &slot.env.last_record());
-            if let (Some(rec), Some(ep)) = (sinks.recorder, slot.recorder.as_mut().and_then(|r| r.take_finished())) {
-                // Serialise here, in parallel; the lock only orders and writes.
+            if let (Some(tx), Some(ep)) = (&recording, slot.recorder.as_mut().and_then(|r| r.take_finished())) {
+                // Serialise here, in parallel; the writer thread orders and writes.
                 let k = opts.record_offset + index as u64;
-                let encoded = ep.encode(k);
-                rec.lock().unwrap_or_else(|p| p.into_inner()).submit_encoded(k, encoded)?;
+                if tx.send((k, ep.encode(k))).is_err() {
+                    return Ok(()); // the writer stopped on an error, which it reported
+                }
             }
             on_done(&result);
             results.lock().unwrap_or_else(|p| p.into_inner()).push(result);
