@@ -203,6 +203,16 @@ impl Action {
     pub fn index(self) -> u8 {
         self as u8
     }
+
+    /// What the action does, as the window tools label it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Action::Forward => "forward",
+            Action::Backward => "backward",
+            Action::TurnLeft => "turn left",
+            Action::TurnRight => "turn right",
+        }
+    }
 }
 
 /// How an episode ended.

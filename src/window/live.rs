@@ -20,7 +20,6 @@ use bevy_egui::egui;
 use rand_chacha::ChaCha8Rng;
 
 const SPEEDS: [f32; 6] = [0.25, 0.5, 1.0, 2.0, 4.0, 8.0];
-const ACTIONS: [&str; 4] = ["forward", "backward", "turn left", "turn right"];
 
 /// A live episode and what drives it.
 pub struct Live {
@@ -347,7 +346,7 @@ impl Live {
             ui.label(format!("{} / {}", info.steps, self.env.config().max_timesteps));
             ui.end_row();
             ui.label("last action");
-            ui.label(self.last_action.map_or("—".into(), |a| format!("{a} {}", ACTIONS[a as usize % 4])));
+            ui.label(self.last_action.map_or("—".into(), |a| format!("{a} {}", crate::sim::Action::from_index(a as i64).map_or("?", |x| x.name()))));
             ui.end_row();
             ui.label("reward / return");
             ui.label(format!("{:.3} / {:.3}", self.last.as_ref().map_or(0.0, |r| r.record.reward), info.episode_return));

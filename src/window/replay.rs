@@ -238,7 +238,7 @@ fn ui(
             if let Some(s) = r.data.steps.get(r.step).map(|m| &m.record) {
                 let action = match s.action {
                     None => "— (reset)".to_string(),
-                    Some(a) => format!("{a} {}", ["forward", "backward", "turn left", "turn right"].get(a as usize).unwrap_or(&"?")),
+                    Some(a) => format!("{a} {}", crate::sim::Action::from_index(a as i64).map_or("?", |x| x.name())),
                 };
                 egui::Grid::new("step").num_columns(2).show(ui, |ui| {
                     ui.label("action");

@@ -104,7 +104,7 @@ fn metadata_is_checked_against_the_level() {
     let e = p.check(&cfg(&["agent_act_repeat=2"]), Some("exp3")).unwrap_err().to_string();
     assert!(e.contains("agent_act_repeat"), "{e}");
     let e = p.check(&cfg(&["grayscale=false"]), Some("exp3")).unwrap_err().to_string();
-    assert!(e.contains("12"), "{e}");
+    assert!(e.contains("the model says 4 input channels") && e.contains("the level says 12 (4 frames × 3 channels)"), "{e}");
     let rgb = OnnxPolicy::load(&fixture("ppo_rgb.onnx"), Selection::Greedy).unwrap();
     assert!(rgb.check(&cfg(&["grayscale=false"]), None).unwrap().is_empty());
     let e = rgb.check(&cfg(&["grayscale=false", "agent_history_len=4", "transpose=false"]), None).unwrap_err().to_string();

@@ -146,7 +146,7 @@ fn ground_friction_stops_a_pushed_goal() {
 }
 
 #[test]
-fn curriculum_grows_with_successes_and_reports_in_info() {
+fn curriculum_starts_small_and_reports_in_info() {
     let mut env = env_for("levels/exp6.ron", &[]);
     let info = env.reset(Some(1)).unwrap();
     let c = info.curriculum.expect("exp6 has a curriculum");
