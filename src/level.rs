@@ -396,16 +396,17 @@ impl Level {
     }
 
     /// Pairs of layout bodies whose bounding circles overlap (for warnings in `level check`
-    /// and the editor): `(a, b)` names, e.g. `("goal", "clutter 0")`.
-    pub fn layout_overlaps(&self) -> Vec<(String, String)> {
+    /// and the editor), e.g. `(Goal, Clutter(0))`.
+    pub fn layout_overlaps(&self) -> Vec<(crate::sim::BodyId, crate::sim::BodyId)> {
+        use crate::sim::BodyId;
         let Some(l) = &self.layout else { return Vec::new() };
         let mut circles = vec![
-            ("gripper".to_owned(), l.gripper.x, l.gripper.y, crate::sim::GRIPPER_RADIUS),
-            ("goal".to_owned(), l.goal.x, l.goal.y, crate::sim::GOAL_HALF * std::f32::consts::SQRT_2),
-            ("target".to_owned(), l.target.x, l.target.y, crate::sim::TARGET_RADIUS),
+            (BodyId::Gripper, l.gripper.x, l.gripper.y, crate::sim::GRIPPER_RADIUS),
+            (BodyId::Goal, l.goal.x, l.goal.y, crate::sim::GOAL_HALF * std::f32::consts::SQRT_2),
+            (BodyId::Target, l.target.x, l.target.y, crate::sim::TARGET_RADIUS),
         ];
         for (i, c) in l.clutter.iter().enumerate() {
-            circles.push((format!("clutter {i}"), c.x, c.y, 0.5 * (c.w * c.w + c.h * c.h).sqrt()));
+            circles.push((BodyId::Clutter(i), c.x, c.y, 0.5 * (c.w * c.w + c.h * c.h).sqrt()));
         }
         let mut out = Vec::new();
         for i in 0..circles.len() {
@@ -413,7 +414,7 @@ impl Level {
                 let (a, b) = (&circles[i], &circles[j]);
                 // The goal is meant to end on the target; starting there is legal but odd.
                 if ((a.1 - b.1).powi(2) + (a.2 - b.2).powi(2)).sqrt() < a.3 + b.3 {
-                    out.push((a.0.clone(), b.0.clone()));
+                    out.push((a.0, b.0));
                 }
             }
         }

@@ -56,9 +56,9 @@ pub enum EditError {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Warning {
     /// Two bodies' bounding circles overlap.
-    Overlap(String, String),
+    Overlap(Target, Target),
     /// A body's centre is outside the world (saving is refused until it is moved back).
-    OutOfBounds(String),
+    OutOfBounds(Target),
 }
 
 /// The editor's state: the level, its file, undo/redo, and what was last saved.
@@ -85,16 +85,16 @@ pub fn warnings(level: &Level) -> Vec<Warning> {
     let mut out: Vec<Warning> = level.layout_overlaps().into_iter().map(|(a, b)| Warning::Overlap(a, b)).collect();
     if let Some(l) = &level.layout {
         let inside = crate::inside_world;
-        let mut check = |name: String, x: f32, y: f32| {
+        let mut check = |name: Target, x: f32, y: f32| {
             if !inside(x, y) {
                 out.push(Warning::OutOfBounds(name));
             }
         };
-        check(Target::Gripper.to_string(), l.gripper.x, l.gripper.y);
-        check(Target::Goal.to_string(), l.goal.x, l.goal.y);
-        check(Target::Target.to_string(), l.target.x, l.target.y);
+        check(Target::Gripper, l.gripper.x, l.gripper.y);
+        check(Target::Goal, l.goal.x, l.goal.y);
+        check(Target::Target, l.target.x, l.target.y);
         for (i, c) in l.clutter.iter().enumerate() {
-            check(Target::Clutter(i).to_string(), c.x, c.y);
+            check(Target::Clutter(i), c.x, c.y);
         }
     }
     out
@@ -354,9 +354,9 @@ mod tests {
         let mut e = editor();
         assert!(e.warnings().is_empty());
         e.apply(Edit::Move(Target::Goal, 210.0, 205.0)).unwrap();
-        assert!(e.warnings().contains(&Warning::Overlap("gripper".into(), "goal".into())));
+        assert!(e.warnings().contains(&Warning::Overlap(Target::Gripper, Target::Goal)));
         e.apply(Edit::Move(Target::Clutter(0), 900.0, 100.0)).unwrap();
-        assert!(e.warnings().contains(&Warning::OutOfBounds("clutter 0".into())));
+        assert!(e.warnings().contains(&Warning::OutOfBounds(Target::Clutter(0))));
         assert_eq!(snap(213.0, 25.0), 225.0);
         assert!((snap_angle(0.4, 15.0) - 30f32.to_radians()).abs() < 1e-6);
     }

@@ -515,17 +515,11 @@ fn overlay(st: Res<EditState>, mut gizmos: Gizmos) {
     for w in crate::editor::warnings(&level) {
         match w {
             Warning::Overlap(a, b) => {
-                for n in [a, b] {
-                    if let Ok(t) = n.parse::<Target>() {
-                        outline(&mut gizmos, t, Color::srgb(1.0, 0.55, 0.0), 6.0);
-                    }
+                for t in [a, b] {
+                    outline(&mut gizmos, t, Color::srgb(1.0, 0.55, 0.0), 6.0);
                 }
             }
-            Warning::OutOfBounds(n) => {
-                if let Ok(t) = n.parse::<Target>() {
-                    outline(&mut gizmos, t, Color::srgb(1.0, 0.0, 0.3), 9.0);
-                }
-            }
+            Warning::OutOfBounds(t) => outline(&mut gizmos, t, Color::srgb(1.0, 0.0, 0.3), 9.0),
         }
     }
     if let Some(t) = st.selected {
