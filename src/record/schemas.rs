@@ -23,8 +23,6 @@ use serde_json::{Map, Value, json};
 
 /// The frame of the table (world px scaled to metres).
 pub const WORLD_FRAME: &str = "world";
-/// The gripper's frame (its mouth's centre, +x its heading), child of [`WORLD_FRAME`].
-pub const GRIPPER_FRAME: &str = "gripper";
 /// The agent-centric observation's frame, the gripper's (the image's up is the heading).
 pub const AGENT_FRAME: &str = "agent";
 
@@ -157,7 +155,8 @@ fn cube(x: f32, y: f32, angle: f32, z: f64, size: [f64; 3], c: [u8; 3]) -> CubeP
     }
 }
 
-/// The frame a body's scene entity hangs in (its name: `gripper`, `goal`, `clutter N`).
+/// The frame a body's scene entity hangs in, a child of [`WORLD_FRAME`] at the body's pose
+/// (+x its heading): its name, `gripper`, `goal` or `clutter N`.
 pub fn body_frame(name: crate::sim::BodyId) -> String {
     name.to_string()
 }
@@ -229,7 +228,8 @@ impl ViewerMessages {
         // `world → gripper` first (the 3-D panel follows it) and `gripper → agent` (the
         // observation's frame: the same pose), then `world → body` for the other bodies.
         let gripper = ep.bodies.iter().position(|b| b.name == crate::sim::BodyId::Gripper);
-        let mut transforms = vec![t(WORLD_FRAME, GRIPPER_FRAME.into()), t(GRIPPER_FRAME, AGENT_FRAME.into())];
+        let gripper_frame = body_frame(crate::sim::BodyId::Gripper);
+        let mut transforms = vec![t(WORLD_FRAME, gripper_frame.clone()), t(&gripper_frame, AGENT_FRAME.into())];
         let mut tf_body = vec![gripper, None];
         for (i, b) in ep.bodies.iter().enumerate().filter(|(i, _)| Some(*i) != gripper) {
             transforms.push(t(WORLD_FRAME, body_frame(b.name)));
