@@ -6,7 +6,8 @@
 //!
 //! | feature | what it adds |
 //! |---|---|
-//! | *(default)* | the headless simulator, ONNX policies (tract, or ONNX Runtime at run time), batch evaluation, the CLI |
+//! | *(default)* | the headless simulator, ONNX policies (on ONNX Runtime, loaded at run time from `ORT_DYLIB_PATH`), batch evaluation, the CLI |
+//! | `tract` | the pure-Rust tract backend, used when `ORT_DYLIB_PATH` is not set |
 //!
 //! The pieces: [`level`] (RON levels) → [`env::Env`] (one headless Bevy app built from
 //! [`plugin::SimPlugin`]: the systems of [`sim`], [`reward`] and [`observe`]) → [`eval`] (parallel batch evaluation

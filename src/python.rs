@@ -620,10 +620,150 @@ fn metrics<'py>(py: Python<'py>, rewards: Vec<f64>, lengths: Vec<u32>, outcomes:
     Ok(d)
 }
 
+// ---------------------------------------------------------------- distributed evaluation
+//
+// The pieces `bge.ray` runs on a cluster, each the engine's own code: the level and the
+// model travel as text and bytes (no shared file system), a task evaluates a slice of the
+// episode indices with `bge eval`'s evaluator, and the driver builds the report from the
+// merged results with `bge eval`'s report code.
+
+/// A level from its RON text (`level_file` names it in messages) with `--set` overrides.
+fn level_from_text(text: &str, level_file: &str, sets: &[String]) -> PyResult<Level> {
+    let path = std::path::Path::new(level_file);
+    let level = Level::parse(text, path).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let mut ov = Vec::with_capacity(sets.len());
+    for s in sets {
+        ov.push(crate::config::parse_override(s).map_err(|e| PyValueError::new_err(format!("--set {s}: {e}")))?);
+    }
+    let given: Vec<String> = sets.iter().map(|s| format!("--set {s}")).collect();
+    level.with_overrides(&ov).map_err(|e| PyValueError::new_err(format!("{level_file} with {}: {e}", given.join(" "))))
+}
+
+/// A policy resolved against the level as `bge eval` resolves it: `model` holds a model's
+/// bytes (read on the driver), `policy` its path as the user gave it.
+fn resolve_for_eval(level: &Level, policy: &str, model: Option<&[u8]>, sample: bool, epsilon: Option<f32>, any_level: bool) -> PyResult<(crate::policy::PolicySpec, crate::policy::LoadedPolicy, Vec<String>)> {
+    use crate::policy::{PolicySpec, Selection};
+    let selection = Selection::from_flags(sample, epsilon).map_err(PyValueError::new_err)?;
+    let spec = PolicySpec::parse(policy, selection);
+    let name = (!any_level).then_some(level.name.as_str());
+    let err = |e: crate::policy::PolicyError| PyValueError::new_err(format!("evaluating {}: {e}", spec.label()));
+    let (loaded, warnings) = match (&spec, model) {
+        (PolicySpec::Onnx { .. }, Some(bytes)) => spec.resolve_bytes(bytes.to_vec(), &level.config, name).map_err(err)?,
+        _ => spec.resolve(&level.config, name).map_err(err)?,
+    };
+    Ok((spec, loaded, warnings))
+}
+
+/// The agents `bge eval --policy P… [--no-baseline]` evaluates, in its order: the policies
+/// given, then the expert and the random baseline unless `no_baseline`.
+#[pyfunction]
+#[pyo3(signature = (policies, no_baseline=false))]
+fn eval_agents(policies: Vec<String>, no_baseline: bool) -> Vec<(String, String)> {
+    crate::policy::PolicySpec::agents(&policies, crate::policy::Selection::Greedy, no_baseline)
+        .iter()
+        .map(|s| {
+            let text = match s {
+                crate::policy::PolicySpec::Onnx { path, .. } => path.display().to_string(),
+                other => other.label(),
+            };
+            (text, s.label())
+        })
+        .collect()
+}
+
+/// Checks a policy against a level as `bge eval` does before any episode runs: returns
+/// `(label, policy, sha256, warnings)` (the report's name, identity and hash of the
+/// agent); a bad level, override or model raises ValueError with the engine's message.
+#[pyfunction]
+#[pyo3(signature = (level_text, level_file, policy, model=None, sets=Vec::new(), sample=false, epsilon=None, any_level=false))]
+fn eval_check(level_text: &str, level_file: &str, policy: &str, model: Option<Vec<u8>>, sets: Vec<String>, sample: bool, epsilon: Option<f32>, any_level: bool) -> PyResult<(String, String, Option<String>, Vec<String>)> {
+    let level = level_from_text(level_text, level_file, &sets)?;
+    let (spec, loaded, warnings) = resolve_for_eval(&level, policy, model.as_deref(), sample, epsilon, any_level)?;
+    let (identity, sha) = loaded.identity();
+    Ok((spec.label(), identity, sha, warnings))
+}
+
+/// Evaluates episodes `first .. first + episodes` of a `bge eval --seed SEED` run of one
+/// policy, with the engine's evaluator (`jobs` threads, `batch` environments each; the
+/// GIL is released): the episodes' results as JSON (a list in index order, `bge eval
+/// --json`'s `episodes`), the same whatever the slicing. `record` writes them to an MCAP
+/// file (`bge verify` and `bge replay` open it).
+#[pyfunction]
+#[pyo3(signature = (level_text, level_file, policy, first, episodes, seed, model=None, sets=Vec::new(), jobs=1, batch=None, curriculum_final=true, sample=false, epsilon=None, any_level=false, record=None))]
+fn eval_episodes(
+    py: Python<'_>,
+    level_text: &str,
+    level_file: &str,
+    policy: &str,
+    first: usize,
+    episodes: usize,
+    seed: u64,
+    model: Option<Vec<u8>>,
+    sets: Vec<String>,
+    jobs: usize,
+    batch: Option<usize>,
+    curriculum_final: bool,
+    sample: bool,
+    epsilon: Option<f32>,
+    any_level: bool,
+    record: Option<std::path::PathBuf>,
+) -> PyResult<String> {
+    let level = level_from_text(level_text, level_file, &sets)?;
+    let (spec, loaded, _warnings) = resolve_for_eval(&level, policy, model.as_deref(), sample, epsilon, any_level)?;
+    let opts = crate::eval::EvalOptions { episodes, seed, jobs: jobs.max(1), batch: batch.unwrap_or(spec.default_batch()), curriculum_final, record_offset: 0, first };
+    let label = spec.label();
+    let results = py.detach(|| -> Result<Vec<crate::eval::EpisodeResult>, String> {
+        let recorder = match &record {
+            Some(p) => Some(std::sync::Mutex::new(crate::record::Recorder::create(p).map_err(|e| e.to_string())?)),
+            None => None,
+        };
+        let sinks = crate::eval::EvalSinks { recorder: recorder.as_ref(), stop: None };
+        let res = crate::eval::evaluate_with(&level, &loaded, &opts, &|_| {}, sinks).map_err(|e| format!("evaluating {label}: {e}"))?;
+        if let Some(r) = recorder {
+            r.into_inner().unwrap_or_else(|p| p.into_inner()).finish().map_err(|e| e.to_string())?;
+        }
+        Ok(res)
+    });
+    let results = results.map_err(PyRuntimeError::new_err)?;
+    serde_json::to_string(&results).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+/// The report `bge eval` prints and writes, from each agent's merged episodes: `agents` is
+/// a list of `(label, policy, sha256, episodes_json)` in column order, `episodes_json`
+/// the (concatenated) results of `eval_episodes`. Returns `(text, json, csv)`: the header
+/// and table as printed, the `--json` report and the `--csv` rows.
+#[pyfunction]
+#[pyo3(signature = (level_text, level_file, seed, episodes, agents, sets=Vec::new(), curriculum_final=true))]
+fn eval_report(level_text: &str, level_file: &str, seed: u64, episodes: usize, agents: Vec<(String, String, Option<String>, String)>, sets: Vec<String>, curriculum_final: bool) -> PyResult<(String, String, String)> {
+    use crate::eval::report::{AgentReport, Report, curriculum_stage};
+    let level = level_from_text(level_text, level_file, &sets)?;
+    let mut cols = Vec::with_capacity(agents.len());
+    for (label, policy, sha, json) in agents {
+        let eps: Vec<crate::eval::EpisodeResult> = serde_json::from_str(&json).map_err(|e| PyValueError::new_err(format!("{label}: episodes: {e}")))?;
+        cols.push(AgentReport::new(label, policy, sha, eps));
+    }
+    let report = Report {
+        level: level.name.clone(),
+        level_file: level_file.to_string(),
+        seed,
+        episodes,
+        config: level.config.clone(),
+        curriculum_stage: curriculum_stage(&level, curriculum_final).into(),
+        agents: cols,
+    };
+    let json = report.to_json().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let csv = report.to_csv().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    Ok((report.header() + &report.table(), json, String::from_utf8_lossy(&csv).into_owned()))
+}
+
 #[pymodule]
 fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
     m.add_function(wrap_pyfunction!(metrics, m)?)?;
+    m.add_function(wrap_pyfunction!(eval_agents, m)?)?;
+    m.add_function(wrap_pyfunction!(eval_check, m)?)?;
+    m.add_function(wrap_pyfunction!(eval_episodes, m)?)?;
+    m.add_function(wrap_pyfunction!(eval_report, m)?)?;
     m.add_class::<NativeEnv>()?;
     m.add_class::<NativeVectorEnv>()?;
     m.add_class::<PyRecording>()?;

@@ -261,6 +261,16 @@ def onnx_state_dict(policy, path: Path) -> dict:
             names += ["policy." + t + rest for t in trunks]
         if key.startswith("q_net_target."):  # DQN: the target network starts as the Q-network
             names.append("policy.q_net." + key.split(".", 1)[1])
+        if key.startswith(("q_net.", "q_net_target.")):
+            # A DQN student from a PPO-contract model: the same function (convs, FC 512 ReLU,
+            # 4 outputs), so the actor's path becomes the Q-network and its logits the
+            # q_values (same argmax, same greedy play).
+            rest = key.split(".", 1)[1]
+            for dqn, ppo in (("features_extractor.cnn.", None), ("features_extractor.linear.0.", "mlp_extractor.policy_net.0."),
+                             ("q_net.0.", "action_net.")):
+                if rest.startswith(dqn):
+                    tail = rest[len(dqn):]
+                    names += ["policy." + t + "cnn." + tail for t in trunks] if ppo is None else ["policy." + ppo + tail]
         found = next((weights[n] for n in names if n in weights), None)
         if found is None and key.endswith(".bias") and ("policy." + key[:-4] + "weight") in weights:
             found = np.zeros(tuple(ref.shape), np.float32)

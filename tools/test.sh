@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The test command: builds everything with one profile (release), sharing one cargo target
-# dir (tools/env.sh), then runs the Rust tests (tract, and ONNX Runtime from the onnxruntime
-# wheel as the second backend) and the Python tests against the freshly built wheel.
+# dir (tools/env.sh), then runs the Rust tests (on ONNX Runtime, the onnxruntime wheel's
+# library: the default backend) and the Python tests against the freshly built wheel.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . tools/env.sh
@@ -17,7 +17,7 @@ if [ -z "$ort" ]; then
     echo "test.sh: the onnxruntime wheel in $venv has no libonnxruntime.so" >&2
     exit 1
 fi
-export BGE_ORT_DYLIB="$ort"
+export BGE_ORT_DYLIB="$ort" ORT_DYLIB_PATH="$ort"
 
 echo "== cargo build (release, features: ${BGE_FEATURES:-none})"
 cargo build --release --locked --features "$BGE_FEATURES" --bin bge

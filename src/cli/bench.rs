@@ -213,7 +213,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
             let (loaded, _) = spec.resolve(&level.config, None)?;
             let mut episodes = jobs * b;
             let stepped: anyhow::Result<f64> = loop {
-                let opts = crate::eval::EvalOptions { episodes, seed: 11, jobs, batch: b, curriculum_final: true, record_offset: 0 };
+                let opts = crate::eval::EvalOptions { episodes, seed: 11, jobs, batch: b, curriculum_final: true, record_offset: 0, first: 0 };
                 let t = Instant::now();
                 let results = crate::eval::evaluate(&level, &loaded, &opts, &|_| {})?;
                 let secs = t.elapsed().as_secs_f64();

@@ -81,13 +81,43 @@ impl PolicySpec {
     pub fn resolve(&self, config: &EnvConfig, level_name: Option<&str>) -> Result<(LoadedPolicy, Vec<String>), PolicyError> {
         match self {
             PolicySpec::Random | PolicySpec::Expert => Ok((LoadedPolicy { spec: self.clone(), model: None }, Vec::new())),
+            PolicySpec::Onnx { path, .. } => self.resolve_bytes(onnx::read_model(path)?, config, level_name),
+        }
+    }
+
+    /// [`PolicySpec::resolve`] for a model whose bytes were read elsewhere (sent with a task
+    /// of a distributed evaluation, where no file system is shared): the spec's path names
+    /// the model in messages and reports. `random` and `expert` ignore the bytes.
+    pub fn resolve_bytes(&self, bytes: Vec<u8>, config: &EnvConfig, level_name: Option<&str>) -> Result<(LoadedPolicy, Vec<String>), PolicyError> {
+        match self {
+            PolicySpec::Random | PolicySpec::Expert => Ok((LoadedPolicy { spec: self.clone(), model: None }, Vec::new())),
             PolicySpec::Onnx { path, selection } => {
-                let bytes = onnx::read_model(path)?;
                 let sha256 = crate::util::sha256_hex(&bytes);
                 let warnings = OnnxPolicy::from_bytes(path, &bytes, sha256.clone(), *selection)?.check(config, level_name)?;
                 Ok((LoadedPolicy { spec: self.clone(), model: Some(std::sync::Arc::new((bytes, sha256))) }, warnings))
             }
         }
+    }
+
+    /// The agents of an evaluation (`bge eval --policy P…`): the policies asked for, then,
+    /// unless `no_baseline`, the references every table carries where they are not already
+    /// among them: the privileged expert (the upper bound) and the random baseline (SPEC §9).
+    pub fn agents(policies: &[String], selection: Selection, no_baseline: bool) -> Vec<PolicySpec> {
+        let mut specs: Vec<PolicySpec> = policies.iter().map(|p| PolicySpec::parse(p, selection)).collect();
+        if !no_baseline {
+            for r in [PolicySpec::Expert, PolicySpec::Random] {
+                if !specs.contains(&r) {
+                    specs.push(r);
+                }
+            }
+        }
+        specs
+    }
+
+    /// Environments a worker steps together for this policy unless told otherwise: 8 for a
+    /// model (batched inference), 1 for the others.
+    pub fn default_batch(&self) -> usize {
+        if matches!(self, PolicySpec::Onnx { .. }) { 8 } else { 1 }
     }
 
     /// Resolves and instantiates the policy in one go (one environment's driver).

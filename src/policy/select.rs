@@ -17,6 +17,17 @@ pub enum Selection {
 }
 
 impl Selection {
+    /// The selection `bge eval --sample` or `--epsilon E` asks for (neither: greedy).
+    pub fn from_flags(sample: bool, epsilon: Option<f32>) -> Result<Selection, String> {
+        match (sample, epsilon) {
+            (true, Some(_)) => Err("--sample and --epsilon exclude each other".into()),
+            (true, None) => Ok(Selection::Sample),
+            (false, Some(e)) if (0.0..=1.0).contains(&e) => Ok(Selection::Epsilon(e)),
+            (false, Some(e)) => Err(format!("--epsilon must lie in [0, 1], found {e}")),
+            (false, None) => Ok(Selection::Greedy),
+        }
+    }
+
     /// The action this selection picks from one row of 4 logits or Q-values, drawing from
     /// the episode's `rng` where it is random.
     pub fn choose(self, row: &[f32], rng: &mut ChaCha8Rng) -> usize {

@@ -93,7 +93,7 @@ fn evaluation_is_the_same_for_any_jobs_and_batch() {
     use bge::policy::PolicySpec;
     let level = bge::level::Level::load(crate::repo("levels/exp3.ron")).unwrap();
     let run = |jobs, batch| {
-        let opts = EvalOptions { episodes: 12, seed: 3, jobs, batch, curriculum_final: true, record_offset: 0 };
+        let opts = EvalOptions { episodes: 12, seed: 3, jobs, batch, curriculum_final: true, record_offset: 0, first: 0 };
         let (random, _) = PolicySpec::Random.resolve(&level.config, None).unwrap();
         evaluate(&level, &random, &opts, &|_| {}).unwrap()
     };

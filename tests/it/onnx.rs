@@ -1,7 +1,7 @@
-//! ONNX policies: reference outputs from Python onnxruntime, for tract (in-process) and for
-//! a real ONNX Runtime (through `bge model verify` in a child process with
-//! `ORT_DYLIB_PATH`, since the backend is chosen once per process); the metadata checks
-//! and the bad-model errors.
+//! ONNX policies: reference outputs from Python onnxruntime, for the in-process backend (ONNX
+//! Runtime from `ORT_DYLIB_PATH`, which `tools/test.sh` sets; tract in a `--features tract`
+//! build without it), for a real ONNX Runtime and for tract each in a child process (the
+//! backend is chosen once per process); the metadata checks and the bad-model errors.
 
 use crate::repo;
 use bge::config::EnvConfig;
@@ -26,7 +26,7 @@ fn fixture(name: &str) -> std::path::PathBuf {
 }
 
 #[test]
-fn tract_matches_python_onnxruntime_within_1e_5() {
+fn in_process_backend_matches_python_onnxruntime_within_1e_5() {
     for m in MODELS {
         let r: Reference = serde_json::from_str(&std::fs::read_to_string(fixture(&format!("{m}.ref.json"))).unwrap()).unwrap();
         let input = std::fs::read(fixture(&format!("{m}.input.bin"))).unwrap();
@@ -54,15 +54,11 @@ fn tract_matches_python_onnxruntime_within_1e_5() {
 #[test]
 fn onnx_runtime_matches_python_onnxruntime_within_1e_5() {
     // The real ONNX Runtime: $BGE_ORT_DYLIB (tools/test.sh sets it), else the onnxruntime
-    // wheel in the venv tools/venv.sh makes. Without either the test fails, naming both,
-    // unless BGE_SKIP_ORT=1 says to skip it on purpose.
-    let Some(lib) = std::env::var_os("BGE_ORT_DYLIB").map(std::path::PathBuf::from).or_else(venv_onnxruntime) else {
-        if std::env::var_os("BGE_SKIP_ORT").is_some_and(|v| v == "1") {
-            eprintln!("skipped: BGE_SKIP_ORT=1");
-            return;
-        }
-        panic!("no ONNX Runtime library: set BGE_ORT_DYLIB to the onnxruntime wheel's capi/libonnxruntime.so.* (bash tools/test.sh does), or BGE_SKIP_ORT=1 to skip this test");
-    };
+    // wheel in a venv tools/venv.sh or tools/ort.sh makes. It is the default backend, so
+    // without it the test fails, naming where it looked.
+    let lib = std::env::var_os("BGE_ORT_DYLIB").filter(|v| !v.is_empty()).map(std::path::PathBuf::from).or_else(venv_onnxruntime).unwrap_or_else(|| {
+        panic!("no ONNX Runtime library: set BGE_ORT_DYLIB to the onnxruntime wheel's capi/libonnxruntime.so.* (bash tools/test.sh does; bash tools/ort.sh prints one)")
+    });
     for m in MODELS {
         let o = Command::new(env!("CARGO_BIN_EXE_bge"))
             .args(["model", "verify", &format!("tests/fixtures/{m}.onnx"), "--reference", &format!("tests/fixtures/{m}.ref.json")])
@@ -78,6 +74,48 @@ fn onnx_runtime_matches_python_onnxruntime_within_1e_5() {
     let o = Command::new(env!("CARGO_BIN_EXE_bge"))
         .args(["eval", "levels/exp3.ron", "--episodes", "3", "--policy", "tests/fixtures/ppo_gray.onnx", "--no-baseline"])
         .env("ORT_DYLIB_PATH", &lib)
+        .current_dir(repo(""))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// In a build with tract, it runs the reference models in a process without
+/// `ORT_DYLIB_PATH`.
+#[cfg(feature = "tract")]
+#[test]
+fn tract_matches_python_onnxruntime_within_1e_5() {
+    for m in MODELS {
+        let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+            .args(["model", "verify", &format!("tests/fixtures/{m}.onnx"), "--reference", &format!("tests/fixtures/{m}.ref.json")])
+            .env_remove("ORT_DYLIB_PATH")
+            .current_dir(repo(""))
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{m}: {}{}", out, String::from_utf8_lossy(&o.stderr));
+        assert!(out.contains("on tract"), "{out}");
+    }
+}
+
+/// Without tract built in, a model and no `ORT_DYLIB_PATH` is one clear error (exit 1, no
+/// panic) that says how to get a backend; `random` and `expert` need none.
+#[cfg(not(feature = "tract"))]
+#[test]
+fn without_a_backend_a_model_is_refused_saying_how_to_get_one() {
+    let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+        .args(["eval", "levels/exp3.ron", "--episodes", "2", "--policy", "tests/fixtures/ppo_gray.onnx", "--no-baseline"])
+        .env_remove("ORT_DYLIB_PATH")
+        .current_dir(repo(""))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains(bge::policy::onnx::backend::NO_BACKEND), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+        .args(["eval", "levels/exp3.ron", "--episodes", "2", "--policy", "expert"])
+        .env_remove("ORT_DYLIB_PATH")
         .current_dir(repo(""))
         .output()
         .unwrap();
@@ -226,8 +264,11 @@ fn hostile_models_are_refused_before_the_backend_sees_them() {
 /// default ~/.cache/bge/venv-py), if there is one.
 fn venv_onnxruntime() -> Option<std::path::PathBuf> {
     let cache = std::env::var_os("BGE_CACHE").map(std::path::PathBuf::from).or_else(|| std::env::var_os("HOME").map(|h| std::path::Path::new(&h).join(".cache/bge")))?;
-    let lib = cache.join("venv-py/lib");
-    for py in std::fs::read_dir(&lib).ok()?.flatten() {
+    ["venv-py", "venv-ort"].iter().find_map(|v| onnxruntime_in(&cache.join(v).join("lib")))
+}
+
+fn onnxruntime_in(lib: &std::path::Path) -> Option<std::path::PathBuf> {
+    for py in std::fs::read_dir(lib).ok()?.flatten() {
         let capi = py.path().join("site-packages/onnxruntime/capi");
         let Ok(entries) = std::fs::read_dir(&capi) else { continue };
         let mut found: Vec<_> = entries.flatten().map(|e| e.path()).filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("libonnxruntime.so."))).collect();

@@ -1,5 +1,9 @@
 //! The process-wide inference backend: ONNX Runtime loaded at run time from
-//! `ORT_DYLIB_PATH` (its C API through `libloading`), else the pure-Rust tract.
+//! `ORT_DYLIB_PATH` (its C API through `libloading`), else, in a build with the `tract`
+//! feature, the pure-Rust tract. ONNX Runtime is the default because it is 5 to 8 times
+//! faster here and keeps tract's crates (half of a cold build) out of the build;
+//! `bash tools/ort.sh` fetches the onnxruntime wheel's library and prints its path, and
+//! `tools/run.sh` and `tools/test.sh` set `ORT_DYLIB_PATH` from it.
 
 use super::PolicyError;
 use std::path::Path;
@@ -14,8 +18,12 @@ pub struct BackendInfo {
 
 static BACKEND: OnceLock<Result<(BackendInfo, ort::environment::Environment), String>> = OnceLock::new();
 
+/// What to do when no backend is available, in one sentence.
+pub const NO_BACKEND: &str = "no ONNX inference backend: set ORT_DYLIB_PATH to an ONNX Runtime library \
+     (`bash tools/ort.sh` fetches the onnxruntime wheel's and prints its path), or build with `--features tract`";
+
 /// Sets up the process-wide backend once: ONNX Runtime from `ORT_DYLIB_PATH` when it is
-/// set, else tract.
+/// set, else tract when it is built in, else an error saying how to get one.
 pub fn backend() -> Result<&'static BackendInfo, PolicyError> {
     let r = BACKEND.get_or_init(|| {
         let info = match std::env::var("ORT_DYLIB_PATH") {
@@ -24,10 +32,7 @@ pub fn backend() -> Result<&'static BackendInfo, PolicyError> {
                 ort::set_api(api);
                 BackendInfo { name: format!("onnxruntime ({p})") }
             }
-            _ => {
-                ort::set_api(ort_tract::api());
-                BackendInfo { name: "tract".into() }
-            }
+            _ => fallback()?,
         };
         let env = ort::init().with_name("bge").build().map_err(|e| e.to_string())?;
         Ok((info, env))
@@ -36,6 +41,17 @@ pub fn backend() -> Result<&'static BackendInfo, PolicyError> {
         Ok((info, _)) => Ok(info),
         Err(e) => Err(PolicyError::BackendSetup(e.clone())),
     }
+}
+
+#[cfg(feature = "tract")]
+fn fallback() -> Result<BackendInfo, String> {
+    ort::set_api(ort_tract::api());
+    Ok(BackendInfo { name: "tract".into() })
+}
+
+#[cfg(not(feature = "tract"))]
+fn fallback() -> Result<BackendInfo, String> {
+    Err(NO_BACKEND.into())
 }
 
 pub(super) fn environment() -> Result<&'static ort::environment::Environment, PolicyError> {

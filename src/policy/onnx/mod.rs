@@ -1,6 +1,7 @@
-//! ONNX policies through `ort`, on the pure-Rust tract backend, or on a real ONNX Runtime
-//! loaded at run time when `ORT_DYLIB_PATH` names a `libonnxruntime.so` ([`backend`]). One
-//! code path serves both: the backend only decides which `OrtApi` `ort` is handed.
+//! ONNX policies through `ort`, on a real ONNX Runtime loaded at run time from
+//! `ORT_DYLIB_PATH` (a `libonnxruntime.so`), or on the pure-Rust tract backend in a build with
+//! the `tract` feature ([`backend`]). One code path serves both: the backend only decides
+//! which `OrtApi` `ort` is handed.
 //!
 //! The model contract is written down in `models/README.md`: one input
 //! `[batch, C, 84, 84]` (uint8 or float32 holding raw 0–255 values), outputs recognised by

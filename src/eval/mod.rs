@@ -3,6 +3,8 @@
 //! Episode `i` is seeded from the run's seed and `i`, and results are kept by index,
 //! so they are identical whatever J and the batch size are.
 
+pub mod report;
+
 use crate::env::{CurriculumMode, Env, EnvError};
 use crate::level::Level;
 use crate::policy::{LoadedPolicy, PolicyError};
@@ -11,7 +13,7 @@ use crate::sim::{LeftWorld, Outcome, StepRecord};
 use crate::util::episode_seed;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -30,16 +32,20 @@ pub struct EvalOptions {
     pub curriculum_final: bool,
     /// Added to every episode's index in the recording (several agents in one file).
     pub record_offset: u64,
+    /// The index of the first episode: the run is episodes `first .. first + episodes` of a
+    /// larger one, each reset with the seed `bge eval --seed S` gives that index (a slice,
+    /// e.g. one task of a distributed evaluation).
+    pub first: usize,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true, record_offset: 0 }
+        EvalOptions { episodes: 100, seed: 0, jobs: 1, batch: 1, curriculum_final: true, record_offset: 0, first: 0 }
     }
 }
 
 /// One finished episode.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeResult {
     /// Episode index in the run.
     pub index: usize,
@@ -182,6 +188,7 @@ pub fn evaluate_with(
 ) -> Result<Vec<EpisodeResult>, EvalError> {
     use crate::limits::{MAX_BATCH, MAX_EPISODES, MAX_JOBS};
     EnvError::check_count("the number of episodes", opts.episodes as u64, MAX_EPISODES)?;
+    EnvError::check_count("the first episode's index plus the number of episodes", opts.first.saturating_add(opts.episodes) as u64, MAX_EPISODES)?;
     EnvError::check_count("the number of jobs", opts.jobs as u64, MAX_JOBS)?;
     EnvError::check_count("the batch size", opts.batch as u64, MAX_BATCH)?;
     let next = AtomicUsize::new(0);
@@ -250,6 +257,7 @@ fn worker(
             slot.episode = None;
             return Ok(());
         }
+        let i = opts.first + i;
         let seed = episode_seed(opts.seed, i as u64);
         slot.env.set_curriculum_mode(mode);
         slot.env.reset(Some(seed))?;
@@ -306,7 +314,8 @@ fn worker(
             let result = EpisodeResult::of(index, seed, &slot.env.last_record());
             if let (Some(tx), Some(ep)) = (&recording, slot.recorder.as_mut().and_then(|r| r.take_finished())) {
                 // Serialise here, in parallel; the writer thread orders and writes.
-                let k = opts.record_offset + index as u64;
+                // The recorder orders its episodes from 0: the index within this run.
+                let k = opts.record_offset + (index - opts.first) as u64;
                 if tx.send((k, ep.encode(k))).is_err() {
                     return Ok(()); // the writer stopped on an error, which it reported
                 }
