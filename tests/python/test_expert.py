@@ -346,3 +346,10 @@ def test_a_shipped_onnx_model_is_a_starting_point_for_distillation():
     # Another network's file is refused, naming it and what is missing.
     with pytest.raises(distill.DistillError, match="exp2_dqn.onnx: it has no weights for"):
         distill.init_student(model, "ppo", ROOT / "models/exp2_dqn.onnx")
+    # A DQN student from the PPO-contract file computes the same function: its q_values
+    # are the actor's logits (the shipped exp3_dqn_distilled is made so).
+    dqn, _env = distill.make_student("dqn", ROOT / "levels/exp3.ron", {}, 1e-4, 0)
+    distill.init_student(dqn, "dqn", path)
+    with torch.no_grad():
+        q = dqn.policy.q_net(torch.from_numpy(obs).float()).numpy()
+    np.testing.assert_allclose(q, want, rtol=1e-4, atol=1e-4)

@@ -39,3 +39,43 @@ def test_short_ppo_run_trains_exports_and_evaluates(tmp_path):
     for needle in ("**Level:** `levels/exp2.ron`", "**Algorithm:** PPO", "**Timesteps:**", "| n_steps | 256 |",
                    "| metric | exp2-ppo-test | expert | random |", "| success rate |", "bge eval levels/exp2.ron"):
         assert needle in card, (needle, card)
+
+
+def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
+    """tools/finetune.py from the shipped exp3 student: PPO updates change the actor's
+    head but not its frozen convolutions, the best network is exported to the contract
+    (bge eval runs it), the facts for the card are written, and --resume continues."""
+    import numpy as np
+    import onnx
+    from onnx import numpy_helper
+
+    out = tmp_path / "ft"
+    base = [sys.executable, "tools/finetune.py", "--level", "levels/exp3.ron",
+            "--teacher", "models/teachers/exp3_state_teacher.zip", "--out", str(out), "--n-envs", "8",
+            "--n-steps", "32", "--epochs", "1", "--minibatch", "128", "--eval-every", "256",
+            "--eval-episodes", "2", "--temperature", "0.5", "--torch-threads", "1", "--threads", "1"]
+    r = subprocess.run(base + ["--init-from", "models/exp3_distilled.onnx", "--steps", "512"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    rows = (out / "progress.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("steps,") and len(rows) == 3, rows
+    assert len((out / "evals.csv").read_text().strip().splitlines()) == 3  # header + 2 evaluations
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["level"] == "exp3" and cfg["hyperparameters"]["temperature"] == 0.5
+
+    def weights(p):
+        return {i.name: numpy_helper.to_array(i) for i in onnx.load(str(p)).graph.initializer}
+
+    before, after = weights(ROOT / "models/exp3_distilled.onnx"), weights(out / "best.onnx")
+    conv = next(k for k in before if k.endswith("cnn.0.weight"))
+    conv_after = next(k for k in after if k.endswith("cnn.0.weight"))
+    np.testing.assert_array_equal(before[conv], after[conv_after])
+    head = "policy.action_net.weight"
+    assert not np.array_equal(before[head], after[head])
+    r = run_bge("eval", "levels/exp3.ron", "--policy", out / "best.onnx", "--episodes", "2", "--no-baseline")
+    assert r.returncode == 0, r.stderr
+    # --resume continues from the run's own model and step count.
+    r = subprocess.run(base + ["--resume", "--steps", "768"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "resumed" in r.stdout and "at 512 steps" in r.stdout, r.stdout
+    assert (out / "progress.csv").read_text().strip().splitlines()[-1].startswith("768,")
