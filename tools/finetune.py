@@ -5,6 +5,7 @@
         --teacher models/teachers/exp3_state_teacher.zip --out runs/ft
         [--steps 3000000] [--n-envs 64] [--n-steps 128] [--epochs 4] [--minibatch 2048]
         [--lr 1e-4] [--kick 1.0] [--kick-end 0.05] [--kick-steps 2000000]
+        [--temperature 1.0] [--temperature-end T] [--step-cost 0.0]
         [--train-trunk] [--eval-every 500000] [--eval-episodes 100]
 
 The actor is the engine's PPO-contract network (SB3's `CnnPolicy`, SPEC §10), started
@@ -20,7 +21,13 @@ SB3's PPO cannot do, and why this loop is written here:
 - **A sharper acting policy** (`--temperature T`): the policy PPO optimises is
   softmax(logits / T), the same network with its logits scaled, so its greedy choice (what
   `bge eval` plays) is unchanged while the rollouts stay near it. The teacher's pull is on
-  the untempered distribution.
+  the untempered distribution. `--temperature-end` anneals T, so that late in a run the
+  policy PPO improves is nearly the greedy one the engine plays.
+- **A cost of time** (`--step-cost C`, training only): shaped_budget pays nothing for a
+  step without progress and a truncated episode is bootstrapped from its value, so a loop
+  costs nothing, while trying something risks a failure's -100. Run ftpx2 learnt exactly
+  that (failures 0.65 -> 0.23, truncations 0.02 -> 0.25). C is taken from every training
+  reward before the scale; the evaluations use the level's own rewards.
 - **A frozen trunk by default**: the convolutional features are computed once per step
   while acting and the update trains the actor's fully connected layers on them, so an
   update costs a small fraction of a convolutional backward pass (`--train-trunk` trains
@@ -82,7 +89,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--temperature", type=float, default=1.0,
                     help="the acting policy is softmax(logits / T): below 1 it is sharper than the distilled "
                          "student's own, nearer its greedy choice (which is what the engine evaluates)")
+    ap.add_argument("--temperature-end", type=float, default=None,
+                    help="anneal T linearly to this over --temperature-steps (default: keep --temperature)")
+    ap.add_argument("--temperature-steps", type=int, default=None, help="default: --steps")
     ap.add_argument("--reward-scale", type=float, default=0.01, help="as the teacher was trained (train.py --reward-scale)")
+    ap.add_argument("--step-cost", type=float, default=0.0,
+                    help="a training-only cost per agent step, in the level's reward units (before --reward-scale): "
+                         "shaped_budget pays nothing for a step without progress and a truncated episode is "
+                         "bootstrapped, so without it a loop costs nothing and PPO learns that looping is safer "
+                         "than risking a failure")
     ap.add_argument("--kick", type=float, default=1.0, help="weight of the teacher's cross-entropy at the start")
     ap.add_argument("--kick-end", type=float, default=0.05)
     ap.add_argument("--kick-steps", type=int, default=2_000_000)
@@ -117,8 +132,8 @@ def write_facts(a, out: Path, level: Path, steps: int, wall: float, best: float)
     import os
 
     hp = {k: getattr(a, k) for k in ("steps", "n_envs", "n_steps", "epochs", "minibatch", "lr", "critic_lr", "gamma",
-                                     "gae_lambda", "clip", "ent", "temperature", "reward_scale", "kick", "kick_end",
-                                     "kick_steps", "train_trunk")}
+                                     "gae_lambda", "clip", "ent", "temperature", "temperature_end", "temperature_steps",
+                                     "reward_scale", "step_cost", "kick", "kick_end", "kick_steps", "train_trunk")}
     hp["teacher"] = str(a.teacher)
     hp["init_from"] = str(a.init_from)
     rel = os.path.relpath(level, _distill.REPO) if Path(level).is_absolute() else str(level)
@@ -147,8 +162,15 @@ def run(a) -> int:
     for name in ("steps", "n_envs", "n_steps", "epochs", "minibatch"):
         if getattr(a, name) < 1:
             raise FinetuneError(f"--{name.replace('_', '-')} must be at least 1")
-    if not a.temperature > 0:
-        raise FinetuneError(f"--temperature {a.temperature} must be positive")
+    if a.temperature_end is None:
+        a.temperature_end = a.temperature
+    if a.temperature_steps is None:
+        a.temperature_steps = a.steps
+    for name in ("temperature", "temperature_end"):
+        if not getattr(a, name) > 0:
+            raise FinetuneError(f"--{name.replace('_', '-')} {getattr(a, name)} must be positive")
+    if not a.step_cost >= 0:
+        raise FinetuneError(f"--step-cost {a.step_cost} must not be negative")
 
     vec = bge.NativeVectorEnv(a.n_envs, str(level), overrides, "final", a.threads, "same_step")
     cfg = vec.config()
@@ -253,6 +275,8 @@ def run(a) -> int:
 
     while steps < a.steps:
         t_roll = time.time()
+        # The rollout and the update that learns from it share one temperature.
+        temp = a.temperature + (a.temperature_end - a.temperature) * min(1.0, steps / max(1, a.temperature_steps))
         for t in range(T):
             states = np.asarray(vec.states())
             b_states[t] = states
@@ -263,13 +287,13 @@ def run(a) -> int:
             with torch.no_grad():
                 feat = features_of(obs)
                 logits = heads(feat)
-                dist = torch.distributions.Categorical(logits=logits / a.temperature)
+                dist = torch.distributions.Categorical(logits=logits / temp)
                 act = dist.sample()
                 b_logp[t] = dist.log_prob(act).numpy()
             b_feat[t] = feat.numpy()
             b_act[t] = act.numpy()
             vec.step(b_act[t])
-            r = rew_buf.astype(np.float32) * a.reward_scale
+            r = (rew_buf.astype(np.float32) - a.step_cost) * a.reward_scale
             ended = term_buf | trunc_buf
             ep_ret += rew_buf
             if ended.any():
@@ -317,7 +341,7 @@ def run(a) -> int:
                 else:
                     feat = f_feat[idx]
                 logits = heads(feat)
-                logp_all = F.log_softmax(logits / a.temperature, 1)
+                logp_all = F.log_softmax(logits / temp, 1)
                 logp = logp_all.gather(1, f_act[idx, None]).squeeze(1)
                 ratio = torch.exp(logp - f_logp[idx])
                 A = f_adv[idx]
@@ -354,7 +378,7 @@ def run(a) -> int:
         policy.set_training_mode(False)
         upd_s = time.time() - t_upd
         row = {"steps": steps, "wall_s": round(time.time() - t0, 1), "steps_per_s": round(T * n / (roll_s + upd_s)),
-               "rollout_s": round(roll_s, 2), "update_s": round(upd_s, 2), "kick": round(kick, 4),
+               "rollout_s": round(roll_s, 2), "update_s": round(upd_s, 2), "kick": round(kick, 4), "temperature": round(temp, 4),
                "episodes": len(ended_succ), "success": round(float(np.mean(ended_succ)), 3) if ended_succ else None,
                "failure": round(float(np.mean(ended_fail)), 3) if ended_fail else None,
                "return": round(float(np.mean(ended_ret)), 2) if ended_ret else None,
