@@ -11,7 +11,7 @@ use crate::vector::{Autoreset, StepOut, VectorEnv};
 use numpy::{PyArray1, PyArray2, PyArray3, PyArray4, PyArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
+use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyString};
 
 /// Writes a preallocated numpy buffer in place through `f` and returns it: the binding's
 /// "same array every call" outputs.
@@ -672,15 +672,28 @@ fn eval_agents(policies: Vec<String>, no_baseline: bool) -> Vec<(String, String)
 }
 
 /// Checks a policy against a level as `bge eval` does before any episode runs: returns
-/// `(label, policy, sha256, warnings)` (the report's name, identity and hash of the
-/// agent); a bad level, override or model raises ValueError with the engine's message.
+/// `(label, policy, sha256, warnings, model)` (the report's name, identity and hash of the
+/// agent, and the model file's bytes as they were read and checked, None for `random` and
+/// `expert`); a bad level, override or model raises ValueError with the engine's message.
 #[pyfunction]
 #[pyo3(signature = (level_text, level_file, policy, model=None, sets=Vec::new(), sample=false, epsilon=None, any_level=false))]
-fn eval_check(level_text: &str, level_file: &str, policy: &str, model: Option<Vec<u8>>, sets: Vec<String>, sample: bool, epsilon: Option<f32>, any_level: bool) -> PyResult<(String, String, Option<String>, Vec<String>)> {
+#[allow(clippy::type_complexity)]
+fn eval_check<'py>(
+    py: Python<'py>,
+    level_text: &str,
+    level_file: &str,
+    policy: &str,
+    model: Option<Vec<u8>>,
+    sets: Vec<String>,
+    sample: bool,
+    epsilon: Option<f32>,
+    any_level: bool,
+) -> PyResult<(String, String, Option<String>, Vec<String>, Option<Bound<'py, PyBytes>>)> {
     let level = level_from_text(level_text, level_file, &sets)?;
     let (spec, loaded, warnings) = resolve_for_eval(&level, policy, model.as_deref(), sample, epsilon, any_level)?;
     let (identity, sha) = loaded.identity();
-    Ok((spec.label(), identity, sha, warnings))
+    let bytes = loaded.model_bytes().map(|b| PyBytes::new(py, b));
+    Ok((spec.label(), identity, sha, warnings, bytes))
 }
 
 /// Evaluates episodes `first .. first + episodes` of a `bge eval --seed SEED` run of one

@@ -489,30 +489,11 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
 def evaluate_student(bge, algo, model, level: Path, overrides: dict, episodes: int, seed: int, bf16: bool,
                      batch: int = 16) -> float:
     """Greedy success rate over episodes seeded as `bge eval --seed SEED` seeds them."""
-    envs = [bge.NativeEnv(str(level), overrides, "final") for _ in range(min(batch, episodes))]
-    obs = [None] * len(envs)
-    ep_of = [-1] * len(envs)
-    next_ep, done, wins = 0, 0, 0
-    for k, env in enumerate(envs):
-        obs[k], _ = env.reset(bge.episode_seed(seed, next_ep))
-        ep_of[k] = next_ep
-        next_ep += 1
-    while done < episodes:
-        active = [k for k in range(len(envs)) if ep_of[k] >= 0]
-        acts = act_student(algo, model, np.stack([obs[k] for k in active]), bf16)
-        for k, a in zip(active, acts):
-            o, _r, te, tr, info = envs[k].step(int(a))
-            obs[k] = o
-            if te or tr:
-                done += 1
-                wins += bool(info["is_success"])
-                if next_ep < episodes:
-                    obs[k], _ = envs[k].reset(bge.episode_seed(seed, next_ep))
-                    ep_of[k] = next_ep
-                    next_ep += 1
-                else:
-                    ep_of[k] = -1
-    return wins / episodes
+    from bge.evaluation import evaluate_seeded
+
+    m = evaluate_seeded(lambda obs: act_student(algo, model, obs, bf16), str(level), episodes, seed,
+                        overrides=overrides, batch=batch)
+    return float(m["success_rate"])
 
 
 # --------------------------------------------------------------------------- main

@@ -96,24 +96,17 @@ def train(model, x: np.ndarray, y: np.ndarray, epochs: int, batch: int, lr: floa
 
 
 def evaluate(level: str, model, episodes: int, seed: int) -> dict:
-    """The student alone, greedy, over `episodes` episodes; episode i is reset with
-    bge.episode_seed(seed, i), as `bge eval --seed seed` plays them."""
-    import bge
+    """The student alone, greedy, over `episodes` episodes seeded as `bge eval --seed seed`
+    plays them (`bge.evaluation.evaluate_seeded`)."""
     import torch
+    from bge.evaluation import evaluate_seeded
 
-    env = bge.GripperEnv(level=level, curriculum="final", obs_type="state")
-    res = {"success": 0, "failure": 0, "truncated": 0}
-    for i in range(episodes):
-        s, _ = env.reset(seed=bge.episode_seed(seed, i))
-        while True:
-            with torch.no_grad():
-                a = int(model.policy.get_distribution(torch.as_tensor(s[None])).distribution.probs.argmax(1)[0])
-            s, _, term, trunc, info = env.step(a)
-            if term or trunc:
-                ok = bool(term and info.get("is_success"))
-                res["success" if ok else ("failure" if term else "truncated")] += 1
-                break
-    return {k: v / episodes for k, v in res.items()}
+    def act(states):
+        with torch.no_grad():
+            return model.policy.get_distribution(torch.as_tensor(states)).distribution.probs.argmax(1).numpy()
+
+    m = evaluate_seeded(act, level, episodes, seed, obs_type="state")
+    return {"success": m["success_rate"], "failure": m["failure_rate"], "truncated": m["truncation_rate"]}
 
 
 def save_atomic(path: Path, write) -> None:

@@ -335,58 +335,23 @@ def adopt_state_dict(src, model, init: Path) -> dict:
 # --------------------------------------------------------------------------- evaluation
 
 class Evaluator:
-    """N greedy episodes on separate bge.GripperEnv(curriculum="final"); episode i reset
-    with episode_seed(seed, i). A few envs step together so the policy sees a batch."""
+    """N greedy episodes seeded as `bge eval --seed SEED` plays them
+    (`bge.evaluation.evaluate_seeded`, the one seeded loop of the tools); a few envs step
+    together so the policy sees a batch."""
 
     def __init__(self, bge, level: Path, overrides: dict, episodes: int, seed: int, n_envs: int,
                  obs_type: str = "pixels"):
-        self.bge, self.episodes, self.seed = bge, episodes, seed
-        kw = {} if obs_type == "pixels" else {"obs_type": obs_type}
-        self.envs = [bge.GripperEnv(level=str(level), curriculum="final", **kw, **overrides)
-                     for _ in range(max(1, min(n_envs, episodes)))]
+        self.level, self.overrides, self.episodes, self.seed = str(level), dict(overrides), episodes, seed
+        self.n_envs, self.obs_type = max(1, n_envs), obs_type
 
     def run(self, model) -> dict:
-        import numpy as np
+        from bge.evaluation import evaluate_seeded
 
-        results = {}
-        nxt = 0
-        slots = []
-        for env in self.envs:
-            if nxt >= self.episodes:
-                break
-            obs, _ = env.reset(seed=self.bge.episode_seed(self.seed, nxt))
-            slots.append({"env": env, "i": nxt, "obs": obs, "ret": 0.0, "len": 0})
-            nxt += 1
-        while slots:
-            actions, _ = model.predict(np.stack([s["obs"] for s in slots]), deterministic=True)
-            keep = []
-            for s, a in zip(slots, actions):
-                obs, r, term, trunc, info = s["env"].step(int(a))
-                s["ret"] += float(r)
-                s["len"] += 1
-                s["obs"] = obs
-                if term or trunc:
-                    success = bool(term and info.get("is_success", False))
-                    outcome = "success" if success else ("failure" if term else "truncated")
-                    results[s["i"]] = (s["ret"], s["len"], outcome)
-                    if nxt < self.episodes:
-                        s["obs"], _ = s["env"].reset(seed=self.bge.episode_seed(self.seed, nxt))
-                        s.update(i=nxt, ret=0.0, len=0)
-                        nxt += 1
-                        keep.append(s)
-                else:
-                    keep.append(s)
-            slots = keep
-        order = sorted(results)
-        return self.bge.metrics([results[i][0] for i in order], [results[i][1] for i in order],
-                                [results[i][2] for i in order])
+        return evaluate_seeded(lambda obs: model.predict(obs, deterministic=True)[0], self.level, self.episodes,
+                               self.seed, overrides=self.overrides, obs_type=self.obs_type, batch=self.n_envs)
 
     def close(self):
-        for e in self.envs:
-            try:
-                e.close()
-            except Exception:  # noqa: BLE001
-                pass
+        pass
 
 
 def read_eval_csv(path: Path) -> list[dict]:

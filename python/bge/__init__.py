@@ -53,7 +53,7 @@ from gymnasium.vector import AutoresetMode
 from ._bge import NativeEnv, NativeVectorEnv, Recording, __version__, episode_seed, metrics
 
 __all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "__version__", "episode_seed",
-           "metrics", "OBS_TYPES",
+           "metrics", "evaluate_seeded", "OBS_TYPES",
            "LEVELS_DIR", "resolve_level"]
 
 OBS_TYPES = ("pixels", "state", "both")
@@ -260,3 +260,5 @@ class VectorEnv(gym.vector.VectorEnv):
 
 gym.register(id="BGE-v0", entry_point="bge:GripperEnv", vector_entry_point="bge:VectorEnv",
              max_episode_steps=DEFAULT_MAX_STEPS)
+
+from .evaluation import evaluate_seeded  # noqa: E402  (the tools' seeded evaluation of a Python-side policy)

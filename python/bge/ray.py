@@ -113,13 +113,13 @@ def evaluate(level, policies, episodes: int = 100, seed: int = 0, *, task_size: 
     # Everything checked on the driver, before any task: the engine's messages.
     _ensure_ort()
     for text, _label in _bge.eval_agents(list(policies), no_baseline):
-        # The engine reads and checks the file itself (its messages), then its bytes travel.
+        # The engine reads and checks the file itself (its messages), then the bytes it read
+        # travel: the file is read once.
         try:
-            label, identity, sha, warnings = _bge.eval_check(level_text, level_file, text, sets=sets, sample=sample,
-                                                             epsilon=epsilon, any_level=any_level)
+            label, identity, sha, warnings, model = _bge.eval_check(level_text, level_file, text, sets=sets,
+                                                                    sample=sample, epsilon=epsilon, any_level=any_level)
         except ValueError as e:
             raise RayEvalError(str(e)) from None
-        model = Path(text).read_bytes() if sha is not None else None
         for w in warnings:
             print(f"warning: {w}", file=sys.stderr)
         agents.append(dict(text=text, model=model, label=label, identity=identity, sha=sha))

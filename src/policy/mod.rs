@@ -151,6 +151,12 @@ impl LoadedPolicy {
         }
     }
 
+    /// The model file's bytes, as read and checked once (None for `random` and `expert`):
+    /// what a distributed evaluation sends with its tasks.
+    pub fn model_bytes(&self) -> Option<&[u8]> {
+        self.model.as_ref().map(|m| m.0.as_slice())
+    }
+
     /// A policy of its own for one worker (a model's session built from the shared bytes).
     pub fn instantiate(&self) -> Result<Box<dyn Policy>, PolicyError> {
         match (&self.spec, &self.model) {

@@ -51,6 +51,25 @@ fn in_process_backend_matches_python_onnxruntime_within_1e_5() {
     }
 }
 
+/// `bge model verify` of every reference model in a child process, with `ORT_DYLIB_PATH` set
+/// to `ort` (or removed): each must match Python's onnxruntime outputs and say it ran on
+/// `backend`.
+fn verify_reference_models(ort: Option<&std::path::Path>, backend: &str) {
+    for m in MODELS {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_bge"));
+        cmd.args(["model", "verify", &format!("tests/fixtures/{m}.onnx"), "--reference", &format!("tests/fixtures/{m}.ref.json")])
+            .current_dir(repo(""));
+        match ort {
+            Some(lib) => cmd.env("ORT_DYLIB_PATH", lib),
+            None => cmd.env_remove("ORT_DYLIB_PATH"),
+        };
+        let o = cmd.output().unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{m}: {}{}", out, String::from_utf8_lossy(&o.stderr));
+        assert!(out.contains(&format!("on {backend}")), "{m}: expected it to run on {backend}: {out}");
+    }
+}
+
 #[test]
 fn onnx_runtime_matches_python_onnxruntime_within_1e_5() {
     // The real ONNX Runtime: $BGE_ORT_DYLIB (tools/test.sh sets it), else the onnxruntime
@@ -59,17 +78,7 @@ fn onnx_runtime_matches_python_onnxruntime_within_1e_5() {
     let lib = std::env::var_os("BGE_ORT_DYLIB").filter(|v| !v.is_empty()).map(std::path::PathBuf::from).or_else(venv_onnxruntime).unwrap_or_else(|| {
         panic!("no ONNX Runtime library: set BGE_ORT_DYLIB to the onnxruntime wheel's capi/libonnxruntime.so.* (bash tools/test.sh does; bash tools/ort.sh prints one)")
     });
-    for m in MODELS {
-        let o = Command::new(env!("CARGO_BIN_EXE_bge"))
-            .args(["model", "verify", &format!("tests/fixtures/{m}.onnx"), "--reference", &format!("tests/fixtures/{m}.ref.json")])
-            .env("ORT_DYLIB_PATH", &lib)
-            .current_dir(repo(""))
-            .output()
-            .unwrap();
-        let out = String::from_utf8_lossy(&o.stdout);
-        assert!(o.status.success(), "{m}: {}{}", out, String::from_utf8_lossy(&o.stderr));
-        assert!(out.contains("on onnxruntime"), "{out}");
-    }
+    verify_reference_models(Some(&lib), "onnxruntime");
     // And a whole evaluation runs on it.
     let o = Command::new(env!("CARGO_BIN_EXE_bge"))
         .args(["eval", "levels/exp3.ron", "--episodes", "3", "--policy", "tests/fixtures/ppo_gray.onnx", "--no-baseline"])
@@ -85,17 +94,7 @@ fn onnx_runtime_matches_python_onnxruntime_within_1e_5() {
 #[cfg(feature = "tract")]
 #[test]
 fn tract_matches_python_onnxruntime_within_1e_5() {
-    for m in MODELS {
-        let o = Command::new(env!("CARGO_BIN_EXE_bge"))
-            .args(["model", "verify", &format!("tests/fixtures/{m}.onnx"), "--reference", &format!("tests/fixtures/{m}.ref.json")])
-            .env_remove("ORT_DYLIB_PATH")
-            .current_dir(repo(""))
-            .output()
-            .unwrap();
-        let out = String::from_utf8_lossy(&o.stdout);
-        assert!(o.status.success(), "{m}: {}{}", out, String::from_utf8_lossy(&o.stderr));
-        assert!(out.contains("on tract"), "{out}");
-    }
+    verify_reference_models(None, "tract");
 }
 
 /// Without tract built in, a model and no `ORT_DYLIB_PATH` is one clear error (exit 1, no

@@ -121,3 +121,38 @@ def test_a_bad_model_fails_on_the_driver_before_any_task(tmp_path):
     assert "not an ONNX model" in r.stderr or "protobuf" in r.stderr, r.stderr
     assert str(bad) in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_record_writes_one_recording_per_task_that_verify_accepts(cluster, tmp_path):
+    rec = tmp_path / "rec"
+    r = _module("eval", "levels/exp3.ron", "--policy", "expert", "--episodes", "5", "--seed", "2", "--no-baseline",
+                "--task-size", "3", "--address", cluster, "--record", rec)
+    assert r.returncode == 0, r.stderr
+    files = sorted(rec.glob("*.mcap"))
+    assert [f.name for f in files] == ["exp3-expert-0000000.mcap", "exp3-expert-0000003.mcap"]
+    for f in files:
+        v = run_bge("verify", f)
+        assert v.returncode == 0, v.stdout + v.stderr
+    # Episode i of the recordings is episode i of a local recorded evaluation.
+    local = tmp_path / "local.mcap"
+    assert run_bge("eval", "levels/exp3.ron", "--policy", "expert", "--episodes", "5", "--seed", "2",
+                   "--no-baseline", "--record", local).returncode == 0
+    from bge import Recording
+
+    def episodes(rec):
+        return [(rec.episode(k)[1].tolist(), rec.episode(k)[2]) for k in range(len(rec))]
+
+    mine = [ep for f in files for ep in episodes(Recording(str(f)))]
+    assert len(mine) == 5 and mine == episodes(Recording(str(local)))
+
+
+def test_rllib_env_runners_sample_on_both_nodes(cluster, tmp_path):
+    r = subprocess.run([sys.executable, "tools/rllib_train.py", "--level", "exp1", "--out", str(tmp_path / "rl"),
+                        "--address", cluster, "--env-runners", "2", "--num-envs", "2", "--iterations", "1",
+                        "--train-batch", "128", "--minibatch", "64", "--epochs", "1"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    runners = [line.split("env runner ", 1)[1] for line in r.stdout.splitlines() if "env runner " in line]
+    assert len(runners) == 2 and all(": bge.VectorEnv x 2 on node " in x for x in runners), r.stdout
+    assert len({x.rsplit(" ", 1)[1] for x in runners}) == 2, runners
+    assert (tmp_path / "rl" / "model.onnx").is_file()
