@@ -153,6 +153,17 @@ pub enum LevelError {
         /// What is wrong.
         problem: String,
     },
+    /// A `--set KEY=VALUE` override does not parse or does not fit the key, or the
+    /// overrides together leave the level invalid.
+    #[error("{} with {given}: {problem}", path.display())]
+    Override {
+        /// The level file.
+        path: PathBuf,
+        /// The override at fault (`--set k=v`), or all of them when only their combination is.
+        given: String,
+        /// What is wrong.
+        problem: String,
+    },
     /// The level could not be written.
     #[error("{path}: cannot write the level: {message}")]
     Write {
@@ -317,6 +328,24 @@ impl Level {
             self.config.set(k, v)?;
         }
         self.validate()?;
+        Ok(self)
+    }
+
+    /// Applies `--set KEY=VALUE` overrides as the command line and the Python binding take
+    /// them, to a level read from `path`: each is parsed and applied in turn, and an error
+    /// names the file and the override at fault, or all of them when only their combination
+    /// leaves the level invalid (the file was valid as loaded). No overrides: the level as
+    /// it is.
+    pub fn with_sets(mut self, path: &Path, sets: &[String]) -> Result<Level, LevelError> {
+        let err = |given: String, e: ConfigError| LevelError::Override { path: path.to_owned(), given, problem: e.to_string() };
+        for text in sets {
+            let (k, v) = crate::config::parse_override(text).map_err(|e| err(format!("--set {text}"), e))?;
+            self.config.set(&k, &v).map_err(|e| err(format!("--set {text}"), e))?;
+        }
+        if !sets.is_empty() {
+            let given: Vec<String> = sets.iter().map(|s| format!("--set {s}")).collect();
+            self.validate().map_err(|e| err(given.join(" "), e))?;
+        }
         Ok(self)
     }
 

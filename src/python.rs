@@ -631,12 +631,7 @@ fn metrics<'py>(py: Python<'py>, rewards: Vec<f64>, lengths: Vec<u32>, outcomes:
 fn level_from_text(text: &str, level_file: &str, sets: &[String]) -> PyResult<Level> {
     let path = std::path::Path::new(level_file);
     let level = Level::parse(text, path).map_err(|e| PyValueError::new_err(e.to_string()))?;
-    let mut ov = Vec::with_capacity(sets.len());
-    for s in sets {
-        ov.push(crate::config::parse_override(s).map_err(|e| PyValueError::new_err(format!("--set {s}: {e}")))?);
-    }
-    let given: Vec<String> = sets.iter().map(|s| format!("--set {s}")).collect();
-    level.with_overrides(&ov).map_err(|e| PyValueError::new_err(format!("{level_file} with {}: {e}", given.join(" "))))
+    level.with_sets(path, sets).map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
 /// A policy resolved against the level as `bge eval` resolves it: `model` holds a model's

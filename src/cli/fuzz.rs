@@ -90,7 +90,7 @@ fn run_one(target: Target, bytes: &[u8], backend: &mut dyn FnMut(&[u8]) -> bool,
             // The CLI's own path for `--set` (each line one override).
             let sets: Vec<String> = String::from_utf8_lossy(bytes).lines().map(str::to_owned).collect();
             let level = crate::level::Level::parse(include_str!("../../levels/exp3.ron"), Path::new("exp3.ron")).map_err(|e| e.to_string())?;
-            super::apply_overrides(level, Path::new("exp3.ron"), &sets).map(|_| ()).map_err(|e| format!("{e:#}"))
+            level.with_sets(Path::new("exp3.ron"), &sets).map(|_| ()).map_err(|e| e.to_string())
         }
         Target::Mcap => {
             let rec = crate::record::read::Recording::from_bytes(path, bytes).map_err(|e| e.to_string())?;

@@ -110,30 +110,10 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// Parses `--set key=value` overrides.
-pub(crate) fn overrides(sets: &[String]) -> anyhow::Result<Vec<(String, bge_config::Value)>> {
-    sets.iter().map(|s| bge_config::parse_override(s).map_err(|e| anyhow::anyhow!("--set {s}: {e}"))).collect()
-}
-
-use crate::config as bge_config;
-
-/// Loads a level and applies overrides, naming the file in any error.
+/// Loads a level and applies `--set` overrides ([`crate::level::Level::with_sets`]), naming
+/// the file in any error.
 pub(crate) fn load_level(path: &std::path::Path, sets: &[String]) -> anyhow::Result<crate::level::Level> {
-    apply_overrides(crate::level::Level::load(path)?, path, sets)
-}
-
-/// Applies `--set` overrides to a level loaded from `path`, naming the override at fault.
-pub(crate) fn apply_overrides(mut level: crate::level::Level, path: &std::path::Path, sets: &[String]) -> anyhow::Result<crate::level::Level> {
-    // The file was valid as loaded: an error now is the overrides' (each one's own, or
-    // the combination's), and says so.
-    for (text, (k, v)) in sets.iter().zip(overrides(sets)?) {
-        level.config.set(&k, &v).map_err(|e| anyhow::anyhow!("--set {text}: {e}"))?;
-    }
-    if !sets.is_empty() {
-        let given: Vec<String> = sets.iter().map(|s| format!("--set {s}")).collect();
-        level.validate().map_err(|e| anyhow::anyhow!("{} with {}: {e}", path.display(), given.join(" ")))?;
-    }
-    Ok(level)
+    Ok(crate::level::Level::load(path)?.with_sets(path, sets)?)
 }
 
 #[cfg(test)]

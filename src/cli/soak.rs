@@ -82,7 +82,7 @@ pub fn run(a: SoakArgs) -> anyhow::Result<ExitCode> {
                     l.layout = None;
                     sets.extend(["randomise=true".to_string(), "randomise_domain=true".to_string()]);
                 }
-                let l = super::apply_overrides(l, path, &sets)?;
+                let l = l.with_sets(path, &sets)?;
                 configs.push((format!("{} {control}{}", base.name, if domain { " +domain" } else { "" }), l));
             }
         }

@@ -5,7 +5,6 @@ use super::live::Live;
 use super::script::{QuitRequested, Script};
 use super::table::TableScene;
 use super::{UiFocus, UiPass, base_app, run_app};
-use crate::config::parse_override;
 use crate::level::Level;
 use crate::policy::{PolicySpec, Selection};
 use bevy::prelude::*;
@@ -26,8 +25,7 @@ impl Playing {
 
 /// Opens the live window.
 pub fn run(a: PlayArgs) -> anyhow::Result<ExitCode> {
-    let overrides = a.overrides.iter().map(|o| parse_override(o)).collect::<Result<Vec<_>, _>>()?;
-    let level = Level::load(&a.level)?.with_overrides(&overrides).map_err(|e| anyhow::anyhow!("{}: {e}", a.level.display()))?;
+    let level = Level::load(&a.level)?.with_sets(&a.level, &a.overrides)?;
     let spec = a.policy.as_deref().map(|p| PolicySpec::parse(p, if a.sample { Selection::Sample } else { Selection::Greedy }));
     let script = a.script.as_deref().map(Script::load).transpose()?;
     // The policy is checked against the level before any window opens.
