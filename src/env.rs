@@ -50,8 +50,10 @@ impl EnvError {
     }
 }
 
-/// What `reset` and `step` report besides the observation (Gymnasium's `info`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// What `reset` and `step` report besides the observation (Gymnasium's `info`). Its serde
+/// form is the binding's info dict, key for key (`left_world` as text, `curriculum` as a
+/// map or null); the default is an environment that has not started.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Info {
     /// Agent steps taken in this episode.
     pub steps: u32,

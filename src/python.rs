@@ -81,28 +81,47 @@ fn action_of(a: &Bound<'_, PyAny>) -> PyResult<i64> {
     a.extract::<i64>().map_err(|_| PyValueError::new_err(format!("invalid action {a}: the actions are the integers 0..=3")))
 }
 
+/// A serde value as a Python object: None, bool, int, float, str, list or dict.
+fn json_to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
+    use serde_json::Value as J;
+    Ok(match v {
+        J::Null => py.None().into_bound(py),
+        J::Bool(b) => PyBool::new(py, *b).to_owned().into_any(),
+        J::Number(n) => match (n.as_u64(), n.as_i64()) {
+            (Some(u), _) => u.into_pyobject(py)?.into_any(),
+            (None, Some(i)) => i.into_pyobject(py)?.into_any(),
+            _ => PyFloat::new(py, n.as_f64().unwrap_or(f64::NAN)).into_any(),
+        },
+        J::String(t) => PyString::new(py, t).into_any(),
+        J::Array(xs) => {
+            let items = xs.iter().map(|x| json_to_py(py, x)).collect::<PyResult<Vec<_>>>()?;
+            pyo3::types::PyList::new(py, items)?.into_any()
+        }
+        J::Object(m) => {
+            let d = PyDict::new(py);
+            for (k, x) in m {
+                d.set_item(k, json_to_py(py, x)?)?;
+            }
+            d.into_any()
+        }
+    })
+}
+
+/// An [`Info`]'s serde form as a JSON object (its fields are the info dict's keys).
+fn info_object(info: &Info) -> PyResult<serde_json::Map<String, serde_json::Value>> {
+    match serde_json::to_value(info) {
+        Ok(serde_json::Value::Object(m)) => Ok(m),
+        Ok(other) => Err(PyRuntimeError::new_err(format!("an info serialised as {other}, not an object"))),
+        Err(e) => Err(PyRuntimeError::new_err(e.to_string())),
+    }
+}
+
+/// Gymnasium's info dict of one step: [`Info`]'s own serde form, so that the keys are
+/// declared once, on the struct.
 fn info_dict<'py>(py: Python<'py>, info: &Info) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("steps", info.steps)?;
-    d.set_item("frames", info.frames)?;
-    d.set_item("d_gg", info.d_gg)?;
-    d.set_item("d_gt", info.d_gt)?;
-    d.set_item("d_total", info.d_total)?;
-    d.set_item("is_success", info.is_success)?;
-    d.set_item("failure", info.failure)?;
-    d.set_item("left_world", info.left_world.map(|w| w.to_string()))?;
-    d.set_item("episode_return", info.episode_return)?;
-    d.set_item("friction_coeff", info.friction_coeff)?;
-    d.set_item("clutter_items", info.clutter_items)?;
-    match &info.curriculum {
-        Some(c) => {
-            let cd = PyDict::new(py);
-            cd.set_item("radius", c.radius)?;
-            cd.set_item("clutter", c.clutter)?;
-            cd.set_item("successes", c.successes)?;
-            d.set_item("curriculum", cd)?;
-        }
-        None => d.set_item("curriculum", py.None())?,
+    for (k, v) in info_object(info)? {
+        d.set_item(k, json_to_py(py, &v)?)?;
     }
     Ok(d)
 }
@@ -118,23 +137,6 @@ fn config_dict<'py>(py: Python<'py>, env: &Env) -> PyResult<Bound<'py, PyDict>> 
         }
     }
     Ok(d)
-}
-
-fn empty_info() -> Info {
-    Info {
-        steps: 0,
-        frames: 0,
-        d_gg: 0.0,
-        d_gt: 0.0,
-        d_total: 0.0,
-        is_success: false,
-        failure: false,
-        left_world: None,
-        episode_return: 0.0,
-        curriculum: None,
-        friction_coeff: 0.0,
-        clutter_items: 0,
-    }
 }
 
 /// One environment.
@@ -464,35 +466,32 @@ impl NativeVectorEnv {
         self.vec.infos().map(|i| i.map(|i| info_dict(py, i)).transpose()).collect()
     }
 
-    /// The infos of the last step as Gymnasium's vector dict: a numpy array per key (object
-    /// arrays for `left_world` and `curriculum`), each with its `_key` mask.
+    /// The infos of the last step as Gymnasium's vector dict, one entry per [`Info`] field
+    /// (its serde form, as [`info_dict`]), each with its `_key` mask: a bool, int64 or
+    /// float64 array where every environment's value is one, else an object array
+    /// (`left_world`'s text or None, `curriculum`'s dict or None). An environment that has
+    /// not started reports the default info.
     fn info_arrays<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let infos: Vec<Info> = self.vec.infos().map(|i| i.cloned().unwrap_or_else(empty_info)).collect();
+        use serde_json::Value as J;
+        let rows = self.vec.infos().map(|i| info_object(&i.cloned().unwrap_or_default())).collect::<PyResult<Vec<_>>>()?;
         let d = PyDict::new(py);
-        let mask = PyArray1::from_vec(py, vec![true; infos.len()]);
-        macro_rules! col {
-            ($key:literal, $f:expr) => {{
-                let v: Vec<_> = infos.iter().map($f).collect();
-                d.set_item($key, PyArray1::from_vec(py, v))?;
-                d.set_item(concat!("_", $key), mask.clone())?;
-            }};
+        let mask = PyArray1::from_vec(py, vec![true; rows.len()]);
+        let keys: Vec<String> = rows.first().map(|r| r.keys().cloned().collect()).unwrap_or_default();
+        for key in keys {
+            let col: Vec<&J> = rows.iter().map(|r| r.get(&key).unwrap_or(&J::Null)).collect();
+            if col.iter().all(|v| v.is_boolean()) {
+                d.set_item(&key, PyArray1::from_vec(py, col.iter().map(|v| v.as_bool().unwrap_or(false)).collect()))?;
+            } else if col.iter().all(|v| v.is_i64() || v.is_u64()) {
+                let ints = col.iter().map(|v| v.as_i64().ok_or_else(|| PyRuntimeError::new_err(format!("{key}: {v} does not fit int64")))).collect::<PyResult<Vec<i64>>>()?;
+                d.set_item(&key, PyArray1::from_vec(py, ints))?;
+            } else if col.iter().all(|v| v.is_number()) {
+                d.set_item(&key, PyArray1::from_vec(py, col.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect()))?;
+            } else {
+                let objs = col.iter().map(|v| json_to_py(py, v).map(Bound::unbind)).collect::<PyResult<Vec<Py<PyAny>>>>()?;
+                d.set_item(&key, PyArray1::from_vec(py, objs))?;
+            }
+            d.set_item(format!("_{key}"), mask.clone())?;
         }
-        col!("steps", |i| i.steps);
-        col!("frames", |i| i.frames);
-        col!("d_gg", |i| i.d_gg);
-        col!("d_gt", |i| i.d_gt);
-        col!("d_total", |i| i.d_total);
-        col!("is_success", |i| i.is_success);
-        col!("failure", |i| i.failure);
-        col!("episode_return", |i| i.episode_return);
-        col!("friction_coeff", |i| i.friction_coeff);
-        col!("clutter_items", |i| i.clutter_items);
-        let left: Vec<Option<String>> = infos.iter().map(|i| i.left_world.map(|w| w.to_string())).collect();
-        d.set_item("left_world", left)?;
-        d.set_item("_left_world", mask.clone())?;
-        let cur: Vec<Option<(f32, u32, u32)>> = infos.iter().map(|i| i.curriculum.map(|c| (c.radius, c.clutter, c.successes))).collect();
-        d.set_item("curriculum", cur)?;
-        d.set_item("_curriculum", mask)?;
         Ok(d)
     }
 

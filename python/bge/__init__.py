@@ -207,15 +207,7 @@ class VectorEnv(gym.vector.VectorEnv):
         self._obs, self._rewards, self._terminated, self._truncated, _ = self._native.buffers()
 
     def _infos(self):
-        d = self._native.info_arrays()
-        for key in ("left_world", "curriculum"):
-            arr = np.empty(self.num_envs, dtype=object)
-            values = d[key]
-            if key == "curriculum":
-                values = [None if c is None else {"radius": c[0], "clutter": c[1], "successes": c[2]} for c in values]
-            arr[:] = values
-            d[key] = arr
-        return d
+        return self._native.info_arrays()
 
     def _out(self, a):
         return a.copy() if self.copy else a

@@ -167,3 +167,21 @@ def test_sb3_vec_env_autoresets_with_terminal_observation():
         assert info["terminal_observation"].shape == (4, 84, 84)
         assert info["TimeLimit.truncated"] is True
         assert info["is_success"] is False
+
+
+def test_the_vector_info_is_the_single_info_column_by_column():
+    # Both are views of the engine's Info (its serde form): same keys, same values.
+    import bge
+
+    one = bge.GripperEnv(level="exp6")
+    vec = bge.VectorEnv(2, "exp6")
+    _, info = one.reset(seed=4)
+    _, vinfo = vec.reset(seed=[4, 5])
+    for _ in range(3):
+        _, _, _, _, info = one.step(0)
+        _, _, _, _, vinfo = vec.step(np.array([0, 1]))
+    assert set(info) == {k for k in vinfo if not k.startswith("_")}
+    for k, v in info.items():
+        assert vinfo[f"_{k}"].all()
+        assert vinfo[k][0] == v, k
+    assert isinstance(vinfo["curriculum"][0], dict) and vinfo["left_world"].dtype == object
