@@ -56,8 +56,7 @@ class DistillError(Exception):
     """A problem the user must fix; reported without a traceback."""
 
 
-def log(msg: str) -> None:
-    print(f"[distill {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+log = _train.logger("distill")
 
 
 # --------------------------------------------------------------------------- data

@@ -64,14 +64,12 @@ class FinetuneError(Exception):
     """A problem the user must fix; reported without a traceback."""
 
 
-def log(msg: str) -> None:
-    print(f"[finetune {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+log = _train.logger("finetune")
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--level", required=True, help="level file or name in levels/")
-    ap.add_argument("--out", type=Path, required=True)
+    _train.add_level_and_out(ap)
     ap.add_argument("--init-from", type=Path, help="the student to start from (model.zip or model.onnx)")
     ap.add_argument("--teacher", type=Path, required=True, help="the state teacher (SB3 PPO MlpPolicy .zip)")
     ap.add_argument("--resume", action="store_true", help="continue OUT/model.zip and OUT/critic.pt")

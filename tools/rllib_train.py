@@ -38,14 +38,12 @@ class RllibTrainError(Exception):
     """A problem the user must fix; reported without a traceback."""
 
 
-def log(msg: str) -> None:
-    print(f"[rllib_train {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+log = _train.logger("rllib_train")
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--level", required=True, help="level file or name in levels/")
-    ap.add_argument("--out", type=Path, required=True)
+    _train.add_level_and_out(ap)
     ap.add_argument("--iterations", type=int, default=10, help="RLlib training iterations (each --train-batch steps)")
     ap.add_argument("--num-envs", type=int, default=8, help="environments per env runner (one native vector env)")
     ap.add_argument("--env-runners", type=int, default=0, help="remote env runners (0: sample in this process)")

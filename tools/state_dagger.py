@@ -117,8 +117,7 @@ def save_atomic(path: Path, write) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--level", required=True, help="level file or name in levels/")
-    ap.add_argument("--out", type=Path, required=True)
+    _train.add_level_and_out(ap)
     ap.add_argument("--rounds", type=int, default=8, help="DAgger rounds after the first cloning (default 8)")
     ap.add_argument("--bc-states", type=int, default=40_000, help="expert-driven states of round 0 (default 40,000)")
     ap.add_argument("--round-states", type=int, default=30_000, help="student-driven states per round (default 30,000)")

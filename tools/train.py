@@ -80,8 +80,23 @@ class TrainError(Exception):
     """A problem the user must fix; reported without a traceback."""
 
 
-def log(msg: str) -> None:
-    print(f"[train] {msg}", flush=True)
+def logger(tool: str):
+    """The tools' progress lines: `[TOOL HH:MM:SS] message`, flushed at once."""
+    import time as _time
+
+    def log(msg: str) -> None:
+        print(f"[{tool} {_time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+    return log
+
+
+log = logger("train")
+
+
+def add_level_and_out(ap, out_help: str = "the run directory") -> None:
+    """The two arguments every training tool takes first."""
+    ap.add_argument("--level", required=True, help="level file or name in levels/")
+    ap.add_argument("--out", type=Path, required=True, help=out_help)
 
 
 # --------------------------------------------------------------------------- helpers
