@@ -426,13 +426,13 @@ impl Level {
 
     /// Pairs of layout bodies whose bounding circles overlap (for warnings in `level check`
     /// and the editor), e.g. `(Goal, Clutter(0))`.
-    pub fn layout_overlaps(&self) -> Vec<(crate::sim::BodyId, crate::sim::BodyId)> {
-        use crate::sim::BodyId;
+    pub fn layout_overlaps(&self) -> Vec<(crate::body::BodyId, crate::body::BodyId)> {
+        use crate::body::BodyId;
         let Some(l) = &self.layout else { return Vec::new() };
         let mut circles = vec![
-            (BodyId::Gripper, l.gripper.x, l.gripper.y, crate::sim::GRIPPER_RADIUS),
-            (BodyId::Goal, l.goal.x, l.goal.y, crate::sim::GOAL_HALF * std::f32::consts::SQRT_2),
-            (BodyId::Target, l.target.x, l.target.y, crate::sim::TARGET_RADIUS),
+            (BodyId::Gripper, l.gripper.x, l.gripper.y, crate::body::GRIPPER_RADIUS),
+            (BodyId::Goal, l.goal.x, l.goal.y, crate::body::GOAL_HALF * std::f32::consts::SQRT_2),
+            (BodyId::Target, l.target.x, l.target.y, crate::body::TARGET_RADIUS),
         ];
         for (i, c) in l.clutter.iter().enumerate() {
             circles.push((BodyId::Clutter(i), c.x, c.y, 0.5 * (c.w * c.w + c.h * c.h).sqrt()));
