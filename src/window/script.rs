@@ -10,6 +10,7 @@
 //! | `wait N` | lets N frames pass |
 //! | `cursor X Y` | moves the mouse to window position (X, Y), logical px from the top left |
 //! | `cursor-world X Y` | moves the mouse over world point (X, Y) of the table |
+//! | `cursor-widget NAME` | moves the mouse to the centre of a widget the tool names (e.g. the editor's `config.max_timesteps` field); an unknown name ends the run with an error |
 //! | `press left\|right\|middle` / `release …` | a mouse button |
 //! | `key K [K …]` | presses the keys together (a chord, e.g. `key ControlLeft KeyS`) and releases them on the next frame |
 //! | `hold K` / `up K` | presses / releases one key |
@@ -38,6 +39,8 @@ pub enum Cmd {
     Cursor(Vec2),
     /// Mouse over a world point.
     CursorWorld(Vec2),
+    /// Mouse to the centre of a named widget ([`Widgets`]).
+    CursorWidget(String),
     /// A mouse button goes down.
     Press(MouseButton),
     /// A mouse button goes up.
@@ -69,9 +72,15 @@ pub struct Script {
     shooting: Option<PathBuf>,
     /// Set once a screenshot has been written (or failed).
     shot_done: bool,
-    /// A screenshot could not be written: the message.
+    /// A screenshot could not be written, or a widget was not found: the message.
     pub failed: Option<String>,
 }
+
+/// Where a tool drew its named widgets in the latest frame (window logical px: egui
+/// points at bevy_egui's default scale), so a script can point at a widget by name
+/// (`cursor-widget NAME`) instead of at coordinates that move with the layout.
+#[derive(Resource, Default, Debug)]
+pub struct Widgets(pub std::collections::BTreeMap<String, Vec2>);
 
 /// Raised when a script says `quit`: each tool handles it as its own quit request.
 #[derive(Resource, Default, Debug)]
@@ -234,6 +243,7 @@ impl Script {
                 "wait" => Cmd::Wait(rest.parse().map_err(|_| err(format!("`wait` wants a frame count, found `{rest}`")))?),
                 "cursor" => Cmd::Cursor(xy()?),
                 "cursor-world" => Cmd::CursorWorld(xy()?),
+                "cursor-widget" if !rest.is_empty() => Cmd::CursorWidget(rest.to_string()),
                 "press" | "release" => {
                     let b = button(rest).ok_or_else(|| err(format!("unknown mouse button `{rest}` (left, right, middle)")))?;
                     if word == "press" { Cmd::Press(b) } else { Cmd::Release(b) }
@@ -266,7 +276,7 @@ impl Script {
 
 /// Adds the script runner (when a script is given) and the quit flag.
 pub fn plugin(app: &mut App, script: Option<Script>) {
-    app.init_resource::<QuitRequested>();
+    app.init_resource::<QuitRequested>().init_resource::<Widgets>();
     if let Some(s) = script {
         app.insert_resource(s).add_systems(PreUpdate, run_script.before(bevy::input::InputSystems));
     }
@@ -278,6 +288,7 @@ fn run_script(
     mut script: ResMut<Script>,
     mut window: Query<(Entity, &mut Window), With<PrimaryWindow>>,
     camera: Query<(&Camera, &GlobalTransform), With<WorldCamera>>,
+    widgets: Res<Widgets>,
     mut cursor: MessageWriter<CursorMoved>,
     mut mouse: MessageWriter<MouseButtonInput>,
     mut keys: MessageWriter<KeyboardInput>,
@@ -340,6 +351,16 @@ fn run_script(
                     Err(e) => warn!("{}:{line}: world point {p} is not on screen: {e:?}", script.path.display()),
                 }
             }
+            Cmd::CursorWidget(name) => match widgets.0.get(&name) {
+                Some(&p) => move_to(&mut w, &mut cursor, &mut window_events, p),
+                None => {
+                    let known: Vec<&str> = widgets.0.keys().map(String::as_str).collect();
+                    error!("{}:{line}: no widget named `{name}` on screen (named: {})", script.path.display(), known.join(", "));
+                    script.failed = Some(format!("no widget named `{name}`"));
+                    exit.write(AppExit::from_code(3));
+                    return;
+                }
+            },
             Cmd::Press(b) | Cmd::Release(b) => {
                 let state = if matches!(cmd, Cmd::Press(_)) { ButtonState::Pressed } else { ButtonState::Released };
                 let m = MouseButtonInput { button: b, state, window: win };
@@ -438,6 +459,7 @@ mod tests {
                 Cmd::Quit
             ]
         );
+        assert_eq!(Script::parse("cursor-widget config.seed\n", Path::new("s.txt")).unwrap().cmds, vec![(1, Cmd::CursorWidget("config.seed".into()))]);
         for (text, want) in [
             ("wait x", "s.txt:1: `wait` wants a frame count"),
             ("\ncursor 1", "s.txt:2: `cursor` wants two numbers"),

@@ -9,8 +9,8 @@ use bge::record::read::Recording;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// Runs bge under a fresh X server; panics with its output when it fails.
-fn bge_x(dir: &Path, args: &[&str]) -> String {
+/// Runs bge under a fresh X server.
+fn run_x(dir: &Path, args: &[&str]) -> std::process::Output {
     let xdg = dir.join("xdg");
     std::fs::create_dir_all(&xdg).unwrap();
     #[cfg(unix)]
@@ -18,13 +18,18 @@ fn bge_x(dir: &Path, args: &[&str]) -> String {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&xdg, std::fs::Permissions::from_mode(0o700)).unwrap();
     }
-    let out = Command::new("xvfb-run")
+    Command::new("xvfb-run")
         .args(["-a", "-s", "-screen 0 1400x900x24", env!("CARGO_BIN_EXE_bge")])
         .args(args)
         .current_dir(repo(""))
         .env("XDG_RUNTIME_DIR", &xdg)
         .output()
-        .expect("xvfb-run is needed for the window tests (apt install xvfb xauth mesa-vulkan-drivers)");
+        .expect("xvfb-run is needed for the window tests (apt install xvfb xauth mesa-vulkan-drivers)")
+}
+
+/// Runs bge under a fresh X server; panics with its output when it fails.
+fn bge_x(dir: &Path, args: &[&str]) -> String {
+    let out = run_x(dir, args);
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "bge {args:?} failed ({}):\n{text}", out.status);
     text
@@ -318,13 +323,13 @@ fn editor_config_fields_apply_valid_values_and_refuse_bad_ones() {
     let level = dir.join("config.ron");
     std::fs::copy(repo("levels/exp1.ron"), &level).unwrap();
     let shot = dir.join("config.png");
-    // The fields of the config panel (window px, default layout): max_timesteps, then
-    // agent_speed above it (an error row below a field moves the rows under it).
-    let field = |y: u32| format!("cursor 170 {y}\nwait 2\npress left\nwait 1\nrelease left\nwait 3\nkey ControlLeft KeyA\nwait 2\n");
+    // The fields of the config panel, found by name where the editor drew them this frame
+    // (`cursor-widget`): max_timesteps, then agent_speed.
+    let field = |key: &str| format!("cursor-widget config.{key}\nwait 2\npress left\nwait 1\nrelease left\nwait 3\nkey ControlLeft KeyA\nwait 2\n");
     let s = format!(
         "wait 15\n{}type 123\nwait 2\nkey Enter\nwait 5\n{}type -5\nwait 2\nkey Enter\nwait 5\nscreenshot {}\nkey ControlLeft KeyS\nwait 5\nexit\n",
-        field(390),
-        field(281),
+        field("max_timesteps"),
+        field("agent_speed"),
         shot.display()
     );
     let sc = script(&dir, "config.txt", &s);
@@ -336,4 +341,9 @@ fn editor_config_fields_apply_valid_values_and_refuse_bad_ones() {
     let img = Shot::load(&shot);
     let red = img.centroid([255, 128, 128], (0.0, 400.0, 260.0, 330.0));
     assert!(red.is_some_and(|(_, n)| n > 20), "the refused value and its message are drawn in red");
+    // A widget the editor did not draw ends the run with an error naming it.
+    let sc = script(&dir, "nowidget.txt", "wait 10\ncursor-widget config.nope\nwait 5\nexit\n");
+    let o = run_x(&dir, &["edit", level.to_str().unwrap(), "--script", sc.to_str().unwrap()]);
+    assert!(!o.status.success(), "an unknown widget must fail the run");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no widget named `config.nope`"), "{}", String::from_utf8_lossy(&o.stderr));
 }

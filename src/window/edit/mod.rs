@@ -13,7 +13,7 @@
 mod panels;
 
 use super::live::Live;
-use super::script::{QuitRequested, Script};
+use super::script::{QuitRequested, Script, Widgets};
 use super::table::{TableScene, WorldCamera, scene_of_layout};
 use super::{UiFocus, UiPass, base_app, run_app, show_frame};
 use crate::cli::window::EditArgs;

@@ -3,7 +3,7 @@
 
 use super::*;
 
-fn config_row(ui: &mut egui::Ui, st: &mut EditState, p: &'static Param, value: String) {
+fn config_row(ui: &mut egui::Ui, st: &mut EditState, widgets: &mut Widgets, p: &'static Param, value: String) {
     let key = p.name;
     let range = p.kind.range();
     ui.label(key).on_hover_text(format!("{}\nrange: {range}", p.meaning()));
@@ -34,6 +34,7 @@ fn config_row(ui: &mut egui::Ui, st: &mut EditState, p: &'static Param, value: S
                 te = te.text_color(egui::Color32::LIGHT_RED);
             }
             let r = ui.add(te);
+            widgets.0.insert(format!("config.{key}"), Vec2::new(r.rect.center().x, r.rect.center().y));
             if r.lost_focus() && *text != value {
                 edit = Some(Value::parse(text.trim()));
             } else if !r.has_focus() && !bad && *text != value {
@@ -70,6 +71,7 @@ fn config_row(ui: &mut egui::Ui, st: &mut EditState, p: &'static Param, value: S
 /// test run (right), the status bar, and the dialogs.
 pub(super) fn ui(
     mut st: ResMut<EditState>,
+    mut widgets: ResMut<Widgets>,
     mut table: ResMut<TableScene>,
     mut exit: MessageWriter<AppExit>,
     mut pass: UiPass,
@@ -79,7 +81,7 @@ pub(super) fn ui(
 
     let top = egui::Panel::top("file").show(&mut root, |ui| file_bar(ui, st)).response.rect.height();
 
-    let left = egui::Panel::left("config").resizable(true).default_size(390.0).show(&mut root, |ui| config_panel(ui, st)).response.rect.width();
+    let left = egui::Panel::left("config").resizable(true).default_size(390.0).show(&mut root, |ui| config_panel(ui, st, &mut widgets)).response.rect.width();
 
     let right = egui::Panel::right("side").resizable(true).default_size(320.0).show(&mut root, |ui| side_panel(ui, st, &mut table)).response.rect.width();
 
@@ -139,7 +141,7 @@ fn file_bar(ui: &mut egui::Ui, st: &mut EditState) {
 }
 
 /// The level's name and a row per parameter (SPEC §7).
-fn config_panel(ui: &mut egui::Ui, st: &mut EditState) {
+fn config_panel(ui: &mut egui::Ui, st: &mut EditState, widgets: &mut Widgets) {
     egui::ScrollArea::vertical().show(ui, |ui| {
         ui.heading("Level");
         ui.label(format!("name: {}", st.ed.level().name));
@@ -148,7 +150,7 @@ fn config_panel(ui: &mut egui::Ui, st: &mut EditState) {
         ui.add_enabled_ui(st.test.live.is_none(), |ui| {
             egui::Grid::new("config").num_columns(3).striped(true).show(ui, |ui| {
                 for (p, (_, v)) in PARAMS.iter().zip(st.ed.level().config.pairs()) {
-                    config_row(ui, st, p, v);
+                    config_row(ui, st, widgets, p, v);
                 }
             });
         });
