@@ -675,8 +675,4 @@ def run(a) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except (DistillError, _train.TrainError) as e:
-        print(f"distill.py: error: {e}", file=sys.stderr)
-        sys.exit(2)
+    _train.run_tool("distill.py", main, (DistillError, _train.TrainError))

@@ -157,9 +157,7 @@ def run(a) -> int:
     overrides = _train.parse_kv(a.set, "--set")
     out: Path = a.out
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("steps", "n_envs", "n_steps", "epochs", "minibatch"):
-        if getattr(a, name) < 1:
-            raise FinetuneError(f"--{name.replace('_', '-')} must be at least 1")
+    _train.require_at_least_one(a, ("steps", "n_envs", "n_steps", "epochs", "minibatch"), FinetuneError)
     if a.temperature_end is None:
         a.temperature_end = a.temperature
     if a.temperature_steps is None:
@@ -239,8 +237,7 @@ def run(a) -> int:
     b_done = np.zeros((T, n), np.float32)
     b_val = np.zeros((T, n), np.float32)
 
-    progress_f = (out / "progress.csv").open("a", newline="")
-    progress_w = None
+    progress = _train.CsvLog(out / "progress.csv")
     evals_f = (out / "evals.csv").open("a", newline="")
     evals_w = csv.writer(evals_f)
     if evals_f.tell() == 0:
@@ -382,12 +379,7 @@ def run(a) -> int:
                "return": round(float(np.mean(ended_ret)), 2) if ended_ret else None,
                **{k: round(float(np.mean(v)), 4) for k, v in stats.items()}}
         ended_ret, ended_succ, ended_fail = [], [], []
-        if progress_w is None:
-            progress_w = csv.DictWriter(progress_f, fieldnames=list(row))
-            if progress_f.tell() == 0:
-                progress_w.writeheader()
-        progress_w.writerow(row)
-        progress_f.flush()
+        progress.write(row)
         log(json.dumps(row))
         if steps >= next_eval or steps >= a.steps:
             evaluate_and_save(steps)
@@ -401,8 +393,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except (FinetuneError, _distill.DistillError, _train.TrainError) as e:
-        print(f"finetune.py: error: {e}", file=sys.stderr)
-        sys.exit(2)
+    _train.run_tool("finetune.py", main, (FinetuneError, _distill.DistillError, _train.TrainError))

@@ -21,7 +21,6 @@ progress.csv (per iteration), config.json and run.json (for `tools/model_card.py
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -66,9 +65,7 @@ def run(a) -> int:
     import bge.rllib
     from ray.rllib.core import DEFAULT_MODULE_ID
 
-    for name in ("iterations", "num_envs", "train_batch", "minibatch", "epochs"):
-        if getattr(a, name) < 1:
-            raise RllibTrainError(f"--{name.replace('_', '-')} must be at least 1")
+    _train.require_at_least_one(a, ("iterations", "num_envs", "train_batch", "minibatch", "epochs"), RllibTrainError)
     if a.env_runners < 0:
         raise RllibTrainError("--env-runners must not be negative")
     if a.minibatch > a.train_batch:
@@ -119,8 +116,7 @@ def run(a) -> int:
         algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group, inference_only=True)
         log(f"the module starts from {a.init_from}")
 
-    prog = (a.out / "progress.csv").open("a", newline="")
-    writer = None
+    progress = _train.CsvLog(a.out / "progress.csv")
     t0 = time.time()
     steps = start_steps
     for it in range(a.iterations):
@@ -132,14 +128,9 @@ def run(a) -> int:
                "episodes": int(envr.get("num_episodes", 0) or 0),
                "episode_return_mean": envr.get("episode_return_mean"),
                "episode_len_mean": envr.get("episode_len_mean")}
-        if writer is None:
-            writer = csv.DictWriter(prog, fieldnames=list(row))
-            if prog.tell() == 0:
-                writer.writeheader()
-        writer.writerow(row)
-        prog.flush()
+        progress.write(row)
         log(json.dumps(row))
-    prog.close()
+    progress.close()
 
     algo.save_to_path(str((a.out / "checkpoint").resolve()))
     weights = algo.learner_group.get_weights()[DEFAULT_MODULE_ID]
@@ -166,8 +157,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except (RllibTrainError, _distill.DistillError, _train.TrainError) as e:
-        print(f"rllib_train.py: error: {e}", file=sys.stderr)
-        sys.exit(2)
+    _train.run_tool("rllib_train.py", main, (RllibTrainError, _distill.DistillError, _train.TrainError))

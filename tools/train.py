@@ -93,6 +93,44 @@ def logger(tool: str):
 log = logger("train")
 
 
+def require_at_least_one(a, names, error) -> None:
+    """Raises `error` naming the first of the arguments `names` (attribute names of `a`)
+    that is below 1."""
+    for name in names:
+        if getattr(a, name) < 1:
+            raise error(f"--{name.replace('_', '-')} must be at least 1")
+
+
+class CsvLog:
+    """Rows appended to a CSV file, flushed one by one; the header (the first row's keys)
+    is written when the file is new, so a resumed run appends to its own log."""
+
+    def __init__(self, path: Path):
+        self._f = Path(path).open("a", newline="")
+        self._w = None
+
+    def write(self, row: dict) -> None:
+        if self._w is None:
+            self._w = csv.DictWriter(self._f, fieldnames=list(row))
+            if self._f.tell() == 0:
+                self._w.writeheader()
+        self._w.writerow(row)
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def run_tool(script: str, main, errors) -> None:
+    """Runs a tool's `main()` and exits with its status; an error of the kinds `errors` (a
+    problem the user must fix) prints as one line, `SCRIPT: error: ...`, and exits 2."""
+    try:
+        sys.exit(main())
+    except errors as e:
+        print(f"{script}: error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
 def add_level_and_out(ap, out_help: str = "the run directory") -> None:
     """The two arguments every training tool takes first."""
     ap.add_argument("--level", required=True, help="level file or name in levels/")
