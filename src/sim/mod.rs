@@ -99,7 +99,12 @@ pub struct Clutter {
     /// Index in the layout.
     pub index: usize,
 }
-/// The world bounds, [0, 800]².
+/// The world bounds, [0, 800]², as an entity of every episode. No system queries it (the
+/// outcome check uses [`crate::inside_world`]); the entity stays because the bodies spawned
+/// after it are numbered from it and rapier's order follows those numbers. Without it every
+/// episode changes at the bit level (the determinism hash test shows it), and every
+/// recording made so far, `tests/fixtures/recording_v1.mcap` among them, would fail
+/// `bge verify`'s re-simulation. It can go with the next deliberate change of the simulation.
 #[derive(Component, Debug)]
 pub struct Bounds {
     /// Side length, px.
