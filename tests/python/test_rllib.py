@@ -25,6 +25,14 @@ def _logits(path, obs):
     return sess.run(["logits"], {sess.get_inputs()[0].name: obs})[0]
 
 
+def _weights(path):
+    import onnx
+    from onnx import numpy_helper
+
+    return {i.name: numpy_helper.to_array(i).astype(np.float64) for i in onnx.load(str(path)).graph.initializer
+            if i.data_type == onnx.TensorProto.FLOAT and numpy_helper.to_array(i).size > 1}
+
+
 def test_the_creator_gives_the_native_vector_env_and_the_weights_map_both_ways():
     import torch
     import bge
@@ -61,9 +69,13 @@ def test_a_short_rllib_ppo_run_trains_checkpoints_resumes_and_exports(tmp_path):
 
     env = bge.GripperEnv(level="exp3", curriculum="final")
     obs = np.stack([env.reset(seed=s)[0] for s in range(8)])
-    mine, shipped = _logits(out / "model.onnx", obs), _logits(ROOT / SHIPPED, obs)
-    assert not np.allclose(mine, shipped, atol=1e-6)
-    assert np.corrcoef(mine.ravel(), shipped.ravel())[0, 1] > 0.9
+    mine = _logits(out / "model.onnx", obs)
+    assert not np.allclose(mine, _logits(ROOT / SHIPPED, obs), atol=1e-6)
+    # Moved, not replaced: every weight tensor is the shipped one plus a small update.
+    before, after = _weights(ROOT / SHIPPED), _weights(out / "model.onnx")
+    assert before.keys() == after.keys() and len(before) >= 10
+    change = np.sqrt(sum(((after[k] - before[k]) ** 2).sum() for k in before) / sum((before[k] ** 2).sum() for k in before))
+    assert 0 < change < 0.05, change
 
     # The export is the checkpoint's module, exactly.
     import torch
