@@ -71,8 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     _train.add_level_and_out(ap)
     ap.add_argument("--init-from", type=Path, help="the student to start from (model.zip or model.onnx)")
-    ap.add_argument("--teacher", type=Path, required=True, help="the state teacher (SB3 PPO MlpPolicy .zip)")
-    ap.add_argument("--resume", action="store_true", help="continue OUT/model.zip and OUT/critic.pt")
+    ap.add_argument("--teacher", type=Path, help="the state teacher (SB3 PPO MlpPolicy .zip; on --resume: the run's)")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue OUT/model.zip and OUT/critic.pt with the run's settings (OUT/config.json); flags given change them")
     ap.add_argument("--steps", type=int, default=3_000_000, help="environment steps in all")
     ap.add_argument("--n-envs", type=int, default=64)
     ap.add_argument("--n-steps", type=int, default=128, help="steps per environment per update")
@@ -131,7 +132,8 @@ def write_facts(a, out: Path, level: Path, steps: int, wall: float, best: float)
 
     hp = {k: getattr(a, k) for k in ("steps", "n_envs", "n_steps", "epochs", "minibatch", "lr", "critic_lr", "gamma",
                                      "gae_lambda", "clip", "ent", "temperature", "temperature_end", "temperature_steps",
-                                     "reward_scale", "step_cost", "kick", "kick_end", "kick_steps", "train_trunk")}
+                                     "reward_scale", "step_cost", "kick", "kick_end", "kick_steps", "train_trunk",
+                                     "eval_every", "eval_episodes", "eval_seed")}
     hp["teacher"] = str(a.teacher)
     hp["init_from"] = str(a.init_from)
     rel = os.path.relpath(level, _distill.REPO) if Path(level).is_absolute() else str(level)
@@ -177,13 +179,14 @@ def run(a) -> int:
 
     model, _env = _distill.make_student("ppo", level, overrides, a.lr, a.seed)
     policy = model.policy
-    start_steps = 0
+    start_steps, wall0 = 0, 0.0
     if a.resume:
         _distill.init_student(model, "ppo", out / "model.zip")
         prog = out / "progress.csv"
         if prog.is_file():
             rows = list(csv.DictReader(prog.open()))
             start_steps = int(rows[-1]["steps"]) if rows else 0
+            wall0 = float(rows[-1]["wall_s"]) if rows else 0.0  # wall times go on from the run's
         log(f"resumed {out / 'model.zip'} at {start_steps} steps")
     elif a.init_from is not None:
         _distill.init_student(model, "ppo", a.init_from)
@@ -250,7 +253,7 @@ def run(a) -> int:
     next_eval = (steps // a.eval_every + 1) * a.eval_every
     ep_ret = np.zeros(n, np.float64)
     ended_ret, ended_succ, ended_fail = [], [], []
-    t0 = time.time()
+    t0 = time.time() - wall0
 
     def evaluate_and_save(at: int) -> None:
         nonlocal best
@@ -388,8 +391,34 @@ def run(a) -> int:
     return 0
 
 
+def parse(argv=None) -> argparse.Namespace:
+    """The flags; with --resume, every hyperparameter not given takes the run's value from
+    OUT/config.json, so a resumed run goes on as it was started."""
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    if a.resume:
+        cfg_path = a.out / "config.json"
+        if not cfg_path.is_file():
+            raise FinetuneError(f"--resume: {cfg_path} not found (is {a.out} a finetune.py run?)")
+        try:
+            hp = dict(json.loads(cfg_path.read_text())["hyperparameters"])
+        except (ValueError, KeyError, TypeError) as e:
+            raise FinetuneError(f"--resume: {cfg_path} is not a finetune.py config: {e}") from None
+        for key in ("teacher", "init_from"):
+            if hp.get(key) not in (None, "None"):
+                hp[key] = Path(hp[key])
+            else:
+                hp.pop(key, None)
+        known = {act.dest for act in ap._actions}
+        ap.set_defaults(**{k: v for k, v in hp.items() if k in known})
+        a = ap.parse_args(argv)
+    if a.teacher is None:
+        raise FinetuneError("--teacher is needed (the state teacher, an SB3 PPO MlpPolicy .zip)")
+    return a
+
+
 def main(argv=None) -> int:
-    return run(build_parser().parse_args(argv))
+    return run(parse(argv))
 
 
 if __name__ == "__main__":

@@ -74,8 +74,14 @@ def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
     assert not np.array_equal(before[head], after[head])
     r = run_bge("eval", "levels/exp3.ron", "--policy", out / "best.onnx", "--episodes", "2", "--no-baseline")
     assert r.returncode == 0, r.stderr
-    # --resume continues from the run's own model and step count.
-    r = subprocess.run(base + ["--resume", "--steps", "768"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    # --resume continues from the run's own model and step count, with the run's settings
+    # (the teacher, the sizes, the temperature) when the flags are left out.
+    resume = [sys.executable, "tools/finetune.py", "--level", "levels/exp3.ron", "--out", str(out), "--resume",
+              "--steps", "768", "--torch-threads", "1", "--threads", "1"]
+    r = subprocess.run(resume, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "resumed" in r.stdout and "at 512 steps" in r.stdout, r.stdout
     assert (out / "progress.csv").read_text().strip().splitlines()[-1].startswith("768,")
+    hp = json.loads((out / "config.json").read_text())["hyperparameters"]
+    assert (hp["temperature"], hp["n_envs"], hp["n_steps"], hp["eval_episodes"]) == (0.5, 8, 32, 2), hp
+    assert hp["teacher"] == "models/teachers/exp3_state_teacher.zip", hp
