@@ -58,6 +58,17 @@ impl Shot {
     /// rows are then counted inside those columns.
     fn table_box(&self) -> (f32, f32, f32, f32) {
         let white = |c: [u8; 3]| c.iter().all(|&v| v >= 250);
+        let runs = self.white_column_runs();
+        let &(x0, x1) = runs.iter().max_by_key(|r| r.1 - r.0).expect("no white table in the screenshot");
+        let rows: Vec<usize> = (0..self.h).filter(|&y| (x0..=x1).filter(|&x| white(self.at(x, y))).count() > 150).collect();
+        assert!(!rows.is_empty(), "no white table in the screenshot");
+        (x0 as f32, x1 as f32 + 1.0, rows[0] as f32, *rows.last().unwrap() as f32 + 1.0)
+    }
+
+    /// Runs of adjacent columns that hold a long run of white (more than 150 pixels):
+    /// the table, and the agent's observation where a side panel shows it.
+    fn white_column_runs(&self) -> Vec<(usize, usize)> {
+        let white = |c: [u8; 3]| c.iter().all(|&v| v >= 250);
         let cols: Vec<usize> = (0..self.w).filter(|&x| (0..self.h).filter(|&y| white(self.at(x, y))).count() > 150).collect();
         let mut runs: Vec<(usize, usize)> = Vec::new();
         for &x in &cols {
@@ -66,10 +77,7 @@ impl Shot {
                 _ => runs.push((x, x)),
             }
         }
-        let &(x0, x1) = runs.iter().max_by_key(|r| r.1 - r.0).expect("no white table in the screenshot");
-        let rows: Vec<usize> = (0..self.h).filter(|&y| (x0..=x1).filter(|&x| white(self.at(x, y))).count() > 150).collect();
-        assert!(!rows.is_empty(), "no white table in the screenshot");
-        (x0 as f32, x1 as f32 + 1.0, rows[0] as f32, *rows.last().unwrap() as f32 + 1.0)
+        runs
     }
 
     /// Centroid and count of the pixels of one colour (± 3 per channel) inside a box.
@@ -215,6 +223,12 @@ exit
 
     let img = Shot::load(&shot);
     let b = img.table_box();
+    // The side panel shows the agent's view (an egui texture): its white table is there too.
+    assert!(
+        img.white_column_runs().iter().any(|r| r.0 as f32 > b.1 && r.1 - r.0 > 40),
+        "the agent's view is drawn in the side panel: white column runs {:?}, table {b:?}",
+        img.white_column_runs()
+    );
     let (goal, _) = img.centroid([0, 200, 0], b).expect("the goal's green is on screen");
     assert!(near(goal, world_to_px(b)([400.0, 250.0]), 4.0), "the goal is drawn where it was dropped: {goal:?}");
     // A test run (F5, two steps forward, Esc) drove the gripper and left the level alone.
