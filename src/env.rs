@@ -135,7 +135,12 @@ pub struct Env {
     fixed_layout: Option<Layout>,
     needs_reset: bool,
     episode_seed: Option<u64>,
+    /// The query [`Env::body_states`] runs, made once (building a `QueryState` costs more
+    /// than reading the bodies).
+    body_query: Option<BodyQuery>,
 }
+
+type BodyQuery = (QueryState<&'static RapierRigidBodySet>, QueryState<(&'static RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&'static Clutter>)>);
 
 impl Env {
     /// An environment for a level (already validated by [`Level::load`] or
@@ -156,7 +161,7 @@ impl Env {
         app.cleanup();
         let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
-        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None })
+        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, body_query: None })
     }
 
     /// The layout every episode of a level starts from: its own, or for a level that is not
@@ -353,7 +358,7 @@ impl Env {
 
     /// The stacked observation, `uint8 [history × channels, 84, 84]` C-order.
     pub fn observation(&self) -> &[u8] {
-        &self.world.resource::<ObsStack>().data
+        self.world.resource::<ObsStack>().data()
     }
 
     /// The observation's shape.
@@ -444,12 +449,18 @@ impl Env {
     /// Every body's pose and velocity, read from the physics engine, in a fixed order:
     /// gripper, goal, clutter by index.
     pub fn body_states(&mut self) -> Vec<BodyState> {
+        let mut out: Vec<BodyState> = Vec::with_capacity(2 + self.level.config.clutter_items as usize);
+        self.body_states_into(&mut out);
+        out
+    }
+
+    /// [`Env::body_states`] into `out` (cleared first), reusing its allocation.
+    pub fn body_states_into(&mut self, out: &mut Vec<BodyState>) {
+        out.clear();
         let world = &mut self.world;
-        let mut out: Vec<BodyState> = Vec::new();
-        let mut sets = world.query::<&RapierRigidBodySet>();
-        let mut q = world.query::<(&RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&Clutter>)>();
+        let (sets, q) = self.body_query.get_or_insert_with(|| (world.query(), world.query()));
         let world = &*world;
-        let Some(set) = sets.iter(world).next() else { return Vec::new() };
+        let Some(set) = sets.iter(world).next() else { return };
         for (h, g, o, c) in q.iter(world) {
             let (Some(b), Some(name)) = (set.bodies.get(h.0), BodyId::of(g, o, c)) else { continue };
             let p = b.translation();
@@ -457,6 +468,5 @@ impl Env {
             out.push(BodyState { name, pose: [p.x, p.y, b.rotation().angle()], velocity: [v.x, v.y, b.angvel()] });
         }
         out.sort_by_key(|b| b.name);
-        out
     }
 }

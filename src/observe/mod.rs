@@ -4,7 +4,7 @@
 
 pub mod raster;
 
-pub use raster::{Scene, SceneBox, View, render_rgb};
+pub use raster::{Scene, SceneBox, View, render_rgb, render_with};
 
 use crate::sim::{Clutter, EpisodeParams, GoalObject, Gripper, HalfExtents, ResetEnd, SimConfig, SimSystems, StepEnd, Target};
 use crate::sim::control::pose;
@@ -20,50 +20,74 @@ pub fn gray(rgb: [u8; 3]) -> u8 {
 }
 
 /// The stacked observation, `uint8 [history × channels, 84, 84]`, oldest frame first.
+///
+/// The stack is a window sliding over a buffer of [`ObsStack::SPAN`] × history frames: a
+/// new frame is rendered straight into the slot after the window, which then moves on by
+/// one frame, so the observation stays one contiguous slice without shifting the stack on
+/// every step. Only when the window reaches the buffer's end are its frames moved back to
+/// the front (history − 1 frames, once every (SPAN − 1) × history steps).
 #[derive(Resource, Debug, Clone)]
 pub struct ObsStack {
     /// Frames in the stack.
     pub history: usize,
     /// Channels per frame (1 gray, 3 RGB).
     pub channels: usize,
-    /// The stack, C-order.
-    pub data: Vec<u8>,
     /// Whether frames are rendered at all (false: state-only use, the stack stays as it is).
     pub pixels: bool,
-    /// Scratch frame.
-    frame: Vec<u8>,
+    /// The frames; the observation is `buf[start .. start + history × frame]`.
+    buf: Vec<u8>,
+    start: usize,
 }
 
 impl ObsStack {
+    /// The buffer holds this many stacks' worth of frames.
+    pub const SPAN: usize = 4;
+
     /// An all-zero stack.
     pub fn new(history: usize, channels: usize) -> Self {
         let n = OBS_SIZE * OBS_SIZE * channels;
-        ObsStack { history, channels, data: vec![0; n * history], pixels: true, frame: vec![0; n] }
+        ObsStack { history, channels, pixels: true, buf: vec![0; n * history * Self::SPAN], start: 0 }
     }
     /// The shape `[history × channels, 84, 84]`.
     pub fn shape(&self) -> [usize; 3] {
         [self.history * self.channels, OBS_SIZE, OBS_SIZE]
     }
     fn frame_len(&self) -> usize {
-        self.frame.len()
+        OBS_SIZE * OBS_SIZE * self.channels
     }
-    /// Drops the oldest frame and appends the scratch frame.
-    fn push(&mut self) {
-        let n = self.frame_len();
-        self.data.copy_within(n.., 0);
-        let len = self.data.len();
-        self.data[len - n..].copy_from_slice(&self.frame);
+    /// The observation, oldest frame first.
+    pub fn data(&self) -> &[u8] {
+        &self.buf[self.start..self.start + self.history * self.frame_len()]
     }
-    /// Fills every slot with the scratch frame.
-    fn fill(&mut self) {
-        let n = self.frame_len();
-        for chunk in self.data.chunks_exact_mut(n) {
-            chunk.copy_from_slice(&self.frame);
+    /// The slot the next frame is drawn into (just after the window), making room first.
+    fn next_slot(&mut self) -> &mut [u8] {
+        let (n, h) = (self.frame_len(), self.history);
+        if self.start + (h + 1) * n > self.buf.len() {
+            // The window goes back to the front of the buffer.
+            self.buf.copy_within(self.start..self.start + h * n, 0);
+            self.start = 0;
         }
+        let at = self.start + h * n;
+        &mut self.buf[at..at + n]
+    }
+    /// Drops the oldest frame: the one drawn into [`ObsStack::next_slot`] is the newest.
+    fn push(&mut self) {
+        self.start += self.frame_len();
+    }
+    /// Fills every slot with the frame drawn into [`ObsStack::next_slot`].
+    fn fill(&mut self) {
+        let (n, h) = (self.frame_len(), self.history);
+        let at = self.start + h * n;
+        self.buf.copy_within(at..at + n, 0);
+        for k in 1..h {
+            self.buf.copy_within(0..n, k * n);
+        }
+        self.start = 0;
     }
     /// The newest frame.
     pub fn newest(&self) -> &[u8] {
-        &self.data[self.data.len() - self.frame_len()..]
+        let d = self.data();
+        &d[d.len() - self.frame_len()..]
     }
 }
 
@@ -95,14 +119,18 @@ impl Renderer {
     /// Renders the observation frame of `scene` into `out` (`channels × 84 × 84`, planar).
     pub fn observe(&mut self, scene: &Scene, transpose: bool, grayscale: bool, out: &mut [u8]) {
         let view = if transpose { View::agent(scene.gripper) } else { View::Fixed };
-        render_rgb(&mut self.small, scene, view);
-        let px = self.small.data();
         let n = OBS_SIZE * OBS_SIZE;
         if grayscale {
-            for (o, p) in out[..n].iter_mut().zip(px.chunks_exact(4)) {
-                *o = gray([p[0], p[1], p[2]]);
+            // Every shape is a solid, unblended fill, so drawing each in its gray level
+            // gives the pixels `gray` would make of the coloured frame, bit for bit, and the
+            // frame is then one channel of the pixmap: no conversion per pixel.
+            render_with(&mut self.small, scene, view, &scene.palette.map(|c| [gray(c); 3]));
+            for (o, p) in out[..n].iter_mut().zip(self.small.data().chunks_exact(4)) {
+                *o = p[0];
             }
         } else {
+            render_rgb(&mut self.small, scene, view);
+            let px = self.small.data();
             let (r, rest) = out.split_at_mut(n);
             let (g, b) = rest.split_at_mut(n);
             for (i, p) in px.chunks_exact(4).enumerate() {
@@ -197,7 +225,7 @@ pub fn capture_observation<const RESET: bool>(
     }
     let scene = build_scene(&gripper, &goal, *target, &clutter, &params, &mut scratch);
     let stack = &mut *stack;
-    renderer.observe(&scene, config.env.transpose, config.env.grayscale, &mut stack.frame);
+    renderer.observe(&scene, config.env.transpose, config.env.grayscale, stack.next_slot());
     if RESET { stack.fill() } else { stack.push() }
 }
 
@@ -221,14 +249,38 @@ mod tests {
     #[test]
     fn stack_shifts_oldest_first() {
         let mut s = ObsStack::new(3, 1);
-        s.frame.fill(1);
+        s.next_slot().fill(1);
         s.fill();
-        s.frame.fill(2);
+        s.next_slot().fill(2);
         s.push();
         let n = OBS_SIZE * OBS_SIZE;
-        assert_eq!(s.data[0], 1);
-        assert_eq!(s.data[n], 1);
-        assert_eq!(s.data[2 * n], 2);
+        assert_eq!(s.data()[0], 1);
+        assert_eq!(s.data()[n], 1);
+        assert_eq!(s.data()[2 * n], 2);
         assert_eq!(s.newest()[0], 2);
+    }
+
+    #[test]
+    fn the_window_is_the_last_frames_pushed_across_wraps() {
+        // Against a plain shifted stack, over many wraps of the buffer, with fills between.
+        for (h, c) in [(1, 1), (2, 3), (4, 1), (5, 1)] {
+            let mut s = ObsStack::new(h, c);
+            let n = OBS_SIZE * OBS_SIZE * c;
+            let mut want = vec![0u8; n * h];
+            for k in 0..100u32 {
+                let v = (k % 251) as u8;
+                s.next_slot().iter_mut().enumerate().for_each(|(i, b)| *b = v ^ (i % 7) as u8);
+                let frame: Vec<u8> = (0..n).map(|i| v ^ (i % 7) as u8).collect();
+                if k % 37 == 0 {
+                    s.fill();
+                    want = frame.repeat(h);
+                } else {
+                    s.push();
+                    want.drain(..n);
+                    want.extend_from_slice(&frame);
+                }
+                assert_eq!(s.data(), &want[..], "history {h}, channels {c}, step {k}");
+            }
+        }
     }
 }

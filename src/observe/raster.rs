@@ -142,8 +142,12 @@ fn fill_box(pm: &mut Pixmap, b: &SceneBox, view: Affine, rgb: [u8; 3]) {
 /// Draws `scene` into `pm` (any square size) in SPEC §4's order: out-of-world,
 /// background, target, clutter, goal, gripper, border line.
 pub fn render_rgb(pm: &mut Pixmap, scene: &Scene, view: View) {
+    render_with(pm, scene, view, &scene.palette);
+}
+
+/// [`render_rgb`] in the colours of `pal` instead of the scene's own.
+pub fn render_with(pm: &mut Pixmap, scene: &Scene, view: View, pal: &Palette) {
     let v = view.transform(pm.width() as f32);
-    let pal = &scene.palette;
     let [r, g, b] = pal.out_of_world;
     pm.fill(tiny_skia::Color::from_rgba8(r, g, b, 255));
     fill_rect(pm, 0.0, 0.0, WORLD_SIZE, WORLD_SIZE, v, pal.background);

@@ -160,6 +160,21 @@ pub struct Palette {
     pub out_of_world: [u8; 3],
 }
 
+impl Palette {
+    /// Every colour passed through `f`.
+    pub fn map(&self, f: impl Fn([u8; 3]) -> [u8; 3]) -> Palette {
+        Palette {
+            background: f(self.background),
+            target: f(self.target),
+            goal: f(self.goal),
+            clutter: f(self.clutter),
+            gripper: f(self.gripper),
+            border: f(self.border),
+            out_of_world: f(self.out_of_world),
+        }
+    }
+}
+
 impl Default for Palette {
     fn default() -> Self {
         Palette {
