@@ -13,6 +13,7 @@
 //! [`plugin::SimPlugin`]: the systems of [`sim`], [`reward`] and [`observe`]) → [`eval`] (parallel batch evaluation
 //! with the metrics of SPEC §9) driven by a [`policy`].
 
+pub mod alloc_count;
 pub mod body;
 pub mod config;
 pub mod editor;

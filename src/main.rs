@@ -2,6 +2,10 @@
 
 use std::process::ExitCode;
 
+/// Counts allocations for `bge bench --allocs` (off, and nearly free, otherwise).
+#[global_allocator]
+static ALLOCATOR: bge::alloc_count::Counting = bge::alloc_count::Counting;
+
 fn main() -> ExitCode {
     bge_cli::main()
 }

@@ -2,6 +2,7 @@
 //! resets included) on one thread and on all cores; with `--policy`, policy-driven
 //! evaluation steps/s next to bare inference on the same batch size.
 
+use crate::alloc_count::{self, Counts};
 use crate::env::Env;
 use crate::eval::action_rng;
 use crate::policy::{OnnxPolicy, Selection};
@@ -39,9 +40,63 @@ pub struct BenchArgs {
     /// expert's decisions (on the states of expert-driven episodes).
     #[arg(long)]
     pub expert: bool,
+    /// Also count heap allocations per environment step after a warm-up, and per reset,
+    /// with and without pixels (the `bge` binary's counting allocator).
+    #[arg(long)]
+    pub allocs: bool,
     /// Config overrides, `key=value`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+}
+
+/// What [`alloc_counts`] measured over the counted steps and the resets among them.
+struct StepCosts {
+    steps: u64,
+    step_counts: Counts,
+    step_time: Duration,
+    resets: u64,
+    reset_counts: Counts,
+    reset_time: Duration,
+}
+
+/// Allocations and time per step and per reset of random-action episodes, counted after
+/// `warmup` steps.
+fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u64) -> anyhow::Result<StepCosts> {
+    let mut env = Env::new(level.clone())?;
+    env.set_pixels(pixels);
+    let mut rng = action_rng(7);
+    let mut episode = 0u64;
+    env.reset(Some(0))?;
+    let mut c = StepCosts { steps, step_counts: Counts::default(), step_time: Duration::ZERO, resets: 0, reset_counts: Counts::default(), reset_time: Duration::ZERO };
+    let add = |sum: &mut Counts, n: Counts| {
+        sum.allocs += n.allocs;
+        sum.bytes += n.bytes;
+    };
+    for k in 0..warmup + steps {
+        let counted = k >= warmup;
+        if env.needs_reset() {
+            episode += 1;
+            let t = Instant::now();
+            alloc_count::start();
+            env.reset(Some(episode))?;
+            let n = alloc_count::stop();
+            if counted {
+                c.reset_time += t.elapsed();
+                add(&mut c.reset_counts, n);
+                c.resets += 1;
+            }
+        }
+        let a = rng.random_range(0..4);
+        let t = Instant::now();
+        alloc_count::start();
+        env.step(a)?;
+        let n = alloc_count::stop();
+        if counted {
+            c.step_time += t.elapsed();
+            add(&mut c.step_counts, n);
+        }
+    }
+    Ok(c)
 }
 
 /// Drives state-only episodes with the expert for `secs`; returns (decisions, time spent
@@ -112,6 +167,28 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     let total = total?;
     println!("  {jobs} threads: {:>9.0} steps/s", total as f64 / a.seconds);
 
+    if a.allocs {
+        if !alloc_count::installed() {
+            anyhow::bail!("--allocs needs the bge binary's counting allocator, which this program does not have");
+        }
+        for pixels in [true, false] {
+            let c = alloc_counts(&level, pixels, 2_000, 20_000)?;
+            let per = |x: u64, k: u64| x as f64 / k.max(1) as f64;
+            let us = |d: Duration, k: u64| d.as_secs_f64() * 1e6 / k.max(1) as f64;
+            println!(
+                "  {} after 2,000 warm-up steps, over {} steps and {} resets: per step {:.2} allocations ({:.0} bytes), {:.1} µs; per reset {:.1} allocations ({:.0} bytes), {:.1} µs",
+                if pixels { "pixels:    " } else { "state only:" },
+                c.steps,
+                c.resets,
+                per(c.step_counts.allocs, c.steps),
+                per(c.step_counts.bytes, c.steps),
+                us(c.step_time, c.steps),
+                per(c.reset_counts.allocs, c.resets),
+                per(c.reset_counts.bytes, c.resets),
+                us(c.reset_time, c.resets)
+            );
+        }
+    }
     if a.expert {
         let one = random_steps(&level, a.seconds, 1, false)?;
         println!("  state only (no raster), 1 thread: {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
