@@ -1,4 +1,4 @@
-//! Episodes recorded to MCAP (the mcap crate): chunked and LZ4-compressed, one channel per
+//! Episodes recorded to MCAP (the mcap crate): chunked and zstd-compressed, one channel per
 //! topic registered once, log time = simulated time, episodes one after another.
 //!
 //! | topic | schema | per |
@@ -237,11 +237,12 @@ impl Recorder {
         let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.to_owned(), message: e.to_string() };
         let file = std::fs::File::create(path).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
         let mut w = mcap::WriteOptions::new()
-            // LZ4, not zstd: on a random-action exp3 evaluation zstd (level 1, its fastest
-            // here) cost +52% CPU time and LZ4 +23%, for files 2.2x larger (no compression:
-            // +29% and 17x larger, the writes dominate). Recordings compressed with zstd
-            // still read: the reader has both codecs.
-            .compression(Some(mcap::Compression::Lz4))
+            // zstd at its default level: on a random-action exp3 evaluation (2000 episodes,
+            // `--jobs 2`, best of 5) it costs the same CPU time as LZ4 (+44% against +47%
+            // without recording; level 1 no less) for files 2.5x smaller (54 MB against 135).
+            // What remains is the frames themselves: without `/bge/obs` the cost is +27%.
+            // Recordings written with LZ4 still read: the reader has both codecs.
+            .compression(Some(mcap::Compression::Zstd))
             .compression_level(0)
             .compression_threads(0)
             .chunk_size(Some(1 << 20))
