@@ -14,6 +14,9 @@ pub const MAX_JOBS: u64 = 1024;
 /// Environments in one vector env (the binding's `num_envs`, `bge bench --vector`): each
 /// holds its own ECS world (a few MB).
 pub const MAX_VECTOR_ENVS: u64 = 4096;
+/// Agent steps the expert's rollouts may look ahead (`set_expert_horizon`, `bge bench
+/// --expert-horizon`): each decision replays up to 8 rollouts of this many steps.
+pub const MAX_EXPERT_HORIZON: u64 = 10_000;
 /// A level file, bytes (the shipped ones are under 1 KB; a layout of the most clutter
 /// that fits is a few KB).
 pub const MAX_LEVEL_BYTES: u64 = 16 << 20;

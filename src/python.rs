@@ -442,10 +442,11 @@ impl NativeVectorEnv {
     }
 
     /// Sets how many steps the expert's rollouts look ahead (0: its reactive controller
-    /// alone; default 32). At most 10,000.
+    /// alone; default 32). At most `limits::MAX_EXPERT_HORIZON`.
     fn set_expert_horizon(&mut self, horizon: usize) -> PyResult<()> {
-        if horizon > 10_000 {
-            return Err(PyValueError::new_err(format!("horizon must lie in 0..=10000, found {horizon}")));
+        let max = crate::limits::MAX_EXPERT_HORIZON;
+        if horizon as u64 > max {
+            return Err(PyValueError::new_err(format!("horizon must lie in 0..={max}, found {horizon}")));
         }
         self.vec.set_expert_horizon(horizon);
         Ok(())

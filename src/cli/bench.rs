@@ -40,6 +40,10 @@ pub struct BenchArgs {
     /// expert's decisions (on the states of expert-driven episodes).
     #[arg(long)]
     pub expert: bool,
+    /// With `--expert`: the steps its rollouts look ahead (0: its reactive controller
+    /// alone; default 32, the expert every policy is compared with).
+    #[arg(long, value_name = "H", requires = "expert", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=crate::limits::MAX_EXPERT_HORIZON))]
+    pub expert_horizon: Option<usize>,
     /// Also count heap allocations per environment step after a warm-up, and per reset,
     /// with and without pixels (the `bge` binary's counting allocator).
     #[arg(long)]
@@ -101,12 +105,15 @@ fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u
 
 /// Drives state-only episodes with the expert for `secs`; returns (decisions, time spent
 /// deciding, episodes, successes).
-fn expert_decisions(level: &crate::level::Level, secs: f64) -> anyhow::Result<(u64, Duration, u64, u64)> {
+fn expert_decisions(level: &crate::level::Level, secs: f64, horizon: Option<usize>) -> anyhow::Result<(u64, Duration, u64, u64)> {
     let mut env = Env::new(level.clone())?;
     env.set_pixels(false);
     env.set_curriculum_mode(crate::env::CurriculumMode::Final);
     let (mut n, mut spent, mut episodes, mut wins) = (0u64, Duration::ZERO, 0u64, 0u64);
     let mut expert = crate::policy::Expert::new();
+    if let Some(h) = horizon {
+        expert.horizon = h;
+    }
     env.reset(Some(crate::util::episode_seed(0, 0)))?;
     let deadline = Instant::now() + Duration::from_secs_f64(secs);
     while Instant::now() < deadline {
@@ -192,9 +199,10 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     if a.expert {
         let one = random_steps(&level, a.seconds, 1, false)?;
         println!("  state only (no raster), 1 thread: {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
-        let (n, spent, episodes, wins) = expert_decisions(&level, a.seconds)?;
+        let horizon = a.expert_horizon.unwrap_or(crate::policy::expert::HORIZON);
+        let (n, spent, episodes, wins) = expert_decisions(&level, a.seconds, a.expert_horizon)?;
         println!(
-            "  expert: {:>9.0} decisions/s ({:.2} µs each) over {episodes} state-only episodes ({wins} successes)",
+            "  expert (horizon {horizon}): {:>9.0} decisions/s ({:.2} µs each) over {episodes} state-only episodes ({wins} successes)",
             n as f64 / spent.as_secs_f64().max(1e-9),
             spent.as_secs_f64() * 1e6 / n.max(1) as f64
         );
