@@ -450,17 +450,10 @@ impl Env {
     /// gripper, goal, clutter by index.
     pub fn body_states(&mut self) -> Vec<BodyState> {
         let mut out: Vec<BodyState> = Vec::with_capacity(2 + self.level.config.clutter_items as usize);
-        self.body_states_into(&mut out);
-        out
-    }
-
-    /// [`Env::body_states`] into `out` (cleared first), reusing its allocation.
-    pub fn body_states_into(&mut self, out: &mut Vec<BodyState>) {
-        out.clear();
         let world = &mut self.world;
         let (sets, q) = self.body_query.get_or_insert_with(|| (world.query(), world.query()));
         let world = &*world;
-        let Some(set) = sets.iter(world).next() else { return };
+        let Some(set) = sets.iter(world).next() else { return out };
         for (h, g, o, c) in q.iter(world) {
             let (Some(b), Some(name)) = (set.bodies.get(h.0), BodyId::of(g, o, c)) else { continue };
             let p = b.translation();
@@ -468,5 +461,6 @@ impl Env {
             out.push(BodyState { name, pose: [p.x, p.y, b.rotation().angle()], velocity: [v.x, v.y, b.angvel()] });
         }
         out.sort_by_key(|b| b.name);
+        out
     }
 }

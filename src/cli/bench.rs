@@ -105,15 +105,13 @@ fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u
 
 /// Drives state-only episodes with the expert for `secs`; returns (decisions, time spent
 /// deciding, episodes, successes).
-fn expert_decisions(level: &crate::level::Level, secs: f64, horizon: Option<usize>) -> anyhow::Result<(u64, Duration, u64, u64)> {
+fn expert_decisions(level: &crate::level::Level, secs: f64, horizon: usize) -> anyhow::Result<(u64, Duration, u64, u64)> {
     let mut env = Env::new(level.clone())?;
     env.set_pixels(false);
     env.set_curriculum_mode(crate::env::CurriculumMode::Final);
     let (mut n, mut spent, mut episodes, mut wins) = (0u64, Duration::ZERO, 0u64, 0u64);
     let mut expert = crate::policy::Expert::new();
-    if let Some(h) = horizon {
-        expert.horizon = h;
-    }
+    expert.horizon = horizon;
     env.reset(Some(crate::util::episode_seed(0, 0)))?;
     let deadline = Instant::now() + Duration::from_secs_f64(secs);
     while Instant::now() < deadline {
@@ -200,7 +198,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
         let one = random_steps(&level, a.seconds, 1, false)?;
         println!("  state only (no raster), 1 thread: {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
         let horizon = a.expert_horizon.unwrap_or(crate::policy::expert::HORIZON);
-        let (n, spent, episodes, wins) = expert_decisions(&level, a.seconds, a.expert_horizon)?;
+        let (n, spent, episodes, wins) = expert_decisions(&level, a.seconds, horizon)?;
         println!(
             "  expert (horizon {horizon}): {:>9.0} decisions/s ({:.2} µs each) over {episodes} state-only episodes ({wins} successes)",
             n as f64 / spent.as_secs_f64().max(1e-9),

@@ -25,7 +25,7 @@ pub fn gray(rgb: [u8; 3]) -> u8 {
 /// new frame is rendered straight into the slot after the window, which then moves on by
 /// one frame, so the observation stays one contiguous slice without shifting the stack on
 /// every step. Only when the window reaches the buffer's end are its frames moved back to
-/// the front (history − 1 frames, once every (SPAN − 1) × history steps).
+/// the front (the window's history frames, once every (SPAN − 1) × history steps).
 #[derive(Resource, Debug, Clone)]
 pub struct ObsStack {
     /// Frames in the stack.
