@@ -241,10 +241,7 @@ def run(a) -> int:
     b_val = np.zeros((T, n), np.float32)
 
     progress = _train.CsvLog(out / "progress.csv")
-    evals_f = (out / "evals.csv").open("a", newline="")
-    evals_w = csv.writer(evals_f)
-    if evals_f.tell() == 0:
-        evals_w.writerow(["steps", "success", "episodes", "seed"])
+    evals = _train.CsvLog(out / "evals.csv")
     best = -1.0
     if (out / "evals.csv").stat().st_size > 0 and a.resume:
         for r in csv.DictReader((out / "evals.csv").open()):
@@ -259,8 +256,7 @@ def run(a) -> int:
         nonlocal best
         policy.set_training_mode(False)
         succ = _distill.evaluate_student(bge, "ppo", model, level, overrides, a.eval_episodes, a.eval_seed, False)
-        evals_w.writerow([at, succ, a.eval_episodes, a.eval_seed])
-        evals_f.flush()
+        evals.write({"steps": at, "success": succ, "episodes": a.eval_episodes, "seed": a.eval_seed})
         log(f"eval at {at} steps: greedy success {succ:.3f} over {a.eval_episodes} episodes (seed {a.eval_seed})")
         model.save(out / "model.zip")
         torch.save(critic.state_dict(), out / "critic.pt")
