@@ -1,10 +1,11 @@
-//! Observation capture (SPEC §4): the scene rasterised by tiny-skia, without
-//! anti-aliasing, straight into the 84 × 84 frame (agent-centric or fixed), gray or RGB,
+//! Observation capture (SPEC §4): the scene rasterised without anti-aliasing (tiny-skia's
+//! pixels, by the span filler of [`spans`]) straight into the 84 × 84 frame (agent-centric or fixed), gray or RGB,
 //! stacked channel-first; plus the full 800 × 800 RGB frame on request.
 
 pub mod raster;
+pub mod spans;
 
-pub use raster::{Scene, SceneBox, View, render_rgb, render_with};
+pub use raster::{Canvas, Scene, SceneBox, View, render_rgb, render_with};
 
 use crate::sim::{Clutter, EpisodeParams, GoalObject, Gripper, HalfExtents, ResetEnd, SimConfig, SimSystems, StepEnd, Target};
 use crate::sim::control::pose;
@@ -103,41 +104,25 @@ pub fn frame_image(obs: &[u8], frame: usize, channels: usize) -> Vec<u8> {
     }
 }
 
-/// The rasteriser's reusable buffers.
-#[derive(Resource)]
+/// The rasteriser's reusable state (the disc's mask and path).
+#[derive(Resource, Default)]
 pub struct Renderer {
-    small: tiny_skia::Pixmap,
-}
-
-impl Default for Renderer {
-    fn default() -> Self {
-        Renderer { small: tiny_skia::Pixmap::new(OBS_SIZE as u32, OBS_SIZE as u32).expect("84 × 84 is a valid pixmap size") }
-    }
+    disc: spans::DiscMask,
 }
 
 impl Renderer {
-    /// Renders the observation frame of `scene` into `out` (`channels × 84 × 84`, planar).
+    /// Renders the observation frame of `scene` into `out` (`channels × 84 × 84`, planar),
+    /// straight into its planes by the span filler ([`spans`]).
     pub fn observe(&mut self, scene: &Scene, transpose: bool, grayscale: bool, out: &mut [u8]) {
         let view = if transpose { View::agent(scene.gripper) } else { View::Fixed };
-        let n = OBS_SIZE * OBS_SIZE;
+        let planes = if grayscale { 1 } else { 3 };
+        let mut canvas = spans::SpanCanvas { planes: spans::Planes { data: out, size: OBS_SIZE, planes }, disc: &mut self.disc };
         if grayscale {
             // Every shape is a solid, unblended fill, so drawing each in its gray level
-            // gives the pixels `gray` would make of the coloured frame, bit for bit, and the
-            // frame is then one channel of the pixmap: no conversion per pixel.
-            render_with(&mut self.small, scene, view, &scene.palette.map(|c| [gray(c); 3]));
-            for (o, p) in out[..n].iter_mut().zip(self.small.data().chunks_exact(4)) {
-                *o = p[0];
-            }
+            // gives the pixels `gray` would make of the coloured frame, bit for bit.
+            render_with(&mut canvas, scene, view, &scene.palette.map(|c| [gray(c); 3]));
         } else {
-            render_rgb(&mut self.small, scene, view);
-            let px = self.small.data();
-            let (r, rest) = out.split_at_mut(n);
-            let (g, b) = rest.split_at_mut(n);
-            for (i, p) in px.chunks_exact(4).enumerate() {
-                r[i] = p[0];
-                g[i] = p[1];
-                b[i] = p[2];
-            }
+            render_rgb(&mut canvas, scene, view);
         }
     }
 }
@@ -244,6 +229,56 @@ mod tests {
         let p = crate::sim::Palette::default();
         let levels = [gray(p.background), gray(p.target), gray(p.goal), gray(p.clutter), gray(p.gripper), gray(p.border)];
         assert_eq!(levels, [255, 226, 117, 29, 76, 0]);
+    }
+
+    /// The frame as tiny-skia draws it on an RGBA pixmap, planar (what `observe` made before
+    /// the span filler).
+    fn skia_observation(scene: &Scene, transpose: bool, grayscale: bool) -> Vec<u8> {
+        let view = if transpose { View::agent(scene.gripper) } else { View::Fixed };
+        let mut pm = tiny_skia::Pixmap::new(OBS_SIZE as u32, OBS_SIZE as u32).unwrap();
+        render_rgb(&mut pm, scene, view);
+        let px: Vec<[u8; 3]> = pm.data().chunks_exact(4).map(|p| [p[0], p[1], p[2]]).collect();
+        if grayscale {
+            px.iter().map(|&c| gray(c)).collect()
+        } else {
+            (0..3).flat_map(|k| px.iter().map(move |c| c[k])).collect()
+        }
+    }
+
+    #[test]
+    fn random_scenes_render_bit_for_bit_as_tiny_skia_draws_them() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut renderer = Renderer::default();
+        let pose = |r: &mut rand_chacha::ChaCha8Rng| [r.random_range(-150.0..950.0), r.random_range(-150.0..950.0), r.random_range(-7.0..7.0)];
+        for case in 0..4000 {
+            let mut palette = crate::sim::Palette::default();
+            if case % 3 == 1 {
+                let mut colours = [[0u8; 3]; 7];
+                colours.iter_mut().for_each(|c| *c = [rng.random(), rng.random(), rng.random()]);
+                let [background, target, goal, clutter, gripper, border, out_of_world] = colours;
+                palette = crate::sim::Palette { background, target, goal, clutter, gripper, border, out_of_world };
+            }
+            let clutter = (0..rng.random_range(0..12))
+                .map(|_| SceneBox { pose: pose(&mut rng), half: [rng.random_range(7.5..40.0), rng.random_range(7.5..40.0)] })
+                .collect();
+            let target = pose(&mut rng);
+            let scene = Scene {
+                gripper: pose(&mut rng),
+                goal: SceneBox { pose: pose(&mut rng), half: [crate::sim::GOAL_HALF; 2] },
+                target: [target[0], target[1]],
+                target_radius: if case % 5 == 0 { rng.random_range(1.0..300.0) } else { 30.0 },
+                clutter,
+                palette,
+            };
+            for (transpose, grayscale) in [(true, true), (false, true), (true, false), (false, false)] {
+                let want = skia_observation(&scene, transpose, grayscale);
+                let mut got = vec![7u8; want.len()];
+                renderer.observe(&scene, transpose, grayscale, &mut got);
+                let diff = want.iter().zip(&got).filter(|(a, b)| a != b).count();
+                assert!(diff == 0, "case {case} (transpose {transpose}, gray {grayscale}): {diff} pixels differ in {scene:?}");
+            }
+        }
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! The rasteriser: a [`Scene`] drawn by tiny-skia without anti-aliasing.
+//! The rasteriser: a [`Scene`] drawn without anti-aliasing onto a [`Canvas`]: tiny-skia's
+//! pixmap, or the observation's span filler ([`super::spans`]), which fills the same pixels.
 //!
 //! tiny-skia fills exactly the pixels whose centres lie inside a shape, so drawing
 //! straight into an 84 × 84 pixmap samples the 800 × 800 frame at
@@ -117,9 +118,23 @@ impl Affine {
     pub fn apply(self, x: f32, y: f32) -> (f32, f32) {
         (self.a * x + self.b * y + self.c, self.d * x + self.e * y + self.f)
     }
-    fn skia(self) -> Transform {
+    pub(crate) fn skia(self) -> Transform {
         Transform::from_row(self.a, self.d, self.b, self.e, self.c, self.f)
     }
+}
+
+/// What a scene is drawn onto: a square of `side` px that takes solid, unblended fills of
+/// rectangles and discs under an affine map. tiny-skia's [`Pixmap`] is one (the full frame,
+/// pictures); [`super::spans::SpanCanvas`] is the observation's (the same pixels, planar).
+pub trait Canvas {
+    /// Side of the square, px.
+    fn side(&self) -> f32;
+    /// Every pixel set to `rgb`.
+    fn clear(&mut self, rgb: [u8; 3]);
+    /// The rectangle `[x0, x1] × [y0, y1]` mapped by `t`, filled with `rgb`.
+    fn rect(&mut self, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine, rgb: [u8; 3]);
+    /// The disc of radius `r` at `(cx, cy)` mapped by `t`, filled with `rgb`.
+    fn disc(&mut self, cx: f32, cy: f32, r: f32, t: Affine, rgb: [u8; 3]);
 }
 
 fn paint(rgb: [u8; 3]) -> Paint<'static> {
@@ -128,45 +143,55 @@ fn paint(rgb: [u8; 3]) -> Paint<'static> {
     p
 }
 
-fn fill_rect(pm: &mut Pixmap, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine, rgb: [u8; 3]) {
-    let Some(rect) = Rect::from_ltrb(x0, y0, x1, y1) else { return };
-    let path = PathBuilder::from_rect(rect);
-    pm.fill_path(&path, &paint(rgb), FillRule::Winding, t.skia(), None);
+impl Canvas for Pixmap {
+    fn side(&self) -> f32 {
+        self.width() as f32
+    }
+    fn clear(&mut self, [r, g, b]: [u8; 3]) {
+        self.fill(tiny_skia::Color::from_rgba8(r, g, b, 255));
+    }
+    fn rect(&mut self, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine, rgb: [u8; 3]) {
+        let Some(rect) = Rect::from_ltrb(x0, y0, x1, y1) else { return };
+        let path = PathBuilder::from_rect(rect);
+        self.fill_path(&path, &paint(rgb), FillRule::Winding, t.skia(), None);
+    }
+    fn disc(&mut self, cx: f32, cy: f32, r: f32, t: Affine, rgb: [u8; 3]) {
+        if let Some(circle) = PathBuilder::from_circle(cx, cy, r) {
+            self.fill_path(&circle, &paint(rgb), FillRule::Winding, t.skia(), None);
+        }
+    }
 }
 
-fn fill_box(pm: &mut Pixmap, b: &SceneBox, view: Affine, rgb: [u8; 3]) {
+fn fill_box(c: &mut impl Canvas, b: &SceneBox, view: Affine, rgb: [u8; 3]) {
     let t = view.then_after(Affine::pose(b.pose));
-    fill_rect(pm, -b.half[0], -b.half[1], b.half[0], b.half[1], t, rgb);
+    c.rect(-b.half[0], -b.half[1], b.half[0], b.half[1], t, rgb);
 }
 
-/// Draws `scene` into `pm` (any square size) in SPEC §4's order: out-of-world,
+/// Draws `scene` onto `c` (any square size) in SPEC §4's order: out-of-world,
 /// background, target, clutter, goal, gripper, border line.
-pub fn render_rgb(pm: &mut Pixmap, scene: &Scene, view: View) {
-    render_with(pm, scene, view, &scene.palette);
+pub fn render_rgb(c: &mut impl Canvas, scene: &Scene, view: View) {
+    render_with(c, scene, view, &scene.palette);
 }
 
 /// [`render_rgb`] in the colours of `pal` instead of the scene's own.
-pub fn render_with(pm: &mut Pixmap, scene: &Scene, view: View, pal: &Palette) {
-    let v = view.transform(pm.width() as f32);
-    let [r, g, b] = pal.out_of_world;
-    pm.fill(tiny_skia::Color::from_rgba8(r, g, b, 255));
-    fill_rect(pm, 0.0, 0.0, WORLD_SIZE, WORLD_SIZE, v, pal.background);
-    if let Some(circle) = PathBuilder::from_circle(scene.target[0], scene.target[1], scene.target_radius) {
-        pm.fill_path(&circle, &paint(pal.target), FillRule::Winding, v.skia(), None);
+pub fn render_with(c: &mut impl Canvas, scene: &Scene, view: View, pal: &Palette) {
+    let v = view.transform(c.side());
+    c.clear(pal.out_of_world);
+    c.rect(0.0, 0.0, WORLD_SIZE, WORLD_SIZE, v, pal.background);
+    c.disc(scene.target[0], scene.target[1], scene.target_radius, v, pal.target);
+    for b in &scene.clutter {
+        fill_box(c, b, v, pal.clutter);
     }
-    for c in &scene.clutter {
-        fill_box(pm, c, v, pal.clutter);
-    }
-    fill_box(pm, &scene.goal, v, pal.goal);
+    fill_box(c, &scene.goal, v, pal.goal);
     let gt = v.then_after(Affine::pose(scene.gripper));
     for &(x, y, hx, hy) in &GRIPPER_PARTS {
-        fill_rect(pm, x - hx, y - hy, x + hx, y + hy, gt, pal.gripper);
+        c.rect(x - hx, y - hy, x + hx, y + hy, gt, pal.gripper);
     }
     let (w, s) = (WORLD_SIZE, 4.0);
-    fill_rect(pm, 0.0, 0.0, w, s, v, pal.border);
-    fill_rect(pm, 0.0, w - s, w, w, v, pal.border);
-    fill_rect(pm, 0.0, 0.0, s, w, v, pal.border);
-    fill_rect(pm, w - s, 0.0, w, w, v, pal.border);
+    c.rect(0.0, 0.0, w, s, v, pal.border);
+    c.rect(0.0, w - s, w, w, v, pal.border);
+    c.rect(0.0, 0.0, s, w, v, pal.border);
+    c.rect(w - s, 0.0, w, w, v, pal.border);
 }
 
 #[cfg(test)]

@@ -1,0 +1,584 @@
+//! The observation's span filler: the scene's rectangles drawn straight into planar `u8`
+//! frames (one plane per channel), pixel for pixel as tiny-skia fills them without
+//! anti-aliasing, with no heap allocation and no RGBA pixmap to convert afterwards.
+//!
+//! Why by hand: tiny-skia is general (any path, any paint), so each fill clones and
+//! transforms a path, builds an edge list on the heap and compiles a raster pipeline; for
+//! 84 × 84 frames of a dozen rectangles that set-up was most of the raster's cost (and
+//! about three quarters of a step's allocations). A rectangle under an affine map is four
+//! line edges, so this module does exactly what tiny-skia does for such a path, in the
+//! same arithmetic: the map applied as `Transform::map_points` applies it, the bounds
+//! rounded conservatively, lines clipped by the same float steps when the shape leaves the
+//! frame, edges in 26.6 and 16.16 fixed point, vertical edges combined, and spans filled
+//! between winding crossings at pixel centres. `tests` checks it against tiny-skia on
+//! random rectangles and scenes, bit for bit. The one curved shape, the target's disc,
+//! stays tiny-skia's (through a reused coverage mask): its curve edges are not ported.
+
+use super::raster::{Affine, Canvas};
+
+/// A planar frame to draw into: `planes` channels of `size × size` bytes, one after another.
+pub struct Planes<'a> {
+    /// The bytes, plane after plane.
+    pub data: &'a mut [u8],
+    /// Side of the (square) frame, px.
+    pub size: usize,
+    /// Planes (1 gray, 3 RGB): plane `p` receives channel `p` of each colour.
+    pub planes: usize,
+}
+
+impl Planes<'_> {
+    /// Every pixel set to `rgb`.
+    pub fn fill(&mut self, rgb: [u8; 3]) {
+        let n = self.size * self.size;
+        for (p, plane) in self.data.chunks_exact_mut(n).take(self.planes).enumerate() {
+            plane.fill(rgb[p]);
+        }
+    }
+
+    /// Pixels `[x0, x1)` of row `y` set to `rgb` (clamped to the frame).
+    fn span(&mut self, y: u32, x0: u32, x1: u32, rgb: [u8; 3]) {
+        let (y, x0, x1) = (y as usize, x0 as usize, (x1 as usize).min(self.size));
+        if y >= self.size || x0 >= x1 {
+            return;
+        }
+        let n = self.size * self.size;
+        let at = y * self.size;
+        for p in 0..self.planes {
+            self.data[p * n + at + x0..p * n + at + x1].fill(rgb[p]);
+        }
+    }
+
+    /// Pixel `i` (row-major index) set to `rgb`.
+    pub fn set(&mut self, i: usize, rgb: [u8; 3]) {
+        let n = self.size * self.size;
+        for p in 0..self.planes {
+            self.data[p * n + i] = rgb[p];
+        }
+    }
+}
+
+/// The observation's canvas: rectangles by [`fill_rect`], the disc by tiny-skia into a
+/// reused coverage mask ([`DiscMask`]), every fill written into the planes directly.
+pub struct SpanCanvas<'a> {
+    /// The frame drawn into.
+    pub planes: Planes<'a>,
+    /// The disc's mask and path.
+    pub disc: &'a mut DiscMask,
+}
+
+impl Canvas for SpanCanvas<'_> {
+    fn side(&self) -> f32 {
+        self.planes.size as f32
+    }
+    fn clear(&mut self, rgb: [u8; 3]) {
+        self.planes.fill(rgb);
+    }
+    fn rect(&mut self, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine, rgb: [u8; 3]) {
+        fill_rect(&mut self.planes, x0, y0, x1, y1, t, rgb);
+    }
+    fn disc(&mut self, cx: f32, cy: f32, r: f32, t: Affine, rgb: [u8; 3]) {
+        self.disc.fill(&mut self.planes, cx, cy, r, t, rgb);
+    }
+}
+
+/// The disc drawn by tiny-skia (its curve edges are not ported) into a coverage mask kept
+/// from frame to frame, with the disc's path kept while the disc stays where it is (the
+/// target does not move within an episode).
+pub struct DiscMask {
+    mask: Option<tiny_skia::Mask>,
+    path: Option<([f32; 3], tiny_skia::Path)>,
+}
+
+impl Default for DiscMask {
+    fn default() -> Self {
+        DiscMask { mask: None, path: None }
+    }
+}
+
+impl DiscMask {
+    fn fill(&mut self, out: &mut Planes, cx: f32, cy: f32, r: f32, t: Affine, rgb: [u8; 3]) {
+        let key = [cx, cy, r];
+        if self.path.as_ref().is_none_or(|(k, _)| *k != key) {
+            self.path = tiny_skia::PathBuilder::from_circle(cx, cy, r).map(|p| (key, p));
+        }
+        let Some((_, path)) = &self.path else { return };
+        let size = out.size as u32;
+        if self.mask.as_ref().is_none_or(|m| m.width() != size) {
+            self.mask = tiny_skia::Mask::new(size, size);
+        }
+        let Some(mask) = &mut self.mask else { return };
+        mask.fill_path(path, tiny_skia::FillRule::Winding, false, t.skia());
+        // Only the disc's bounding square can be covered: the centre's pixel, plus the
+        // radius scaled by the map, plus a margin for the curve's flattening.
+        let (px, py) = t.apply(cx, cy);
+        let k = (t.a * t.a + t.d * t.d).sqrt().max((t.b * t.b + t.e * t.e).sqrt());
+        let reach = r.abs() * k * 1.1 + 2.0;
+        let lo = |v: f32| ((v - reach).floor().max(0.0) as usize).min(out.size);
+        let hi = |v: f32| ((v + reach).ceil().max(0.0) as usize).min(out.size);
+        let (x0, x1, y0, y1) = (lo(px), hi(px), lo(py), hi(py));
+        let data = mask.data();
+        for y in y0..y1 {
+            for x in x0..x1 {
+                if data[y * out.size + x] != 0 {
+                    out.set(y * out.size + x, rgb);
+                }
+            }
+        }
+        mask.clear();
+    }
+}
+
+/// One line edge in tiny-skia's form: x in 16.16 at the current row, its step per row, the
+/// rows it covers and its direction.
+#[derive(Debug, Clone, Copy, Default)]
+struct Edge {
+    x: i32,
+    dx: i32,
+    first_y: i32,
+    last_y: i32,
+    winding: i8,
+}
+
+/// A rectangle's four lines, each clipped into at most three.
+const MAX_EDGES: usize = 12;
+
+/// A fixed-capacity edge list (no heap).
+struct Edges {
+    e: [Edge; MAX_EDGES],
+    n: usize,
+}
+
+/// Clipping bias of tiny-skia's conservative bounds (0.5 + 1.5 / 64).
+const CONSERVATIVE_ROUND_BIAS: f64 = 0.5 + 1.5 / 64.0;
+/// Half of the largest finite f32 (tiny-skia's "too big for math", a quarter of it).
+const MAX_COORD: f32 = f32::MAX * 0.25;
+const NEARLY_ZERO: f32 = 1.0 / 4096.0;
+
+/// Fills the rectangle `[x0, x1] × [y0, y1]` mapped by `t` with `rgb`: the pixels tiny-skia's
+/// `fill_path(&PathBuilder::from_rect(..), paint without anti-aliasing, Winding, t)` fills
+/// on a `size × size` pixmap.
+pub fn fill_rect(out: &mut Planes, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine, rgb: [u8; 3]) {
+    // Rect::from_ltrb: finite, ordered, with a finite width and height.
+    if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) || x0 > x1 || y0 > y1 {
+        return;
+    }
+    if !(x1 - x0).is_finite() || !(y1 - y0).is_finite() {
+        return;
+    }
+    // PathBuilder::from_rect's points, in its order.
+    let mut p = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)];
+    map_points(t, &mut p);
+    if p.iter().any(|&(x, y)| !(x.is_finite() && y.is_finite())) {
+        return; // the transformed path has no bounds: tiny-skia draws nothing
+    }
+    let (mut l, mut tp, mut r, mut b) = (p[0].0, p[0].1, p[0].0, p[0].1);
+    for &(x, y) in &p[1..] {
+        l = l.min(x);
+        r = r.max(x);
+        tp = tp.min(y);
+        b = b.max(y);
+    }
+    if (r - l).abs() <= NEARLY_ZERO || (b - tp).abs() <= NEARLY_ZERO {
+        return;
+    }
+    if !(l >= -MAX_COORD && tp >= -MAX_COORD && r <= MAX_COORD && b <= MAX_COORD) {
+        return;
+    }
+    // The conservative integer bounds.
+    let il = saturate(((l as f64) - CONSERVATIVE_ROUND_BIAS).ceil());
+    let it = saturate(((tp as f64) - CONSERVATIVE_ROUND_BIAS).ceil());
+    let ir = saturate(((r as f64) + CONSERVATIVE_ROUND_BIAS).floor());
+    let ib = saturate(((b as f64) + CONSERVATIVE_ROUND_BIAS).floor());
+    let (Some(w), Some(h)) = (ir.checked_sub(il), ib.checked_sub(it)) else { return };
+    if w <= 0 || h <= 0 || il.checked_add(w).is_none() || it.checked_add(h).is_none() {
+        return;
+    }
+    let size = out.size as i32;
+    let contained = il >= 0 && it >= 0 && ir <= size && ib <= size;
+    let mut edges = Edges { e: [Edge::default(); MAX_EDGES], n: 0 };
+    let clip = (0.0, 0.0, size as f32, size as f32);
+    for k in 0..4 {
+        let (a, c) = (p[k], p[(k + 1) % 4]);
+        if contained {
+            edges.push_line(a, c);
+        } else {
+            let mut pts = [(0.0, 0.0); 4];
+            let m = clip_line([a, c], clip, &mut pts);
+            for i in 1..m {
+                edges.push_line(pts[i - 1], pts[i]);
+            }
+        }
+    }
+    if edges.n < 2 {
+        return;
+    }
+    let (mut start_y, mut stop_y) = (it, ib);
+    if !contained {
+        start_y = start_y.max(0);
+        stop_y = stop_y.min(size);
+    }
+    if start_y < 0 || stop_y < 0 {
+        return;
+    }
+    walk(out, &mut edges, start_y as u32, stop_y as u32, size as u32, rgb);
+}
+
+fn saturate(x: f64) -> i32 {
+    x.clamp(i32::MIN as f64, i32::MAX as f64) as i32
+}
+
+/// tiny-skia's `Transform::map_points` for `from_row(a, d, b, e, c, f)`, branch for branch
+/// (the identity, a translation and a scale-translation are applied without the zero terms).
+fn map_points(t: Affine, pts: &mut [(f32, f32); 4]) {
+    let (sx, ky, kx, sy, tx, ty) = (t.a, t.d, t.b, t.e, t.c, t.f);
+    let scale = sx != 1.0 || sy != 1.0;
+    let skew = kx != 0.0 || ky != 0.0;
+    let translate = tx != 0.0 || ty != 0.0;
+    if !scale && !skew && !translate {
+        return;
+    }
+    for p in pts.iter_mut() {
+        *p = if !scale && !skew {
+            (p.0 + tx, p.1 + ty)
+        } else if !skew {
+            (p.0 * sx + tx, p.1 * sy + ty)
+        } else {
+            (p.0 * sx + p.1 * kx + tx, p.0 * ky + p.1 * sy + ty)
+        };
+    }
+}
+
+impl Edges {
+    /// tiny-skia's `BasicEdgeBuilder::push_line`: the 26.6 edge, dropped when it covers no
+    /// row, and a vertical one combined with a vertical edge just before it at the same x.
+    fn push_line(&mut self, p0: (f32, f32), p1: (f32, f32)) {
+        let Some(edge) = line_edge(p0, p1) else { return };
+        if edge.dx == 0 && self.n > 0 {
+            match combine_vertical(&edge, &mut self.e[self.n - 1]) {
+                Combine::Total => {
+                    self.n -= 1;
+                    return;
+                }
+                Combine::Partial => return,
+                Combine::No => {}
+            }
+        }
+        if self.n < MAX_EDGES {
+            self.e[self.n] = edge;
+            self.n += 1;
+        }
+    }
+}
+
+fn left_shift(v: i32, s: u32) -> i32 {
+    ((v as u32) << s) as i32
+}
+
+/// 26.6 ÷ 26.6 → 16.16, as tiny-skia's `fdot6::div`.
+fn fdot6_div(a: i32, b: i32) -> i32 {
+    if i16::try_from(a).is_ok() {
+        left_shift(a, 16) / b
+    } else {
+        let v = (((a as i64) as u64) << 16) as i64 / b as i64;
+        v.clamp(i32::MIN as i64, i32::MAX as i64) as i32
+    }
+}
+
+/// tiny-skia's `LineEdge::new(p0, p1, 0)`.
+fn line_edge(p0: (f32, f32), p1: (f32, f32)) -> Option<Edge> {
+    let (mut x0, mut y0) = ((p0.0 * 64.0) as i32, (p0.1 * 64.0) as i32);
+    let (mut x1, mut y1) = ((p1.0 * 64.0) as i32, (p1.1 * 64.0) as i32);
+    let mut winding = 1;
+    if y0 > y1 {
+        std::mem::swap(&mut x0, &mut x1);
+        std::mem::swap(&mut y0, &mut y1);
+        winding = -1;
+    }
+    let top = (y0 + 32) >> 6;
+    let bottom = (y1 + 32) >> 6;
+    if top == bottom {
+        return None;
+    }
+    let slope = fdot6_div(x1 - x0, y1 - y0);
+    let dy = left_shift(top, 6) + 32 - y0;
+    let x = left_shift(x0 + ((slope as i64 * dy as i64) >> 16) as i32, 10);
+    Some(Edge { x, dx: slope, first_y: top, last_y: bottom - 1, winding })
+}
+
+enum Combine {
+    No,
+    Partial,
+    Total,
+}
+
+/// tiny-skia's `combine_vertical`.
+fn combine_vertical(edge: &Edge, last: &mut Edge) -> Combine {
+    if last.dx != 0 || edge.x != last.x {
+        return Combine::No;
+    }
+    if edge.winding == last.winding {
+        return if edge.last_y + 1 == last.first_y {
+            last.first_y = edge.first_y;
+            Combine::Partial
+        } else if edge.first_y == last.last_y + 1 {
+            last.last_y = edge.last_y;
+            Combine::Partial
+        } else {
+            Combine::No
+        };
+    }
+    if edge.first_y == last.first_y {
+        return if edge.last_y == last.last_y {
+            Combine::Total
+        } else if edge.last_y < last.last_y {
+            last.first_y = edge.last_y + 1;
+            Combine::Partial
+        } else {
+            last.first_y = last.last_y + 1;
+            last.last_y = edge.last_y;
+            last.winding = edge.winding;
+            Combine::Partial
+        };
+    }
+    if edge.last_y == last.last_y {
+        if edge.first_y > last.first_y {
+            last.last_y = edge.first_y - 1;
+        } else {
+            last.last_y = last.first_y - 1;
+            last.first_y = edge.first_y;
+            last.winding = edge.winding;
+        }
+        return Combine::Partial;
+    }
+    Combine::No
+}
+
+/// tiny-skia's `line_clipper::clip` against `(left, top, right, bottom)`, never culling to
+/// the right: the clipped polyline into `out`, returning its point count (0: nothing left).
+fn clip_line(src: [(f32, f32); 2], clip: (f32, f32, f32, f32), out: &mut [(f32, f32); 4]) -> usize {
+    let (cl, ct, cr, cb) = clip;
+    let (i0, i1) = if src[0].1 < src[1].1 { (0, 1) } else { (1, 0) };
+    if src[i1].1 <= ct || src[i0].1 >= cb {
+        return 0;
+    }
+    let mut tmp = src;
+    if src[i0].1 < ct {
+        tmp[i0] = (sect_with_horizontal(&src, ct), ct);
+    }
+    if tmp[i1].1 > cb {
+        tmp[i1] = (sect_with_horizontal(&src, cb), cb);
+    }
+    let (i0, i1, mut reverse) = if src[0].0 < src[1].0 { (0, 1, false) } else { (1, 0, true) };
+    let mut storage = [(0.0, 0.0); 4];
+    let lines;
+    let result: &[(f32, f32)] = if tmp[i1].0 <= cl {
+        tmp[0].0 = cl;
+        tmp[1].0 = cl;
+        reverse = false;
+        lines = 1;
+        &tmp
+    } else if tmp[i0].0 >= cr {
+        tmp[0].0 = cr;
+        tmp[1].0 = cr;
+        reverse = false;
+        lines = 1;
+        &tmp
+    } else {
+        let mut k = 0;
+        if tmp[i0].0 < cl {
+            storage[k] = (cl, tmp[i0].1);
+            k += 1;
+            storage[k] = (cl, sect_clamp_with_vertical(&tmp, cl));
+        } else {
+            storage[k] = tmp[i0];
+        }
+        k += 1;
+        if tmp[i1].0 > cr {
+            storage[k] = (cr, sect_clamp_with_vertical(&tmp, cr));
+            k += 1;
+            storage[k] = (cr, tmp[i1].1);
+        } else {
+            storage[k] = tmp[i1];
+        }
+        lines = k;
+        &storage
+    };
+    if reverse {
+        for i in 0..=lines {
+            out[lines - i] = result[i];
+        }
+    } else {
+        out[..=lines].copy_from_slice(&result[..=lines]);
+    }
+    lines + 1
+}
+
+fn sect_with_horizontal(src: &[(f32, f32); 2], y: f32) -> f32 {
+    let dy = src[1].1 - src[0].1;
+    if dy.abs() <= NEARLY_ZERO {
+        (src[0].0 + src[1].0) * 0.5
+    } else {
+        let (x0, y0, x1, y1) = (src[0].0 as f64, src[0].1 as f64, src[1].0 as f64, src[1].1 as f64);
+        let r = x0 + (y as f64 - y0) * (x1 - x0) / (y1 - y0);
+        let (lo, hi) = if x1 < x0 { (x1, x0) } else { (x0, x1) };
+        (if r < lo { lo } else if r > hi { hi } else { r }) as f32
+    }
+}
+
+fn sect_clamp_with_vertical(src: &[(f32, f32); 2], x: f32) -> f32 {
+    let dx = src[1].0 - src[0].0;
+    let y = if dx.abs() <= NEARLY_ZERO {
+        (src[0].1 + src[1].1) * 0.5
+    } else {
+        let (x0, y0, x1, y1) = (src[0].0 as f64, src[0].1 as f64, src[1].0 as f64, src[1].1 as f64);
+        (y0 + (x as f64 - x0) * (y1 - y0) / (x1 - x0)) as f32
+    };
+    let (lo, hi) = if src[1].1 < src[0].1 { (src[1].1, src[0].1) } else { (src[0].1, src[1].1) };
+    if y < lo { lo } else if y > hi { hi } else { y }
+}
+
+/// tiny-skia's `walk_edges` (non-zero winding): row by row from `start_y` (at least that
+/// row) to `stop_y`, the active edges in x order, a span from each crossing into the shape
+/// to the next crossing out of it, at the edges' x rounded to the pixel.
+fn walk(out: &mut Planes, edges: &mut Edges, start_y: u32, stop_y: u32, right_clip: u32, rgb: [u8; 3]) {
+    let n = edges.n;
+    let e = &mut edges.e[..n];
+    let mut alive = [true; MAX_EDGES];
+    let mut order = [0usize; MAX_EDGES];
+    let mut y = start_y;
+    loop {
+        // The active edges, sorted by x (insertion sort: a handful of edges).
+        let mut m = 0;
+        for i in 0..n {
+            if alive[i] && e[i].first_y <= y as i32 {
+                let mut j = m;
+                while j > 0 && e[order[j - 1]].x > e[i].x {
+                    order[j] = order[j - 1];
+                    j -= 1;
+                }
+                order[j] = i;
+                m += 1;
+            }
+        }
+        let mut w = 0i32;
+        let mut left = 0u32;
+        for &i in &order[..m] {
+            let x = (e[i].x.wrapping_add(0x8000) >> 16) as u32;
+            if w == 0 {
+                left = x;
+            }
+            w += e[i].winding as i32;
+            if w == 0 && x > left {
+                out.span(y, left, x, rgb);
+            }
+            if e[i].last_y == y as i32 {
+                alive[i] = false;
+            } else {
+                e[i].x = e[i].x.wrapping_add(e[i].dx);
+            }
+        }
+        if w != 0 && right_clip > left {
+            out.span(y, left, right_clip, rgb);
+        }
+        y += 1;
+        if y >= stop_y {
+            break;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Rect, Transform};
+
+    const S: usize = 84;
+
+    /// The gray plane tiny-skia fills for one rectangle.
+    fn skia_rect(x0: f32, y0: f32, x1: f32, y1: f32, t: Affine) -> Vec<u8> {
+        let mut pm = Pixmap::new(S as u32, S as u32).unwrap();
+        if let Some(r) = Rect::from_ltrb(x0, y0, x1, y1) {
+            let mut paint = Paint { anti_alias: false, ..Paint::default() };
+            paint.set_color_rgba8(200, 0, 0, 255);
+            let ts = Transform::from_row(t.a, t.d, t.b, t.e, t.c, t.f);
+            pm.fill_path(&PathBuilder::from_rect(r), &paint, FillRule::Winding, ts, None);
+        }
+        pm.data().chunks_exact(4).map(|p| p[0]).collect()
+    }
+
+    fn span_rect(x0: f32, y0: f32, x1: f32, y1: f32, t: Affine) -> Vec<u8> {
+        let mut data = vec![0u8; S * S];
+        fill_rect(&mut Planes { data: &mut data, size: S, planes: 1 }, x0, y0, x1, y1, t, [200, 0, 0]);
+        data
+    }
+
+    fn random_affine(rng: &mut ChaCha8Rng) -> Affine {
+        let k: f32 = match rng.random_range(0..4) {
+            0 => 0.105,
+            1 => 1.0,
+            2 => rng.random_range(0.01..3.0),
+            _ => rng.random_range(-2.0..2.0),
+        };
+        let a: f32 = match rng.random_range(0..4) {
+            0 => 0.0,
+            1 => std::f32::consts::FRAC_PI_2 * rng.random_range(0..4) as f32,
+            _ => rng.random_range(-7.0..7.0),
+        };
+        let (s, c) = a.sin_cos();
+        let (tx, ty) = (rng.random_range(-60.0..140.0), rng.random_range(-60.0..140.0));
+        match rng.random_range(0..6) {
+            0 => Affine { a: 1.0, b: 0.0, c: 0.0, d: 0.0, e: 1.0, f: 0.0 },
+            1 => Affine { a: 1.0, b: 0.0, c: tx, d: 0.0, e: 1.0, f: ty },
+            2 => Affine { a: k, b: 0.0, c: tx, d: 0.0, e: -k, f: ty },
+            _ => Affine { a: k * c, b: -k * s, c: tx, d: k * s, e: k * c, f: ty },
+        }
+    }
+
+    #[test]
+    fn random_rectangles_fill_the_pixels_tiny_skia_fills() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for case in 0..60_000 {
+            let t = random_affine(&mut rng);
+            let (cx, cy): (f32, f32) = (rng.random_range(-100.0..200.0), rng.random_range(-100.0..200.0));
+            let (hx, hy): (f32, f32) = match rng.random_range(0..5) {
+                0 => (rng.random_range(0.0..0.6), rng.random_range(0.0..60.0)),
+                1 => (rng.random_range(0.0..400.0), rng.random_range(0.0..400.0)),
+                _ => (rng.random_range(0.0..60.0), rng.random_range(0.0..60.0)),
+            };
+            // Snap some corners to the pixel grid and its half-pixels, where rounding ties.
+            let snap = |v: f32, r: &mut ChaCha8Rng| if r.random_range(0..3) == 0 { (v * 2.0).round() / 2.0 } else { v };
+            let (x0, y0, x1, y1) = (snap(cx - hx, &mut rng), snap(cy - hy, &mut rng), snap(cx + hx, &mut rng), snap(cy + hy, &mut rng));
+            let want = skia_rect(x0, y0, x1, y1, t);
+            let got = span_rect(x0, y0, x1, y1, t);
+            if want != got {
+                let diff = want.iter().zip(&got).filter(|(a, b)| a != b).count();
+                panic!("case {case}: rect ({x0}, {y0}, {x1}, {y1}) under {t:?}: {diff} pixels differ");
+            }
+        }
+    }
+
+    #[test]
+    fn degenerate_and_huge_rectangles_match_too() {
+        let id = Affine { a: 1.0, b: 0.0, c: 0.0, d: 0.0, e: 1.0, f: 0.0 };
+        let cases = [
+            (10.0, 10.0, 10.0, 50.0),
+            (10.0, 10.0, 50.0, 10.0),
+            (10.0, 10.0, 10.0002, 50.0),
+            (-1e30, -1e30, 1e30, 1e30),
+            (-1e38, 5.0, 1e38, 9.0),
+            (0.0, 0.0, 84.0, 84.0),
+            (-0.5, -0.5, 84.5, 84.5),
+            (83.9, 83.9, 200.0, 200.0),
+            (50.0, 10.0, 40.0, 30.0),
+            (f32::NAN, 0.0, 10.0, 10.0),
+            (0.0, 0.0, f32::INFINITY, 10.0),
+        ];
+        for (x0, y0, x1, y1) in cases {
+            for t in [id, Affine { a: 0.0, b: 1.0, c: 3.0, d: 1.0, e: 0.0, f: -2.0 }, Affine { a: 0.7, b: -0.7, c: 40.0, d: 0.7, e: 0.7, f: 5.0 }] {
+                assert_eq!(span_rect(x0, y0, x1, y1, t), skia_rect(x0, y0, x1, y1, t), "({x0}, {y0}, {x1}, {y1}) under {t:?}");
+            }
+        }
+    }
+}
