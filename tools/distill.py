@@ -4,7 +4,7 @@
     python tools/distill.py --level levels/exp3.ron --out runs/exp3-distill
         [--teacher expert|STATE_MODEL.zip]
         [--algo ppo|dqn] [--rounds 4] [--bc-steps 60000] [--dagger-steps 40000]
-        [--epochs 3] [--n-envs 16] [--batch-size 256] [--lr 3e-4] [--bf16]
+        [--epochs 3] [--n-envs 16] [--batch-size 256] [--lr 3e-4] [--no-bf16]
         [--shift 4] [--noise 0.1] [--beta 0.5] [--curriculum final|progress]
         [--demos FILE.mcap ...] [--eval-episodes 50] [--torch-threads 2] [--set k=v ...]
 
@@ -19,7 +19,7 @@ labels every visited state with the teacher, adds them to the data and trains on
 it (DAgger). The student is SB3's network for the algorithm (PPO: the SPEC §10 actor-
 critic CnnPolicy that tools/train.py builds; DQN: the CnnPolicy Q-network), trained with
 cross-entropy on the teacher's distribution; random shifts of up to `--shift` px augment the
-frames (DrQ); float32 in channels-last layout (bf16 autocast with --bf16).
+frames (DrQ); in channels-last layout under bf16 autocast (`--no-bf16`: float32).
 
 The data keeps every frame once and each sample as the indices of its stacked frames, so
 memory is 1/agent_history_len of storing stacks.
@@ -524,8 +524,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-envs", type=int, default=16, help="environments stepped together (default 16)")
     ap.add_argument("--batch-size", type=int, default=256)
     ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--bf16", action="store_true",
-                    help="bf16 autocast (faster only where the CPU has AMX; measured 2x slower on AVX-512 alone)")
+    ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=True,
+                    help="bf16 autocast for training and acting (default on: measured 2.6x faster training and "
+                         "2.7x faster inference than float32 on this CPU's AMX, torch 2.15; --no-bf16 for float32)")
     ap.add_argument("--aux", type=float, default=0.0, metavar="WEIGHT",
                     help="weight of an auxiliary loss regressing the state vector from the student's "
                          "trunk (training only; 0: none, the default)")

@@ -198,24 +198,34 @@ def load_bge():
     return bge
 
 
-def scale_rewards(venv, scale: float):
-    """The training env with every reward multiplied by `scale` (evaluation reports the
-    level's own rewards). SPEC §5's shaped rewards reach ±100, so PPO's value loss dwarfs
-    the policy loss under one max_grad_norm; a fixed scale (stateless, unlike SB3's
-    VecNormalize, so a resumed run needs nothing more) keeps them comparable."""
-    if scale == 1.0:
+def scale_rewards(venv, scale: float, step_cost: float = 0.0, failure_cost: float = 0.0):
+    """The training env with every reward shaped as `(r - step_cost - failure_cost * failed)
+    * scale`, where `failed` marks a step that ended its episode in failure (neither success
+    nor truncation); evaluation and the episode statistics report the level's own rewards.
+    SPEC §5's shaped rewards reach ±100, so PPO's value loss dwarfs the policy loss under one
+    max_grad_norm; a fixed scale (stateless, unlike SB3's VecNormalize, so a resumed run needs
+    nothing more) keeps them comparable. A step cost makes a loop cost something; a failure
+    cost makes pushing a body out of the world cost more than the -100 every shaped
+    function gives it, against the shaping reward gathered on the way."""
+    if scale == 1.0 and step_cost == 0.0 and failure_cost == 0.0:
         return venv
+    import numpy as np
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    class ScaledReward(VecEnvWrapper):
+    class ShapedReward(VecEnvWrapper):
         def reset(self):
             return self.venv.reset()
 
         def step_wait(self):
             obs, rew, done, infos = self.venv.step_wait()
+            rew = rew - step_cost
+            if failure_cost:
+                failed = np.array([bool(d) and not i.get("is_success", False) and not i.get("TimeLimit.truncated", False)
+                                   for d, i in zip(done, infos)])
+                rew = rew - failure_cost * failed
             return obs, rew * scale, done, infos
 
-    return ScaledReward(venv)
+    return ShapedReward(venv)
 
 
 def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict, obs_type: str = "pixels",
@@ -596,6 +606,10 @@ a saved replay buffer (--save-buffer) refills it for learning_starts steps befor
                          "privileged state vector (a teacher for tools/distill.py --teacher; MlpPolicy)")
     ap.add_argument("--reward-scale", type=float, default=1.0,
                     help="multiply training rewards by this (evaluation reports the level's own; default 1)")
+    ap.add_argument("--step-cost", type=float, default=0.0,
+                    help="training only: subtract this from every step's reward, before --reward-scale (default 0)")
+    ap.add_argument("--failure-cost", type=float, default=0.0,
+                    help="training only: subtract this from the reward of a step that ends in failure (default 0)")
     ap.add_argument("--demo-starts", type=Path, metavar="DEMOS.npz",
                     help="start a share of the training episodes from states of demonstrations "
                          "(tools/demo_starts.py) instead of fresh layouts")
@@ -641,6 +655,10 @@ def resolve_config(a) -> tuple[dict, Path]:
     algo = a.algo or "ppo"
     if not (math.isfinite(a.reward_scale) and a.reward_scale > 0):
         raise TrainError(f"--reward-scale {a.reward_scale} must be a positive number")
+    for name in ("step_cost", "failure_cost"):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise TrainError(f"--{name.replace('_', '-')} {v} must be a number >= 0")
     if not 0.0 <= a.demo_start_prob <= 1.0:
         raise TrainError(f"--demo-start-prob {a.demo_start_prob} must lie in [0, 1]")
     level = resolve_level(a.level or str(REPO / "levels" / "default.ron"))
@@ -665,6 +683,7 @@ def resolve_config(a) -> tuple[dict, Path]:
         "arch": arch, "network": describe_arch(algo, arch, obs_type),
         "hyperparameters": hp, "hp_overrides": user_hp, "spec_hyperparameters": SPEC_HP[algo],
         "notes": notes, "env_overrides": env_set, "reward_scale": a.reward_scale,
+        "step_cost": a.step_cost, "failure_cost": a.failure_cost,
         "demo_starts": str(a.demo_starts) if a.demo_starts else None, "demo_start_prob": a.demo_start_prob,
     }
     return cfg, out
@@ -752,7 +771,8 @@ def train(a) -> int:
     venv, env_kind = make_train_env(bge, cfg["n_envs"], level, cfg["seed"], cfg["env_overrides"], obs_type,
                                     cfg.get("demo_starts"), float(cfg.get("demo_start_prob", 0.5)))
     obs_meta, full_cfg, cfg_src = env_config(venv.venv)
-    venv = scale_rewards(venv, float(cfg.get("reward_scale", 1.0)))
+    venv = scale_rewards(venv, float(cfg.get("reward_scale", 1.0)), float(cfg.get("step_cost", 0.0)),
+                         float(cfg.get("failure_cost", 0.0)))
     log(f"training env {env_kind}, observation {tuple(venv.observation_space.shape)} "
         f"{venv.observation_space.dtype}; export settings {obs_meta} (from {cfg_src})")
     out.mkdir(parents=True, exist_ok=True)
