@@ -43,16 +43,16 @@ impl Planes<'_> {
         }
         let n = self.size * self.size;
         let at = y * self.size;
-        for p in 0..self.planes {
-            self.data[p * n + at + x0..p * n + at + x1].fill(rgb[p]);
+        for (p, &v) in rgb.iter().enumerate().take(self.planes) {
+            self.data[p * n + at + x0..p * n + at + x1].fill(v);
         }
     }
 
     /// Pixel `i` (row-major index) set to `rgb`.
     pub fn set(&mut self, i: usize, rgb: [u8; 3]) {
         let n = self.size * self.size;
-        for p in 0..self.planes {
-            self.data[p * n + i] = rgb[p];
+        for (p, &v) in rgb.iter().enumerate().take(self.planes) {
+            self.data[p * n + i] = v;
         }
     }
 }
@@ -84,15 +84,10 @@ impl Canvas for SpanCanvas<'_> {
 /// The disc drawn by tiny-skia (its curve edges are not ported) into a coverage mask kept
 /// from frame to frame, with the disc's path kept while the disc stays where it is (the
 /// target does not move within an episode).
+#[derive(Default)]
 pub struct DiscMask {
     mask: Option<tiny_skia::Mask>,
     path: Option<([f32; 3], tiny_skia::Path)>,
-}
-
-impl Default for DiscMask {
-    fn default() -> Self {
-        DiscMask { mask: None, path: None }
-    }
 }
 
 impl DiscMask {
@@ -194,6 +189,12 @@ pub fn fill_rect(out: &mut Planes, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine
         return;
     }
     let size = out.size as i32;
+    // Wholly outside the frame, tiny-skia's clipping leaves only edges on the frame's
+    // border (spans of no width) or none: nothing is drawn.
+    let side = size as f32;
+    if r <= 0.0 || b <= 0.0 || l >= side || tp >= side {
+        return;
+    }
     let contained = il >= 0 && it >= 0 && ir <= size && ib <= size;
     let mut edges = Edges { e: [Edge::default(); MAX_EDGES], n: 0 };
     let clip = (0.0, 0.0, size as f32, size as f32);
@@ -439,30 +440,48 @@ fn sect_clamp_with_vertical(src: &[(f32, f32); 2], x: f32) -> f32 {
 
 /// tiny-skia's `walk_edges` (non-zero winding): row by row from `start_y` (at least that
 /// row) to `stop_y`, the active edges in x order, a span from each crossing into the shape
-/// to the next crossing out of it, at the edges' x rounded to the pixel.
+/// to the next crossing out of it, at the edges' x rounded to the pixel. Edges join the
+/// active list at their first row and leave it after their last, as in tiny-skia; which of
+/// two edges at the same x comes first changes no pixel.
 fn walk(out: &mut Planes, edges: &mut Edges, start_y: u32, stop_y: u32, right_clip: u32, rgb: [u8; 3]) {
     let n = edges.n;
     let e = &mut edges.e[..n];
-    let mut alive = [true; MAX_EDGES];
-    let mut order = [0usize; MAX_EDGES];
+    // The edges by first row (then x), waiting to join.
+    let mut pending = [0usize; MAX_EDGES];
+    for i in 0..n {
+        let mut j = i;
+        while j > 0 && (e[pending[j - 1]].first_y, e[pending[j - 1]].x) > (e[i].first_y, e[i].x) {
+            pending[j] = pending[j - 1];
+            j -= 1;
+        }
+        pending[j] = i;
+    }
+    let mut next = 0;
+    // The active edges, kept sorted by x.
+    let mut active = [0usize; MAX_EDGES];
+    let mut m = 0;
     let mut y = start_y;
     loop {
-        // The active edges, sorted by x (insertion sort: a handful of edges).
-        let mut m = 0;
-        for i in 0..n {
-            if alive[i] && e[i].first_y <= y as i32 {
-                let mut j = m;
-                while j > 0 && e[order[j - 1]].x > e[i].x {
-                    order[j] = order[j - 1];
-                    j -= 1;
-                }
-                order[j] = i;
-                m += 1;
+        while next < n && e[pending[next]].first_y <= y as i32 {
+            active[m] = pending[next];
+            m += 1;
+            next += 1;
+        }
+        // Insertion sort: the list is nearly sorted from the row before.
+        for k in 1..m {
+            let i = active[k];
+            let mut j = k;
+            while j > 0 && e[active[j - 1]].x > e[i].x {
+                active[j] = active[j - 1];
+                j -= 1;
             }
+            active[j] = i;
         }
         let mut w = 0i32;
         let mut left = 0u32;
-        for &i in &order[..m] {
+        let mut kept = 0;
+        for k in 0..m {
+            let i = active[k];
             let x = (e[i].x.wrapping_add(0x8000) >> 16) as u32;
             if w == 0 {
                 left = x;
@@ -471,17 +490,18 @@ fn walk(out: &mut Planes, edges: &mut Edges, start_y: u32, stop_y: u32, right_cl
             if w == 0 && x > left {
                 out.span(y, left, x, rgb);
             }
-            if e[i].last_y == y as i32 {
-                alive[i] = false;
-            } else {
+            if e[i].last_y != y as i32 {
                 e[i].x = e[i].x.wrapping_add(e[i].dx);
+                active[kept] = i;
+                kept += 1;
             }
         }
+        m = kept;
         if w != 0 && right_clip > left {
             out.span(y, left, right_clip, rgb);
         }
         y += 1;
-        if y >= stop_y {
+        if y >= stop_y || (m == 0 && next == n) {
             break;
         }
     }

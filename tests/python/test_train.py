@@ -85,3 +85,50 @@ def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
     hp = json.loads((out / "config.json").read_text())["hyperparameters"]
     assert (hp["temperature"], hp["n_envs"], hp["n_steps"], hp["eval_episodes"]) == (0.5, 8, 32, 2), hp
     assert hp["teacher"] == "models/teachers/exp3_state_teacher.zip", hp
+
+
+def test_training_reward_terms_cost_steps_and_failures_only(tmp_path):
+    """train.py's --step-cost and --failure-cost change the training rewards only: every step
+    pays the step cost, a step that ends its episode in failure (not success, not truncation)
+    pays the failure cost too, and the result is scaled; the episode statistics (VecMonitor,
+    inside the wrapper) keep the level's own rewards."""
+    import numpy as np
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import train
+    finally:
+        sys.path.pop(0)
+    from stable_baselines3.common.vec_env import VecEnv
+
+    class Fixed(VecEnv):
+        def __init__(self):
+            import gymnasium as gym
+            super().__init__(4, gym.spaces.Box(0, 1, (1,)), gym.spaces.Discrete(4))
+
+        def reset(self):
+            return np.zeros((4, 1), np.float32)
+
+        def step_async(self, actions):
+            pass
+
+        def step_wait(self):
+            rew = np.array([1.0, 100.0, -100.0, 5.0], np.float32)
+            done = np.array([False, True, True, True])
+            infos = [{}, {"is_success": True}, {"is_success": False},
+                     {"is_success": False, "TimeLimit.truncated": True}]
+            return self.reset(), rew, done, infos
+
+        def close(self): pass
+        def get_attr(self, *a, **k): return [None] * 4
+        def set_attr(self, *a, **k): pass
+        def env_method(self, *a, **k): return [None] * 4
+        def env_is_wrapped(self, *a, **k): return [False] * 4
+
+    venv = train.scale_rewards(Fixed(), 0.5, step_cost=0.2, failure_cost=50.0)
+    venv.reset()
+    _, rew, _, _ = venv.step(np.zeros(4, np.int64))
+    assert np.allclose(rew, [(1.0 - 0.2) * 0.5, (100.0 - 0.2) * 0.5, (-100.0 - 0.2 - 50.0) * 0.5, (5.0 - 0.2) * 0.5])
+    assert train.scale_rewards(Fixed(), 1.0).__class__.__name__ == "Fixed"
+    r = subprocess.run([sys.executable, "tools/train.py", "--level", "levels/exp2.ron", "--out", str(tmp_path / "x"),
+                        "--failure-cost", "-1"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode != 0 and "--failure-cost -1.0 must be a number >= 0" in r.stderr
