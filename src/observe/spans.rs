@@ -12,7 +12,8 @@
 //! frame, edges in 26.6 and 16.16 fixed point, vertical edges combined, and spans filled
 //! between winding crossings at pixel centres. `tests` checks it against tiny-skia on
 //! random rectangles and scenes, bit for bit. The one curved shape, the target's disc,
-//! stays tiny-skia's (through a reused coverage mask): its curve edges are not ported.
+//! stays tiny-skia's (through a reused coverage mask and path): its curve edges are not
+//! ported.
 
 use super::raster::{Affine, Canvas};
 
@@ -82,27 +83,27 @@ impl Canvas for SpanCanvas<'_> {
 }
 
 /// The disc drawn by tiny-skia (its curve edges are not ported) into a coverage mask kept
-/// from frame to frame, with the disc's path kept while the disc stays where it is (the
-/// target does not move within an episode).
+/// from frame to frame. The disc's path is rebuilt each frame in the buffers of the last
+/// one (`Path::clear`) and mapped in place, which is what `Mask::fill_path` does with a
+/// transform (a clone, then `Path::transform`), without the clone's allocations.
 #[derive(Default)]
 pub struct DiscMask {
     mask: Option<tiny_skia::Mask>,
-    path: Option<([f32; 3], tiny_skia::Path)>,
+    path: Option<tiny_skia::Path>,
 }
 
 impl DiscMask {
     fn fill(&mut self, out: &mut Planes, cx: f32, cy: f32, r: f32, t: Affine, rgb: [u8; 3]) {
-        let key = [cx, cy, r];
-        if self.path.as_ref().is_none_or(|(k, _)| *k != key) {
-            self.path = tiny_skia::PathBuilder::from_circle(cx, cy, r).map(|p| (key, p));
-        }
-        let Some((_, path)) = &self.path else { return };
+        let mut builder = self.path.take().map(tiny_skia::Path::clear).unwrap_or_default();
+        builder.push_circle(cx, cy, r);
+        let Some(path) = builder.finish().and_then(|p| p.transform(t.skia())) else { return };
         let size = out.size as u32;
         if self.mask.as_ref().is_none_or(|m| m.width() != size) {
             self.mask = tiny_skia::Mask::new(size, size);
         }
         let Some(mask) = &mut self.mask else { return };
-        mask.fill_path(path, tiny_skia::FillRule::Winding, false, t.skia());
+        mask.fill_path(&path, tiny_skia::FillRule::Winding, false, tiny_skia::Transform::identity());
+        self.path = Some(path);
         // Only the disc's bounding square can be covered: the centre's pixel, plus the
         // radius scaled by the map, plus a margin for the curve's flattening.
         let (px, py) = t.apply(cx, cy);
