@@ -60,6 +60,13 @@ pub struct Counts {
     pub bytes: u64,
 }
 
+impl std::ops::AddAssign for Counts {
+    fn add_assign(&mut self, o: Counts) {
+        self.allocs += o.allocs;
+        self.bytes += o.bytes;
+    }
+}
+
 /// Zeroes the counters and starts counting (every thread's allocations).
 pub fn start() {
     ALLOCS.store(0, Relaxed);

@@ -198,7 +198,7 @@ def load_bge():
     return bge
 
 
-def scale_rewards(venv, scale: float, step_cost: float = 0.0, failure_cost: float = 0.0):
+def shape_rewards(venv, scale: float, step_cost: float = 0.0, failure_cost: float = 0.0):
     """The training env with every reward shaped as `(r - step_cost - failure_cost * failed)
     * scale`, where `failed` marks a step that ended its episode in failure (neither success
     nor truncation); evaluation and the episode statistics report the level's own rewards.
@@ -771,7 +771,7 @@ def train(a) -> int:
     venv, env_kind = make_train_env(bge, cfg["n_envs"], level, cfg["seed"], cfg["env_overrides"], obs_type,
                                     cfg.get("demo_starts"), float(cfg.get("demo_start_prob", 0.5)))
     obs_meta, full_cfg, cfg_src = env_config(venv.venv)
-    venv = scale_rewards(venv, float(cfg.get("reward_scale", 1.0)), float(cfg.get("step_cost", 0.0)),
+    venv = shape_rewards(venv, float(cfg.get("reward_scale", 1.0)), float(cfg.get("step_cost", 0.0)),
                          float(cfg.get("failure_cost", 0.0)))
     log(f"training env {env_kind}, observation {tuple(venv.observation_space.shape)} "
         f"{venv.observation_space.dtype}; export settings {obs_meta} (from {cfg_src})")

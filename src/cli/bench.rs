@@ -72,10 +72,6 @@ fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u
     let mut episode = 0u64;
     env.reset(Some(0))?;
     let mut c = StepCosts { steps, step_counts: Counts::default(), step_time: Duration::ZERO, resets: 0, reset_counts: Counts::default(), reset_time: Duration::ZERO };
-    let add = |sum: &mut Counts, n: Counts| {
-        sum.allocs += n.allocs;
-        sum.bytes += n.bytes;
-    };
     for k in 0..warmup + steps {
         let counted = k >= warmup;
         if env.needs_reset() {
@@ -86,7 +82,7 @@ fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u
             let n = alloc_count::stop();
             if counted {
                 c.reset_time += t.elapsed();
-                add(&mut c.reset_counts, n);
+                c.reset_counts += n;
                 c.resets += 1;
             }
         }
@@ -97,7 +93,7 @@ fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u
         let n = alloc_count::stop();
         if counted {
             c.step_time += t.elapsed();
-            add(&mut c.step_counts, n);
+            c.step_counts += n;
         }
     }
     Ok(c)

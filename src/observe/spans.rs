@@ -6,9 +6,9 @@
 //! transforms a path, builds an edge list on the heap and compiles a raster pipeline; for
 //! 84 × 84 frames of a dozen rectangles that set-up was most of the raster's cost (and
 //! about three quarters of a step's allocations). A rectangle under an affine map is four
-//! line edges, so this module does exactly what tiny-skia does for such a path, in the
-//! same arithmetic: the map applied as `Transform::map_points` applies it, the bounds
-//! rounded conservatively, lines clipped by the same float steps when the shape leaves the
+//! line edges, so this module does exactly what tiny-skia does for such a path: its public
+//! steps called as they are (`Rect`, `Transform::map_points`, `Rect::from_points`), its
+//! private ones in the same arithmetic: the bounds rounded conservatively, lines clipped by the same float steps when the shape leaves the
 //! frame, edges in 26.6 and 16.16 fixed point, vertical edges combined, and spans filled
 //! between winding crossings at pixel centres. `tests` checks it against tiny-skia on
 //! random rectangles and scenes, bit for bit. The one curved shape, the target's disc,
@@ -154,26 +154,16 @@ const NEARLY_ZERO: f32 = 1.0 / 4096.0;
 /// `fill_path(&PathBuilder::from_rect(..), paint without anti-aliasing, Winding, t)` fills
 /// on a `size × size` pixmap.
 pub fn fill_rect(out: &mut Planes, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine, rgb: [u8; 3]) {
-    // Rect::from_ltrb: finite, ordered, with a finite width and height.
-    if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) || x0 > x1 || y0 > y1 {
-        return;
-    }
-    if !(x1 - x0).is_finite() || !(y1 - y0).is_finite() {
-        return;
-    }
-    // PathBuilder::from_rect's points, in its order.
-    let mut p = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)];
-    map_points(t, &mut p);
-    if p.iter().any(|&(x, y)| !(x.is_finite() && y.is_finite())) {
-        return; // the transformed path has no bounds: tiny-skia draws nothing
-    }
-    let (mut l, mut tp, mut r, mut b) = (p[0].0, p[0].1, p[0].0, p[0].1);
-    for &(x, y) in &p[1..] {
-        l = l.min(x);
-        r = r.max(x);
-        tp = tp.min(y);
-        b = b.max(y);
-    }
+    // tiny-skia's own steps, where they are public: the rectangle, its path's points in
+    // `PathBuilder::from_rect`'s order mapped by `Transform::map_points`, and their bounds
+    // (none when a point is not finite: tiny-skia then draws nothing).
+    let Some(rect) = tiny_skia::Rect::from_ltrb(x0, y0, x1, y1) else { return };
+    let (l, tp, r, b) = (rect.left(), rect.top(), rect.right(), rect.bottom());
+    let mut pts = [(l, tp), (r, tp), (r, b), (l, b)].map(|(x, y)| tiny_skia::Point::from_xy(x, y));
+    t.skia().map_points(&mut pts);
+    let Some(bounds) = tiny_skia::Rect::from_points(&pts) else { return };
+    let p = pts.map(|q| (q.x, q.y));
+    let (l, tp, r, b) = (bounds.left(), bounds.top(), bounds.right(), bounds.bottom());
     if (r - l).abs() <= NEARLY_ZERO || (b - tp).abs() <= NEARLY_ZERO {
         return;
     }
@@ -227,27 +217,6 @@ pub fn fill_rect(out: &mut Planes, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine
 
 fn saturate(x: f64) -> i32 {
     x.clamp(i32::MIN as f64, i32::MAX as f64) as i32
-}
-
-/// tiny-skia's `Transform::map_points` for `from_row(a, d, b, e, c, f)`, branch for branch
-/// (the identity, a translation and a scale-translation are applied without the zero terms).
-fn map_points(t: Affine, pts: &mut [(f32, f32); 4]) {
-    let (sx, ky, kx, sy, tx, ty) = (t.a, t.d, t.b, t.e, t.c, t.f);
-    let scale = sx != 1.0 || sy != 1.0;
-    let skew = kx != 0.0 || ky != 0.0;
-    let translate = tx != 0.0 || ty != 0.0;
-    if !scale && !skew && !translate {
-        return;
-    }
-    for p in pts.iter_mut() {
-        *p = if !scale && !skew {
-            (p.0 + tx, p.1 + ty)
-        } else if !skew {
-            (p.0 * sx + tx, p.1 * sy + ty)
-        } else {
-            (p.0 * sx + p.1 * kx + tx, p.0 * ky + p.1 * sy + ty)
-        };
-    }
 }
 
 impl Edges {
@@ -513,7 +482,7 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-    use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Rect, Transform};
+    use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Rect};
 
     const S: usize = 84;
 
@@ -523,8 +492,7 @@ mod tests {
         if let Some(r) = Rect::from_ltrb(x0, y0, x1, y1) {
             let mut paint = Paint { anti_alias: false, ..Paint::default() };
             paint.set_color_rgba8(200, 0, 0, 255);
-            let ts = Transform::from_row(t.a, t.d, t.b, t.e, t.c, t.f);
-            pm.fill_path(&PathBuilder::from_rect(r), &paint, FillRule::Winding, ts, None);
+            pm.fill_path(&PathBuilder::from_rect(r), &paint, FillRule::Winding, t.skia(), None);
         }
         pm.data().chunks_exact(4).map(|p| p[0]).collect()
     }

@@ -124,11 +124,11 @@ def test_training_reward_terms_cost_steps_and_failures_only(tmp_path):
         def env_method(self, *a, **k): return [None] * 4
         def env_is_wrapped(self, *a, **k): return [False] * 4
 
-    venv = train.scale_rewards(Fixed(), 0.5, step_cost=0.2, failure_cost=50.0)
+    venv = train.shape_rewards(Fixed(), 0.5, step_cost=0.2, failure_cost=50.0)
     venv.reset()
     _, rew, _, _ = venv.step(np.zeros(4, np.int64))
     assert np.allclose(rew, [(1.0 - 0.2) * 0.5, (100.0 - 0.2) * 0.5, (-100.0 - 0.2 - 50.0) * 0.5, (5.0 - 0.2) * 0.5])
-    assert train.scale_rewards(Fixed(), 1.0).__class__.__name__ == "Fixed"
+    assert train.shape_rewards(Fixed(), 1.0).__class__.__name__ == "Fixed"
     r = subprocess.run([sys.executable, "tools/train.py", "--level", "levels/exp2.ron", "--out", str(tmp_path / "x"),
                         "--failure-cost", "-1"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode != 0 and "--failure-cost -1.0 must be a number >= 0" in r.stderr
