@@ -2,7 +2,7 @@
 """Distil a privileged teacher into a pixel policy: behaviour cloning, then DAgger.
 
     python tools/distill.py --level levels/exp3.ron --out runs/exp3-distill
-        [--teacher expert|STATE_MODEL.zip]
+        [--teacher expert|STATE_MODEL.zip [--teacher-rollouts H]]
         [--algo ppo|dqn] [--rounds 4] [--bc-steps 60000] [--dagger-steps 40000]
         [--epochs 3] [--n-envs 16] [--batch-size 256] [--lr 3e-4] [--no-bf16]
         [--shift 4] [--noise 0.1] [--beta 0.5] [--curriculum final|progress]
@@ -10,7 +10,9 @@
 
 The teacher is the engine's expert (one action per state, `VectorEnv.expert_actions()`)
 or a policy over the state vector trained with `tools/train.py --obs state` (its action
-distribution is the soft target). Round 0 collects `--bc-steps` labelled steps with the
+distribution is the soft target), optionally improved by H-step rollouts in a scratch copy
+of the physics (`--teacher-rollouts H`, tools/rollouts.py: the teacher's choice unless
+another action is clearly better with the teacher driving after it). Round 0 collects `--bc-steps` labelled steps with the
 teacher driving (each action replaced by a random one with probability `--noise`,
 DART-style, while the label stays the teacher's), optionally plus recorded expert episodes
 (`--demos`, from `bge eval --policy expert --record`). Each later round lets the student
@@ -48,6 +50,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import rollouts as _rollouts  # noqa: E402  (the state teacher's loading and its rollout improvement)
 import train as _train  # noqa: E402  (the same network, level resolution and JSON helpers)
 from export_onnx import ExportError, export_model  # noqa: E402
 
@@ -115,7 +118,7 @@ class ExpertTeacher:
 
     name = "expert"
 
-    def label(self, vec) -> tuple[np.ndarray, None]:
+    def label(self, vec, live: np.ndarray) -> tuple[np.ndarray, None]:
         return vec.expert_actions().copy(), None
 
 
@@ -134,25 +137,10 @@ class StateTeacher:
         self._load(path)
 
     def _load(self, path: Path) -> None:
-        import stable_baselines3 as sb3
-
-        state_len = self.state_len
-        if not path.is_file():
-            raise DistillError(f"--teacher {path}: no such file")
-        model = None
-        for cls in (sb3.PPO, sb3.A2C):
-            try:
-                model = cls.load(str(path), device="cpu")
-                break
-            except Exception:  # noqa: BLE001 - try the next algorithm
-                continue
-        if model is None:
-            raise DistillError(f"--teacher {path}: not an SB3 PPO or A2C model")
-        shape = tuple(model.observation_space.shape)
-        if shape != (state_len,):
-            raise DistillError(f"--teacher {path}: observes {shape}, not this level's state vector ({state_len},)")
-        self.policy = model.policy
-        self.policy.set_training_mode(False)
+        try:
+            self.policy = _rollouts.load_state_policy(path, self.state_len)
+        except _train.TrainError as e:
+            raise DistillError(f"--teacher {e}") from e
         self.name = str(path)
 
     def reload_if_changed(self) -> bool:
@@ -178,7 +166,7 @@ class StateTeacher:
                 out[k:k + batch] = self.policy.get_distribution(obs).distribution.probs.numpy()
         return out
 
-    def label(self, vec) -> tuple[np.ndarray, np.ndarray]:
+    def label(self, vec, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         probs = self.probs(np.asarray(vec.states()))
         return probs.argmax(1), probs.astype(np.float16)
 
@@ -194,6 +182,34 @@ class StateTeacher:
         data.labels[rows] = labels
         data.probs[rows] = probs.astype(np.float16)
         return changed
+
+
+class RolloutTeacher:
+    """A state teacher improved by rollouts (`tools/rollouts.py`): the teacher's own choice
+    unless trying each action in a scratch copy of the physics, the teacher driving after
+    it, shows another to be clearly better. Where it keeps the teacher's choice the target is
+    the teacher's distribution (soft, as `StateTeacher`'s); where it departs, the better
+    action alone. Labels need each state's snapshot, so a data set cannot be relabelled."""
+
+    def __init__(self, teacher: StateTeacher, level: Path, overrides: dict, curriculum: str, horizon: int,
+                 margin: float, reward_scale: float, batch: int, threads: int | None):
+        self.teacher = teacher
+        self.improver = _rollouts.RolloutImprover(teacher.policy, str(level), overrides=overrides,
+                                                  curriculum=curriculum, horizon=horizon, margin=margin,
+                                                  reward_scale=reward_scale, batch=batch, threads=threads)
+        self.name = f"{teacher.name} improved by {horizon}-step rollouts (margin {margin})"
+
+    def label(self, vec, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        states = np.asarray(vec.states())
+        probs = self.teacher.probs(states)
+        labels = probs.argmax(1)
+        rows = np.flatnonzero(live)
+        if len(rows):
+            choice, _ = self.improver.improve(vec.snapshots()[rows], states[rows])
+            moved = rows[choice != labels[rows]]
+            labels[rows] = choice
+            probs[moved] = np.eye(4, dtype=np.float32)[labels[moved]]
+        return labels, probs.astype(np.float16)
 
 
 def load_demos(path: Path, data: FrameData, channels: int) -> int:
@@ -452,7 +468,7 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
     t_expert = t_student = 0.0
     for _ in range(max(1, steps // n)):
         t = time.time()
-        labels, probs = teacher.label(vec)
+        labels, probs = teacher.label(vec, ~pending)
         t_expert += time.time() - t
         live = ~pending
         data.add_samples(stacks[live], labels[live], None if probs is None else probs[live],
@@ -517,6 +533,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--teacher-reload", action="store_true",
                     help="before each round, load a state teacher's file again if it changed (a PPO run "
                          "improving it meanwhile) and relabel every sample with it")
+    ap.add_argument("--teacher-rollouts", type=int, default=0, metavar="H",
+                    help="with a state teacher: label with its choice improved by H-step rollouts "
+                         "(tools/rollouts.py; 0: the teacher alone, the default)")
+    ap.add_argument("--rollout-margin", type=float, default=0.05,
+                    help="another action replaces the teacher's only when its rollout value is higher by this")
+    ap.add_argument("--rollout-reward-scale", type=float, default=0.01,
+                    help="the reward scale the state teacher's critic was trained on (default 0.01)")
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning (default 4)")
     ap.add_argument("--bc-steps", type=int, default=60000, help="expert-driven labelled steps (default 60,000)")
     ap.add_argument("--dagger-steps", type=int, default=40000, help="student-driven labelled steps per round")
@@ -592,6 +615,16 @@ def run(a) -> int:
         f"frame store {data.frames.nbytes / 2**30:.2f} GiB")
 
     teacher = ExpertTeacher() if a.teacher == "expert" else StateTeacher(Path(a.teacher), vec.state_len)
+    if a.teacher_rollouts < 0:
+        raise DistillError(f"--teacher-rollouts must be at least 0, found {a.teacher_rollouts}")
+    if a.teacher_rollouts > 0:
+        if not isinstance(teacher, StateTeacher):
+            raise DistillError("--teacher-rollouts improves a state teacher: give --teacher MODEL.zip")
+        if a.teacher_reload:
+            raise DistillError("--teacher-reload relabels stored states, which rollout labels cannot be: "
+                               "drop it or --teacher-rollouts")
+        teacher = RolloutTeacher(teacher, level, overrides, a.curriculum, a.teacher_rollouts, a.rollout_margin,
+                                 a.rollout_reward_scale, a.n_envs, a.threads)
     log(f"teacher: {teacher.name}")
     model, _env = make_student(a.algo, level, overrides, a.lr, a.seed)
     if a.init_from is not None:
@@ -664,6 +697,7 @@ def run(a) -> int:
                                      "aux", "shift", "noise", "beta", "curriculum")}
     hp["bf16"] = bf16
     hp["teacher"] = teacher.name
+    hp["teacher_rollouts"] = a.teacher_rollouts
     _train.write_json(out / "config.json", {
         "level": level_name, "level_file": os.path.relpath(level, REPO) if Path(level).is_absolute() else str(level),
         "algo": a.algo, "policy": "CnnPolicy",

@@ -274,7 +274,7 @@ def test_a_state_teacher_relabels_the_data_when_its_file_changes(tmp_path):
     teacher = distill.StateTeacher(path, vec.state_len)
     data = distill.FrameData(64, 64, 4, (1, 84, 84), vec.state_len)
     vec.reset(0)
-    labels, probs = teacher.label(vec)
+    labels, probs = teacher.label(vec, np.ones(4, bool))
     data.add_samples(np.zeros((4, 4), np.int64), labels, probs, np.asarray(vec.states()))
     data.add_samples(np.zeros((1, 4), np.int64), np.array([2]))  # a demonstration: no state vector
     assert not teacher.reload_if_changed()

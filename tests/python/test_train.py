@@ -132,3 +132,24 @@ def test_training_reward_terms_cost_steps_and_failures_only(tmp_path):
     r = subprocess.run([sys.executable, "tools/train.py", "--level", "levels/exp2.ron", "--out", str(tmp_path / "x"),
                         "--failure-cost", "-1"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode != 0 and "--failure-cost -1.0 must be a number >= 0" in r.stderr
+
+
+def test_convert_model_reexports_a_student_for_another_level_and_the_dqn_contract(tmp_path):
+    """tools/convert_model.py: the shipped exp3 student as exp6's and as a DQN-contract
+    model, checked by `bge model info`; a file that is no ONNX model is refused, naming it."""
+    for args, algo, level in ((["--level", "exp6"], "ppo", "exp6"), (["--algo", "dqn"], "dqn", "exp3")):
+        out = tmp_path / f"{algo}-{level}.onnx"
+        r = subprocess.run([sys.executable, "tools/convert_model.py", "models/exp3_distilled.onnx", str(out), *args,
+                            "--check", "16"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        assert "the same greedy actions" in r.stdout
+        info = run_bge("model", "info", out, "--level", f"levels/{level}.ron")
+        assert info.returncode == 0, info.stderr
+        assert f"bge.level = {level}" in info.stdout and f"bge.algo = {algo}" in info.stdout, info.stdout
+        assert not list(tmp_path.glob("*.part*"))
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"\x00junk")
+    r = subprocess.run([sys.executable, "tools/convert_model.py", str(bad), str(tmp_path / "o.onnx")], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and str(bad) in r.stderr and "not an ONNX model" in r.stderr, r.stderr
+    assert not (tmp_path / "o.onnx").exists()
