@@ -287,7 +287,7 @@ def run(a) -> int:
             b_feat[t] = feat.numpy()
             b_act[t] = act.numpy()
             vec.step(b_act[t])
-            r = (rew_buf.astype(np.float32) - a.step_cost) * a.reward_scale
+            r = _train.shaped(rew_buf.astype(np.float32), a.reward_scale, a.step_cost)
             ended = term_buf | trunc_buf
             ep_ret += rew_buf
             if ended.any():

@@ -198,6 +198,15 @@ def load_bge():
     return bge
 
 
+def shaped(rewards, scale: float, step_cost: float = 0.0, failure_cost: float = 0.0, failed=None):
+    """The training reward of `shape_rewards`: `(r - step_cost - failure_cost * failed) *
+    scale`, for an array of the level's rewards (and of which steps ended in failure)."""
+    r = rewards - step_cost
+    if failure_cost and failed is not None:
+        r = r - failure_cost * failed
+    return r * scale
+
+
 def shape_rewards(venv, scale: float, step_cost: float = 0.0, failure_cost: float = 0.0):
     """The training env with every reward shaped as `(r - step_cost - failure_cost * failed)
     * scale`, where `failed` marks a step that ended its episode in failure (neither success
@@ -218,12 +227,11 @@ def shape_rewards(venv, scale: float, step_cost: float = 0.0, failure_cost: floa
 
         def step_wait(self):
             obs, rew, done, infos = self.venv.step_wait()
-            rew = rew - step_cost
+            failed = None
             if failure_cost:
                 failed = np.array([bool(d) and not i.get("is_success", False) and not i.get("TimeLimit.truncated", False)
                                    for d, i in zip(done, infos)])
-                rew = rew - failure_cost * failed
-            return obs, rew * scale, done, infos
+            return obs, shaped(rew, scale, step_cost, failure_cost, failed), done, infos
 
     return ShapedReward(venv)
 
