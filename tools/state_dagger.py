@@ -9,6 +9,10 @@ over with probability beta, halving each round), the expert labels every visited
 the data is aggregated and the student retrained. Each round ends with a closed-loop
 evaluation: the student alone, greedy, on fresh seeded episodes.
 
+With `--teacher MODEL.zip` the labeller is that state policy improved by rollouts
+(`tools/rollouts.py`) instead of the expert, and the student starts as the policy itself:
+one step of approximate policy iteration, the improvement distilled back into a network.
+
     python tools/state_dagger.py --level exp3 --out runs/exp3-state-dagger --rounds 8
 
 Writes OUT/model.zip (an SB3 PPO model, loadable by `tools/distill.py --teacher` and
@@ -29,14 +33,16 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import rollouts as _rollouts  # noqa: E402  (the rollout-improved teacher of --teacher)
 import train as _train  # noqa: E402  (the state policy's network, as tools/train.py --obs state builds it)
 
 
-def collect(vec, model, n_states: int, *, expert_drives: bool, beta: float, noise: float, rng) -> tuple:
+def collect(vec, model, n_states: int, *, expert_drives: bool, beta: float, noise: float, rng, labeller=None) -> tuple:
     """`n_states` labelled states from `vec` (a state-only NativeVectorEnv, same_step):
-    who drives is the expert (with `noise` random actions) or the student (the expert
-    instead with probability `beta`); every state is labelled with the expert's action.
-    Returns (states, labels, outcome counts of the episodes that ended)."""
+    who drives is the labeller (with `noise` random actions) or the student (the labeller
+    instead with probability `beta`); every state is labelled with the labeller's action:
+    the engine's expert, or `labeller(snapshots, states)` (a `rollouts.RolloutImprover`'s
+    choices). Returns (states, labels, outcome counts of the episodes that ended)."""
     import torch
 
     _, _, term, trunc, _ = vec.buffers()
@@ -45,7 +51,7 @@ def collect(vec, model, n_states: int, *, expert_drives: bool, beta: float, nois
     n = vec.num_envs
     while sum(len(x) for x in xs) < n_states:
         s = np.asarray(vec.states(), dtype=np.float32).copy()
-        y = vec.expert_actions().copy()
+        y = vec.expert_actions().copy() if labeller is None else labeller(vec.snapshots(), s)
         xs.append(s)
         ys.append(y)
         if expert_drives:
@@ -134,6 +140,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, help="Rust threads for stepping and labelling (default: every core)")
     ap.add_argument("--torch-threads", type=int, default=1)
+    ap.add_argument("--teacher", type=Path, metavar="MODEL.zip",
+                    help="label with this state policy improved by rollouts (tools/rollouts.py) instead of the "
+                         "engine's expert: approximate policy iteration; the student starts as this policy")
+    ap.add_argument("--horizon", type=int, default=40, help="with --teacher: steps each rollout looks ahead")
+    ap.add_argument("--margin", type=float, default=0.05, help="with --teacher: tools/rollouts.py --margin")
+    ap.add_argument("--reward-scale", type=float, default=0.01,
+                    help="with --teacher: the reward scale its critic was trained on (default 0.01)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/model.zip and OUT/data.npz")
     a = ap.parse_args(argv)
     for name, lo in (("rounds", 0), ("bc_states", 1), ("round_states", 1), ("envs", 1), ("epochs", 1), ("batch", 1),
@@ -165,12 +178,24 @@ def main(argv=None) -> int:
             x, y = f["states"], f["labels"]
         rounds_log = json.loads((a.out / "rounds.json").read_text())["rounds"]
         first = len(rounds_log)
+    elif a.teacher is not None:
+        model = PPO.load(a.teacher, env=spaces, device="cpu")
+        x = np.zeros((0, spaces.observation_space.shape[0]), np.float32)
+        y = np.zeros(0, np.int64)
+        first = 0
     else:
         kwargs = {**_train.default_policy_kwargs("ppo", "spec", "state"), "net_arch": dict(pi=net, vf=net)}
         model = PPO("MlpPolicy", spaces, policy_kwargs=kwargs, device="cpu", seed=a.seed)
         x = np.zeros((0, spaces.observation_space.shape[0]), np.float32)
         y = np.zeros(0, np.int64)
         first = 0
+    labeller = None
+    if a.teacher is not None:
+        # The labels improve the teacher as it was given, whatever the student becomes.
+        teacher = _rollouts.load_state_policy(a.teacher, spaces.observation_space.shape[0])
+        improver = _rollouts.RolloutImprover(teacher, level, horizon=a.horizon, margin=a.margin,
+                                             reward_scale=a.reward_scale, batch=a.envs, threads=a.threads)
+        labeller = lambda snaps, states: improver.improve(snaps, states)[0]  # noqa: E731
     vec = NativeVectorEnv(a.envs, level, None, "final", a.threads, "same_step")
     vec.set_pixels(False)
     vec.reset([a.seed * 100_003 + len(rounds_log) * 10_007 + i for i in range(a.envs)])
@@ -178,7 +203,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         beta = 0.0 if r == 0 else a.beta * 0.5 ** (r - 1)
         xs, ys, seen = collect(vec, model, a.bc_states if r == 0 else a.round_states, expert_drives=r == 0,
-                               beta=beta, noise=a.noise, rng=rng)
+                               beta=beta, noise=a.noise, rng=rng, labeller=labeller)
         t_collect = time.perf_counter() - t0
         x, y = np.concatenate([x, xs]), np.concatenate([y, ys])
         t1 = time.perf_counter()
