@@ -536,10 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--teacher-rollouts", type=int, default=0, metavar="H",
                     help="with a state teacher: label with its choice improved by H-step rollouts "
                          "(tools/rollouts.py; 0: the teacher alone, the default)")
-    ap.add_argument("--rollout-margin", type=float, default=0.05,
-                    help="another action replaces the teacher's only when its rollout value is higher by this")
-    ap.add_argument("--rollout-reward-scale", type=float, default=0.01,
-                    help="the reward scale the state teacher's critic was trained on (default 0.01)")
+    _rollouts.add_args(ap, prefix="rollout-", horizon=False)
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning (default 4)")
     ap.add_argument("--bc-steps", type=int, default=60000, help="expert-driven labelled steps (default 60,000)")
     ap.add_argument("--dagger-steps", type=int, default=40000, help="student-driven labelled steps per round")

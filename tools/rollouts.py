@@ -34,6 +34,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import train as _train  # noqa: E402  (level resolution, errors)
 
 
+# The improver's defaults, one place for every tool that takes them.
+HORIZON = 40  # steps each rollout looks ahead: shorter ones stop failures but loop (README)
+MARGIN = 0.05  # how much better another action's value must be to replace the policy's
+REWARD_SCALE = 0.01  # the scale tools/train.py --reward-scale gave the committed teacher's critic
+
+
 def load_state_policy(path: Path, state_len: int):
     """The SB3 PPO/A2C policy of a state model zip, in evaluation mode; raises
     `_train.TrainError` naming the file when it is not one for this state vector."""
@@ -64,7 +70,7 @@ class RolloutImprover:
     same level, overrides and curriculum stage as the states come from."""
 
     def __init__(self, policy, level: str, *, overrides: dict | None = None, curriculum: str = "final",
-                 horizon: int = 40, margin: float = 0.05, gamma: float = 0.99, reward_scale: float = 0.01,
+                 horizon: int = HORIZON, margin: float = MARGIN, gamma: float = 0.99, reward_scale: float = REWARD_SCALE,
                  batch: int = 64, threads: int | None = None):
         from bge._bge import NativeVectorEnv
 
@@ -180,14 +186,24 @@ def play(improver: RolloutImprover, level: str, episodes: int, seed: int, *, ove
     return dict(rates, episodes=episodes, mean_length=float(np.mean(lengths)))
 
 
+def add_args(ap, prefix: str = "", horizon: bool = True) -> None:
+    """The improver's options (`--{prefix}horizon`, `--{prefix}margin`,
+    `--{prefix}reward-scale`), with this module's defaults."""
+    if horizon:
+        ap.add_argument(f"--{prefix}horizon", type=int, default=HORIZON,
+                        help=f"steps each rollout looks ahead (default {HORIZON})")
+    ap.add_argument(f"--{prefix}margin", type=float, default=MARGIN,
+                    help=f"another action replaces the policy's only when its rollout value is higher by this "
+                         f"(default {MARGIN})")
+    ap.add_argument(f"--{prefix}reward-scale", type=float, default=REWARD_SCALE,
+                    help=f"the reward scale the policy's critic was trained on (default {REWARD_SCALE})")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--level", required=True, help="level file or name in levels/")
     ap.add_argument("--teacher", type=Path, required=True, help="state policy MODEL.zip (tools/train.py --obs state)")
-    ap.add_argument("--horizon", type=int, default=40, help="steps each rollout looks ahead (default 40)")
-    ap.add_argument("--margin", type=float, default=0.05,
-                    help="another action replaces the policy's only when its value is higher by this (default 0.05)")
-    ap.add_argument("--reward-scale", type=float, default=0.01, help="the scale the policy's critic learnt (default 0.01)")
+    add_args(ap)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0, help="episodes seeded as `bge eval --seed` (default 0)")
     ap.add_argument("--envs", type=int, default=50, help="episodes played together (default 50)")

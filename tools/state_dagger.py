@@ -143,16 +143,15 @@ def main(argv=None) -> int:
     ap.add_argument("--teacher", type=Path, metavar="MODEL.zip",
                     help="label with this state policy improved by rollouts (tools/rollouts.py) instead of the "
                          "engine's expert: approximate policy iteration; the student starts as this policy")
-    ap.add_argument("--horizon", type=int, default=40, help="with --teacher: steps each rollout looks ahead")
-    ap.add_argument("--margin", type=float, default=0.05, help="with --teacher: tools/rollouts.py --margin")
-    ap.add_argument("--reward-scale", type=float, default=0.01,
-                    help="with --teacher: the reward scale its critic was trained on (default 0.01)")
+    _rollouts.add_args(ap)  # with --teacher
     ap.add_argument("--resume", action="store_true", help="continue from OUT/model.zip and OUT/data.npz")
     a = ap.parse_args(argv)
     for name, lo in (("rounds", 0), ("bc_states", 1), ("round_states", 1), ("envs", 1), ("epochs", 1), ("batch", 1),
                      ("eval_episodes", 0)):
         if getattr(a, name) < lo:
             ap.error(f"--{name.replace('_', '-')} must be at least {lo}")
+    if a.teacher is not None and a.horizon < 1:
+        ap.error("--horizon must be at least 1")
     import torch
     from stable_baselines3 import PPO
 

@@ -121,3 +121,21 @@ def test_distill_labels_with_the_rollout_improved_teacher(tmp_path):
                         "--teacher-rollouts", "3", "--rounds", "0", "--bc-steps", "8"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and "--teacher-rollouts improves a state teacher" in r.stderr, r.stderr
+
+
+def test_state_dagger_distils_the_rollout_improved_teacher_back_into_a_state_policy(tmp_path):
+    """state_dagger.py --teacher: the student starts as the teacher and learns the improved
+    choices (one step of approximate policy iteration); a horizon below 1 is refused."""
+    out = tmp_path / "api"
+    cmd = [sys.executable, "tools/state_dagger.py", "--level", "exp3", "--out", str(out), "--teacher",
+           "models/teachers/exp3_state_teacher.zip", "--horizon", "3", "--rounds", "1", "--bc-states", "32",
+           "--round-states", "32", "--envs", "4", "--epochs", "1", "--eval-episodes", "2", "--threads", "1"]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    rounds = json.loads((out / "rounds.json").read_text())["rounds"]
+    assert [x["round"] for x in rounds] == [0, 1] and rounds[-1]["states"] >= 64
+    assert (out / "model.zip").exists()
+    with np.load(out / "data.npz") as f:
+        assert set(np.unique(f["labels"])) <= {0, 1, 2, 3}
+    r = subprocess.run(cmd[:-2] + ["--horizon", "0"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "--horizon must be at least 1" in r.stderr, r.stderr
