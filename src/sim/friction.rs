@@ -19,14 +19,19 @@ pub fn ground_friction(params: Res<EpisodeParams>, mut sets: Query<&mut RapierRi
     }
     for mut set in &mut sets {
         for (handle, f) in &bodies {
-            let Some(body) = set.bodies.get_mut(handle.0) else { continue };
-            let v = body.linvel();
+            // A body at rest is only read: `get_mut` would list it as modified, and rapier
+            // rebuilds that list (a fresh allocation) every frame.
+            let Some(body) = set.bodies.get(handle.0) else { continue };
+            let (v, w) = (body.linvel(), body.angvel());
             let speed = v.length();
+            if speed == 0.0 && w == 0.0 {
+                continue;
+            }
+            let Some(body) = set.bodies.get_mut(handle.0) else { continue };
             if speed > 0.0 {
                 let new = decelerate(speed, mu * G, DT);
                 body.set_linvel(v * (new / speed), false);
             }
-            let w = body.angvel();
             if w != 0.0 {
                 let new = decelerate(w.abs(), mu * G / f.radius_of_gyration, DT);
                 body.set_angvel(new.copysign(w), false);
