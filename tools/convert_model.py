@@ -55,9 +55,7 @@ def main(argv=None) -> int:
     level = _train.resolve_level(name)
     model, env = _distill.make_student(a.algo, level, {}, 1e-4, 0)
     _distill.init_student(model, a.algo, a.model)
-    cfg = dict(env.config)
-    obs_meta = {"history_len": int(cfg["agent_history_len"]), "grayscale": bool(cfg["grayscale"]),
-                "transpose": bool(cfg["transpose"]), "act_repeat": int(cfg["agent_act_repeat"])}
+    obs_meta = _train.env_config(env)[0]
     tmp = a.out.with_name(a.out.name + ".part.onnx")
     try:
         export_model(model, a.algo, tmp, obs_meta=obs_meta, level=level.stem)

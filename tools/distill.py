@@ -193,21 +193,20 @@ class RolloutTeacher:
 
     def __init__(self, teacher: StateTeacher, level: Path, overrides: dict, curriculum: str, horizon: int,
                  margin: float, reward_scale: float, batch: int, threads: int | None):
-        self.teacher = teacher
         self.improver = _rollouts.RolloutImprover(teacher.policy, str(level), overrides=overrides,
                                                   curriculum=curriculum, horizon=horizon, margin=margin,
                                                   reward_scale=reward_scale, batch=batch, threads=threads)
         self.name = f"{teacher.name} improved by {horizon}-step rollouts (margin {margin})"
 
     def label(self, vec, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        states = np.asarray(vec.states())
-        probs = self.teacher.probs(states)
-        labels = probs.argmax(1)
+        """Labels for the live environments (the others' rows are uniform and unused)."""
+        n = vec.num_envs
+        labels, probs = np.zeros(n, np.int64), np.full((n, 4), 0.25, np.float32)
         rows = np.flatnonzero(live)
         if len(rows):
-            choice, _ = self.improver.improve(vec.snapshots()[rows], states[rows])
-            moved = rows[choice != labels[rows]]
-            labels[rows] = choice
+            choice, own = self.improver.improve(vec.snapshots()[rows], np.asarray(vec.states())[rows])
+            labels[rows], probs[rows] = choice, own
+            moved = rows[choice != own.argmax(1)]
             probs[moved] = np.eye(4, dtype=np.float32)[labels[moved]]
         return labels, probs.astype(np.float16)
 

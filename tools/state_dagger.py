@@ -170,31 +170,31 @@ def main(argv=None) -> int:
     net = [int(n) for n in a.net.split(",")]
     a.out.mkdir(parents=True, exist_ok=True)
     spaces = BgeVecEnv(1, level, obs_type="state", curriculum="final")
+    state_len = spaces.observation_space.shape[0]
+    labeller = None
+    if a.teacher is not None:
+        # The labels improve the teacher as it was given, whatever the student becomes.
+        try:
+            teacher = _rollouts.load_state_policy(a.teacher, state_len)
+        except _train.TrainError as e:
+            print(f"state_dagger: --teacher {e}", file=sys.stderr)
+            return 2
+        improver = _rollouts.RolloutImprover(teacher, level, horizon=a.horizon, margin=a.margin,
+                                             reward_scale=a.reward_scale, batch=a.envs, threads=a.threads)
+        labeller = lambda snaps, states: improver.improve(snaps, states)[0]  # noqa: E731
     rounds_log = []
+    x, y = np.zeros((0, state_len), np.float32), np.zeros(0, np.int64)
     if a.resume:
         model = PPO.load(a.out / "model.zip", env=spaces, device="cpu")
         with np.load(a.out / "data.npz") as f:
             x, y = f["states"], f["labels"]
         rounds_log = json.loads((a.out / "rounds.json").read_text())["rounds"]
-        first = len(rounds_log)
     elif a.teacher is not None:
-        model = PPO.load(a.teacher, env=spaces, device="cpu")
-        x = np.zeros((0, spaces.observation_space.shape[0]), np.float32)
-        y = np.zeros(0, np.int64)
-        first = 0
+        model = PPO.load(a.teacher, env=spaces, device="cpu")  # the student: a copy that learns
     else:
         kwargs = {**_train.default_policy_kwargs("ppo", "spec", "state"), "net_arch": dict(pi=net, vf=net)}
         model = PPO("MlpPolicy", spaces, policy_kwargs=kwargs, device="cpu", seed=a.seed)
-        x = np.zeros((0, spaces.observation_space.shape[0]), np.float32)
-        y = np.zeros(0, np.int64)
-        first = 0
-    labeller = None
-    if a.teacher is not None:
-        # The labels improve the teacher as it was given, whatever the student becomes.
-        teacher = _rollouts.load_state_policy(a.teacher, spaces.observation_space.shape[0])
-        improver = _rollouts.RolloutImprover(teacher, level, horizon=a.horizon, margin=a.margin,
-                                             reward_scale=a.reward_scale, batch=a.envs, threads=a.threads)
-        labeller = lambda snaps, states: improver.improve(snaps, states)[0]  # noqa: E731
+    first = len(rounds_log)
     vec = NativeVectorEnv(a.envs, level, None, "final", a.threads, "same_step")
     vec.set_pixels(False)
     vec.reset([a.seed * 100_003 + len(rounds_log) * 10_007 + i for i in range(a.envs)])

@@ -139,3 +139,8 @@ def test_state_dagger_distils_the_rollout_improved_teacher_back_into_a_state_pol
         assert set(np.unique(f["labels"])) <= {0, 1, 2, 3}
     r = subprocess.run(cmd[:-2] + ["--horizon", "0"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "--horizon must be at least 1" in r.stderr, r.stderr
+    bad = tmp_path / "teacher.zip"
+    bad.write_bytes(b"not a zip")
+    r = subprocess.run([sys.executable, "tools/state_dagger.py", "--level", "exp3", "--out", str(tmp_path / "x"),
+                        "--teacher", str(bad)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and str(bad) in r.stderr and "not an SB3 PPO or A2C model" in r.stderr, r.stderr
