@@ -138,6 +138,10 @@ pub struct Env {
     /// The query [`Env::body_states`] runs, made once (building a `QueryState` costs more
     /// than reading the bodies).
     body_query: Option<BodyQuery>,
+    /// Clutter items in this episode's layout (what [`Info::clutter_items`] reports), kept
+    /// when the episode is spawned: counting the entities every step built a `QueryState`
+    /// per step, 16 of the step's 26 heap allocations.
+    clutter_spawned: u32,
 }
 
 type BodyQuery = (QueryState<&'static RapierRigidBodySet>, QueryState<(&'static RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&'static Clutter>)>);
@@ -161,7 +165,7 @@ impl Env {
         app.cleanup();
         let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
-        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, body_query: None })
+        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, body_query: None, clutter_spawned: 0 })
     }
 
     /// The layout every episode of a level starts from: its own, or for a level that is not
@@ -285,6 +289,7 @@ impl Env {
         };
         let world = &mut self.world;
         spawn::spawn_episode(world, &layout, c.clutter_mass, params);
+        self.clutter_spawned = layout.clutter.len() as u32;
         world.insert_resource(PendingAction(None));
         world.run_schedule(StepStart);
         for _ in 0..c.noops {
@@ -343,12 +348,8 @@ impl Env {
 
     /// The current info.
     pub fn info(&self) -> Info {
-        let world = &self.world;
-        let mut clutter = 0;
-        if let Some(mut q) = world.try_query::<&Clutter>() {
-            clutter = q.iter(world).count() as u32;
-        }
-        Info::of(&self.last_record(), world.get_resource::<CurriculumState>().copied(), self.friction_coeff(), clutter)
+        let curriculum = self.world.get_resource::<CurriculumState>().copied();
+        Info::of(&self.last_record(), curriculum, self.friction_coeff(), self.clutter_spawned)
     }
 
     /// The episode's state (distances, bests, counters, outcome).
@@ -420,6 +421,7 @@ impl Env {
         let params = EpisodeParams { friction_coeff, palette: Palette::default() };
         let world = &mut self.world;
         spawn::spawn_episode(world, &layout, self.level.config.clutter_mass, params);
+        self.clutter_spawned = layout.clutter.len() as u32;
         let mut q = world.query::<(&mut Velocity, Has<Gripper>, Has<GoalObject>, Option<&Clutter>)>();
         for (mut v, g, o, c) in q.iter_mut(world) {
             let b = if g {
