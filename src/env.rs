@@ -142,6 +142,8 @@ pub struct Env {
     /// when the episode is spawned: counting the entities every step built a `QueryState`
     /// per step, 16 of the step's 26 heap allocations.
     clutter_spawned: u32,
+    /// [`Env::write_state`]'s kept queries and snapshot (no allocation per state read).
+    state_reader: Option<(crate::state::SnapshotReader, crate::state::Snapshot)>,
 }
 
 type BodyQuery = (QueryState<&'static RapierRigidBodySet>, QueryState<(&'static RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&'static Clutter>)>);
@@ -165,7 +167,7 @@ impl Env {
         app.cleanup();
         let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
-        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, body_query: None, clutter_spawned: 0 })
+        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, body_query: None, clutter_spawned: 0, state_reader: None })
     }
 
     /// The layout every episode of a level starts from: its own, or for a level that is not
@@ -389,9 +391,18 @@ impl Env {
 
     /// Writes the state vector into `out` (length [`Env::state_len`]); all zeros before the
     /// first reset.
-    pub fn write_state(&self, out: &mut [f32]) {
-        match self.snapshot() {
-            Some(s) => crate::state::state_vector(&self.level.config, &s, out),
+    pub fn write_state(&mut self, out: &mut [f32]) {
+        if self.state_reader.is_none() {
+            self.state_reader = crate::state::SnapshotReader::new(&self.world).map(|r| (r, Default::default()));
+        }
+        match &mut self.state_reader {
+            Some((reader, s)) => {
+                if reader.read(&self.world, s) {
+                    crate::state::state_vector(&self.level.config, s, out)
+                } else {
+                    out.fill(0.0)
+                }
+            }
             None => out.fill(0.0),
         }
     }

@@ -205,7 +205,7 @@ impl NativeEnv {
     }
 
     /// The state vector (float32, documented in `levels/README.md`).
-    fn state<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+    fn state<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
         let mut v = vec![0.0f32; self.env.state_len()];
         self.env.write_state(&mut v);
         PyArray1::from_vec(py, v)
@@ -383,7 +383,7 @@ impl NativeVectorEnv {
 
     /// Writes every environment's state vector into the preallocated `[num_envs, D]`
     /// float32 buffer and returns it (the same array every call).
-    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    fn states<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
         fill_in_place(self.states.bind(py).clone(), |out| {
             self.vec.write_states(out);
             Ok(())

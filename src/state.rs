@@ -52,45 +52,71 @@ pub struct Snapshot {
     pub clutter: Vec<Body>,
 }
 
-/// Reads the snapshot from an environment's world; `None` before the first reset.
-pub fn snapshot(world: &World) -> Option<Snapshot> {
-    let mut sets = world.try_query::<&RapierRigidBodySet>()?;
-    let set = sets.iter(world).next()?;
-    let mut q = world.try_query::<(&RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&Clutter>, Option<&HalfExtents>)>()?;
-    let mut s = Snapshot::default();
-    let mut clutter: Vec<(usize, Body)> = Vec::new();
-    let mut found = (false, false);
-    for (h, g, o, c, half) in q.iter(world) {
-        let Some(b) = set.bodies.get(h.0) else { continue };
-        let p = b.translation();
-        let v = b.linvel();
-        let body = Body {
-            pos: Vec2::new(p.x, p.y),
-            angle: b.rotation().angle(),
-            vel: Vec2::new(v.x, v.y),
-            spin: b.angvel(),
-            half: half.map(|h| h.0).unwrap_or(Vec2::splat(GOAL_HALF)),
-        };
-        if g {
-            s.gripper = body;
-            found.0 = true;
-        } else if o {
-            s.goal = body;
-            found.1 = true;
-        } else if let Some(c) = c {
-            clutter.push((c.index, body));
+type BodyQueryData = (&'static RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&'static Clutter>, Option<&'static HalfExtents>);
+
+/// The queries a [`Snapshot`] is read with, made once and kept (building a `QueryState`
+/// allocates; reading through a kept one does not), with the scratch the clutter is sorted
+/// in. [`crate::env::Env`] keeps one, so the state vector after every step costs no
+/// allocation once warmed up.
+pub struct SnapshotReader {
+    sets: QueryState<&'static RapierRigidBodySet>,
+    bodies: QueryState<BodyQueryData>,
+    target: QueryState<(&'static Transform, &'static Target)>,
+    clutter: Vec<(usize, Body)>,
+}
+
+impl SnapshotReader {
+    /// The reader for a world; `None` before its first episode (the components are not
+    /// registered yet).
+    pub fn new(world: &World) -> Option<SnapshotReader> {
+        Some(SnapshotReader { sets: world.try_query()?, bodies: world.try_query()?, target: world.try_query()?, clutter: Vec::new() })
+    }
+
+    /// Reads every body into `out`, reusing its buffers; false (and `out` unspecified)
+    /// when the world has no episode.
+    pub fn read(&mut self, world: &World, out: &mut Snapshot) -> bool {
+        let Some(set) = self.sets.iter(world).next() else { return false };
+        self.clutter.clear();
+        let mut found = (false, false);
+        for (h, g, o, c, half) in self.bodies.iter(world) {
+            let Some(b) = set.bodies.get(h.0) else { continue };
+            let p = b.translation();
+            let v = b.linvel();
+            let body = Body {
+                pos: Vec2::new(p.x, p.y),
+                angle: b.rotation().angle(),
+                vel: Vec2::new(v.x, v.y),
+                spin: b.angvel(),
+                half: half.map(|h| h.0).unwrap_or(Vec2::splat(GOAL_HALF)),
+            };
+            if g {
+                out.gripper = body;
+                found.0 = true;
+            } else if o {
+                out.goal = body;
+                found.1 = true;
+            } else if let Some(c) = c {
+                self.clutter.push((c.index, body));
+            }
         }
+        if !(found.0 && found.1) {
+            return false;
+        }
+        let Some((t, tg)) = self.target.iter(world).next() else { return false };
+        out.target = t.translation.truncate();
+        out.target_radius = tg.radius;
+        self.clutter.sort_unstable_by_key(|(i, _)| *i);
+        out.clutter.clear();
+        out.clutter.extend(self.clutter.iter().map(|(_, b)| *b));
+        true
     }
-    if !(found.0 && found.1) {
-        return None;
-    }
-    let mut tq = world.try_query::<(&Transform, &Target)>()?;
-    let (t, tg) = tq.iter(world).next()?;
-    s.target = t.translation.truncate();
-    s.target_radius = tg.radius;
-    clutter.sort_by_key(|(i, _)| *i);
-    s.clutter = clutter.into_iter().map(|(_, b)| b).collect();
-    Some(s)
+}
+
+/// Reads the snapshot from an environment's world; `None` before the first reset. (Builds
+/// its queries each call: [`SnapshotReader`] keeps them.)
+pub fn snapshot(world: &World) -> Option<Snapshot> {
+    let mut s = Snapshot::default();
+    SnapshotReader::new(world)?.read(world, &mut s).then_some(s)
 }
 
 /// `v` (a world vector) in the frame of a body whose heading is `angle` (+x the heading).

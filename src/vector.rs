@@ -223,9 +223,9 @@ impl VectorEnv {
     }
 
     /// Writes every environment's state vector into `out`, `[n, state_len]` C-order.
-    pub fn write_states(&self, out: &mut [f32]) {
+    pub fn write_states(&mut self, out: &mut [f32]) {
         let d = self.state_len();
-        for (s, row) in self.slots.iter().zip(out.chunks_exact_mut(d.max(1))) {
+        for (s, row) in self.slots.iter_mut().zip(out.chunks_exact_mut(d.max(1))) {
             s.env.write_state(row);
         }
     }

@@ -70,6 +70,7 @@ fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u
     env.set_pixels(pixels);
     let mut rng = action_rng(7);
     let mut episode = 0u64;
+    let mut state = if pixels { Vec::new() } else { vec![0f32; env.state_len()] };
     env.reset(Some(0))?;
     let mut c = StepCosts { steps, step_counts: Counts::default(), step_time: Duration::ZERO, resets: 0, reset_counts: Counts::default(), reset_time: Duration::ZERO };
     for k in 0..warmup + steps {
@@ -90,6 +91,10 @@ fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u
         let t = Instant::now();
         alloc_count::start();
         env.step(a)?;
+        if !pixels {
+            // The state-only step's observation is its state vector.
+            env.write_state(&mut state);
+        }
         let n = alloc_count::stop();
         if counted {
             c.step_time += t.elapsed();
