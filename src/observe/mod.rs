@@ -179,17 +179,38 @@ fn build_scene(
     params: &EpisodeParams,
     scratch: &mut Vec<(usize, SceneBox)>,
 ) -> Scene {
+    let mut scene = Scene {
+        gripper: [0.0; 3],
+        goal: SceneBox { pose: [0.0; 3], half: [0.0; 2] },
+        target: [0.0; 2],
+        target_radius: 0.0,
+        clutter: Vec::new(),
+        palette: params.palette,
+    };
+    fill_scene(gripper, goal, target, clutter, params, scratch, &mut scene);
+    scene
+}
+
+/// [`build_scene`] into a scene kept from the last frame (its clutter buffer reused).
+fn fill_scene(
+    gripper: &Transform,
+    goal: &Transform,
+    target: (&Transform, &Target),
+    clutter: &Query<(&Transform, &HalfExtents, &Clutter)>,
+    params: &EpisodeParams,
+    scratch: &mut Vec<(usize, SceneBox)>,
+    out: &mut Scene,
+) {
     scratch.clear();
     scratch.extend(clutter.iter().map(|(t, h, c)| (c.index, SceneBox { pose: pose(t), half: h.0.into() })));
     scratch.sort_by_key(|(i, _)| *i);
-    Scene {
-        gripper: pose(gripper),
-        goal: SceneBox { pose: pose(goal), half: [crate::sim::GOAL_HALF; 2] },
-        target: [target.0.translation.x, target.0.translation.y],
-        target_radius: target.1.radius,
-        clutter: scratch.iter().map(|(_, b)| *b).collect(),
-        palette: params.palette,
-    }
+    out.gripper = pose(gripper);
+    out.goal = SceneBox { pose: pose(goal), half: [crate::sim::GOAL_HALF; 2] };
+    out.target = [target.0.translation.x, target.0.translation.y];
+    out.target_radius = target.1.radius;
+    out.clutter.clear();
+    out.clutter.extend(scratch.iter().map(|(_, b)| *b));
+    out.palette = params.palette;
 }
 
 /// Renders the frame of the scene as it is now. At the end of a step (`RESET = false`) it
@@ -203,14 +224,21 @@ pub fn capture_observation<const RESET: bool>(
     goal: Single<&Transform, With<GoalObject>>,
     target: Single<(&Transform, &Target)>,
     clutter: Query<(&Transform, &HalfExtents, &Clutter)>,
-    mut scratch: Local<Vec<(usize, SceneBox)>>,
+    mut scratch: Local<(Vec<(usize, SceneBox)>, Option<Scene>)>,
 ) {
     if !stack.pixels {
         return;
     }
-    let scene = build_scene(&gripper, &goal, *target, &clutter, &params, &mut scratch);
+    let (boxes, kept) = &mut *scratch;
+    let scene = match kept {
+        Some(scene) => {
+            fill_scene(&gripper, &goal, *target, &clutter, &params, boxes, scene);
+            scene
+        }
+        None => kept.insert(build_scene(&gripper, &goal, *target, &clutter, &params, boxes)),
+    };
     let stack = &mut *stack;
-    renderer.observe(&scene, config.env.transpose, config.env.grayscale, stack.next_slot());
+    renderer.observe(scene, config.env.transpose, config.env.grayscale, stack.next_slot());
     if RESET { stack.fill() } else { stack.push() }
 }
 
