@@ -294,9 +294,11 @@ impl Env {
         self.clutter_spawned = layout.clutter.len() as u32;
         world.insert_resource(PendingAction(None));
         world.run_schedule(StepStart);
-        for _ in 0..c.noops {
-            world.run_schedule(PhysicsFrame);
-        }
+        world.schedule_scope(PhysicsFrame, |world, frame| {
+            for _ in 0..c.noops {
+                frame.run(world);
+            }
+        });
         world.run_schedule(ResetEnd);
         self.needs_reset = false;
         Ok(self.info())
@@ -313,12 +315,15 @@ impl Env {
         let world = &mut self.world;
         world.insert_resource(PendingAction(Some(action)));
         world.run_schedule(StepStart);
-        for _ in 0..repeat {
-            world.run_schedule(PhysicsFrame);
-            if world.resource::<FrameOutcome>().ends_episode() {
-                break;
+        // The frame schedule is taken out of the world once for the step's frames.
+        world.schedule_scope(PhysicsFrame, |world, frame| {
+            for _ in 0..repeat {
+                frame.run(world);
+                if world.resource::<FrameOutcome>().ends_episode() {
+                    break;
+                }
             }
-        }
+        });
         world.run_schedule(StepEnd);
         let record = world.resource::<EpisodeState>().last;
         self.needs_reset = record.done();
