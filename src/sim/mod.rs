@@ -497,6 +497,28 @@ impl CurriculumState {
     }
 }
 
+/// bevy_rapier's backend sync (`RapierPhysicsPlugin::get_systems(PhysicsSet::SyncBackend)`,
+/// in its order) without the systems that have nothing to do in BGE's worlds, which ran
+/// once per step each: the configuration's set-up (`spawn_episode` inserts it), character
+/// controllers, joints, initial impulses, and everything about entity hierarchies (no BGE
+/// body has a parent). Its writeback likewise keeps `writeback_rigid_bodies` alone: nothing
+/// reads `CollidingEntities` or `ReadMassProperties`.
+fn sync_backend() -> bevy::ecs::schedule::ScheduleConfigs<bevy::ecs::system::ScheduleSystem> {
+    use bevy_rapier2d::plugin::systems as rs;
+    (
+        bevy::transform::systems::sync_simple_transforms,
+        rs::on_change_context,
+        rs::sync_removals,
+        rs::init_rigid_bodies,
+        rs::init_colliders,
+        rs::apply_scale,
+        rs::apply_collider_user_changes,
+        rs::apply_rigid_body_user_changes,
+    )
+        .chain()
+        .in_set(PhysicsSet::SyncBackend)
+}
+
 /// Registers the simulation's schedules, resources and systems on an app.
 pub fn plugin(app: &mut App) {
     for label in [StepStart.intern(), PhysicsFrame.intern(), StepEnd.intern(), ResetEnd.intern()] {
@@ -520,14 +542,7 @@ pub fn plugin(app: &mut App) {
     }
     app.configure_sets(PhysicsFrame, (SimSystems::Physics, SimSystems::Outcome).chain());
 
-    app.add_systems(
-        StepStart,
-        (
-            control::apply_action.in_set(SimSystems::ApplyAction),
-            RapierPhysicsPlugin::<NoUserData>::get_systems(PhysicsSet::SyncBackend),
-        )
-            .chain(),
-    );
+    app.add_systems(StepStart, (control::apply_action.in_set(SimSystems::ApplyAction), sync_backend()).chain());
     app.add_systems(
         PhysicsFrame,
         (
@@ -540,7 +555,7 @@ pub fn plugin(app: &mut App) {
     for label in [StepEnd.intern(), ResetEnd.intern()] {
         app.add_systems(
             label,
-            RapierPhysicsPlugin::<NoUserData>::get_systems(PhysicsSet::Writeback).before(SimSystems::Measure),
+            bevy_rapier2d::plugin::systems::writeback_rigid_bodies.in_set(PhysicsSet::Writeback).before(SimSystems::Measure),
         );
     }
     app.add_systems(StepEnd, outcome::measure.in_set(SimSystems::Measure));
