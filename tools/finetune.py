@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--kick-end", type=float, default=0.05)
     ap.add_argument("--kick-steps", type=int, default=2_000_000)
     ap.add_argument("--train-trunk", action="store_true", help="train the convolutions too (slow)")
+    ap.add_argument("--bf16", action="store_true",
+                    help="run the convolutions under torch.autocast(bfloat16) (the CPU's AMX: about 2.5x faster "
+                         "here, tools/distill.py's default); the heads and critics stay float32")
     ap.add_argument("--eval-every", type=int, default=500_000)
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--eval-seed", type=int, default=1000)
@@ -132,7 +135,7 @@ def write_facts(a, out: Path, level: Path, steps: int, wall: float, best: float)
 
     hp = {k: getattr(a, k) for k in ("steps", "n_envs", "n_steps", "epochs", "minibatch", "lr", "critic_lr", "gamma",
                                      "gae_lambda", "clip", "ent", "temperature", "temperature_end", "temperature_steps",
-                                     "reward_scale", "step_cost", "kick", "kick_end", "kick_steps", "train_trunk",
+                                     "reward_scale", "step_cost", "kick", "kick_end", "kick_steps", "train_trunk", "bf16",
                                      "eval_every", "eval_episodes", "eval_seed")}
     hp["teacher"] = str(a.teacher)
     hp["init_from"] = str(a.init_from)
@@ -220,7 +223,9 @@ def run(a) -> int:
 
     def features_of(obs_u8: np.ndarray):
         x = torch.from_numpy(obs_u8).float().contiguous(memory_format=torch.channels_last)
-        return policy.extract_features(x, policy.pi_features_extractor)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=a.bf16):
+            f = policy.extract_features(x, policy.pi_features_extractor)
+        return f.float()
 
     def heads(features):
         return policy.action_net(policy.mlp_extractor.forward_actor(features))

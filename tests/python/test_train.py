@@ -87,6 +87,32 @@ def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
     assert hp["teacher"] == "models/teachers/exp3_state_teacher.zip", hp
 
 
+def test_finetune_trains_the_trunk_under_bf16(tmp_path):
+    """finetune.py --train-trunk --bf16: the convolutions learn too (their weights change),
+    the export still follows the contract, and the run records both settings."""
+    import numpy as np
+    import onnx
+    from onnx import numpy_helper
+
+    out = tmp_path / "ft"
+    cmd = [sys.executable, "tools/finetune.py", "--level", "levels/exp3.ron", "--init-from", "models/exp3_distilled.onnx",
+           "--teacher", "models/teachers/exp3_state_teacher.zip", "--out", str(out), "--n-envs", "8",
+           "--n-steps", "32", "--epochs", "1", "--minibatch", "128", "--steps", "256", "--eval-every", "256",
+           "--eval-episodes", "2", "--lr", "1e-3", "--train-trunk", "--bf16", "--torch-threads", "1", "--threads", "1"]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    hp = json.loads((out / "config.json").read_text())["hyperparameters"]
+    assert hp["train_trunk"] is True and hp["bf16"] is True, hp
+
+    def conv(p):
+        w = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(p)).graph.initializer}
+        return w[next(k for k in w if k.endswith("cnn.0.weight"))]
+
+    assert not np.array_equal(conv(ROOT / "models/exp3_distilled.onnx"), conv(out / "best.onnx"))
+    r = run_bge("model", "info", out / "best.onnx")
+    assert r.returncode == 0, r.stderr
+
+
 def test_training_reward_terms_cost_steps_and_failures_only(tmp_path):
     """train.py's --step-cost and --failure-cost change the training rewards only: every step
     pays the step cost, a step that ends its episode in failure (not success, not truncation)
