@@ -166,32 +166,14 @@ pub fn scene_of(world: &mut World) -> Option<Scene> {
         Option<Res<EpisodeParams>>,
     )> = SystemState::new(world);
     let (gripper, goal, target, clutter, params) = state.get(world).ok()?;
-    let mut scratch = Vec::new();
-    Some(build_scene(gripper.iter().next()?, goal.iter().next()?, target.iter().next()?, &clutter, params.as_deref()?, &mut scratch))
+    let mut scene = Scene::default();
+    fill_scene(gripper.iter().next()?, goal.iter().next()?, target.iter().next()?, &clutter, params.as_deref()?, &mut Vec::new(), &mut scene);
+    Some(scene)
 }
 
 
-fn build_scene(
-    gripper: &Transform,
-    goal: &Transform,
-    target: (&Transform, &Target),
-    clutter: &Query<(&Transform, &HalfExtents, &Clutter)>,
-    params: &EpisodeParams,
-    scratch: &mut Vec<(usize, SceneBox)>,
-) -> Scene {
-    let mut scene = Scene {
-        gripper: [0.0; 3],
-        goal: SceneBox { pose: [0.0; 3], half: [0.0; 2] },
-        target: [0.0; 2],
-        target_radius: 0.0,
-        clutter: Vec::new(),
-        palette: params.palette,
-    };
-    fill_scene(gripper, goal, target, clutter, params, scratch, &mut scene);
-    scene
-}
-
-/// [`build_scene`] into a scene kept from the last frame (its clutter buffer reused).
+/// The scene as the ECS holds it, written into `out` (its clutter buffer reused; `scratch`
+/// sorts the clutter by index).
 fn fill_scene(
     gripper: &Transform,
     goal: &Transform,
@@ -224,19 +206,13 @@ pub fn capture_observation<const RESET: bool>(
     goal: Single<&Transform, With<GoalObject>>,
     target: Single<(&Transform, &Target)>,
     clutter: Query<(&Transform, &HalfExtents, &Clutter)>,
-    mut scratch: Local<(Vec<(usize, SceneBox)>, Option<Scene>)>,
+    mut kept: Local<(Vec<(usize, SceneBox)>, Scene)>,
 ) {
     if !stack.pixels {
         return;
     }
-    let (boxes, kept) = &mut *scratch;
-    let scene = match kept {
-        Some(scene) => {
-            fill_scene(&gripper, &goal, *target, &clutter, &params, boxes, scene);
-            scene
-        }
-        None => kept.insert(build_scene(&gripper, &goal, *target, &clutter, &params, boxes)),
-    };
+    let (scratch, scene) = &mut *kept;
+    fill_scene(&gripper, &goal, *target, &clutter, &params, scratch, scene);
     let stack = &mut *stack;
     renderer.observe(scene, config.env.transpose, config.env.grayscale, stack.next_slot());
     if RESET { stack.fill() } else { stack.push() }

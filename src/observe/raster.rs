@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Rect, Transform};
 
 /// A rectangle of the scene: pose (x, y, angle) and half extents.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct SceneBox {
     /// Centre x, y and rotation (radians).
     pub pose: [f32; 3],
@@ -20,7 +20,7 @@ pub struct SceneBox {
 }
 
 /// Everything the renderer draws.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Scene {
     /// Gripper mouth centre and heading.
     pub gripper: [f32; 3],
