@@ -11,9 +11,12 @@
 //! private ones in the same arithmetic: the bounds rounded conservatively, lines clipped by the same float steps when the shape leaves the
 //! frame, edges in 26.6 and 16.16 fixed point, vertical edges combined, and spans filled
 //! between winding crossings at pixel centres. `tests` checks it against tiny-skia on
-//! random rectangles and scenes, bit for bit. The one curved shape, the target's disc,
-//! stays tiny-skia's (through a reused coverage mask and path): its curve edges are not
-//! ported.
+//! random rectangles and scenes, bit for bit. The one curved shape, the target's disc, is
+//! built by tiny-skia (`PathBuilder::push_circle`, its quads, mapped in place) and filled
+//! here with tiny-skia's quadratic edges (`QuadraticEdge`, chopped at y extrema) when it
+//! lies inside the frame; when it crosses the frame's edge tiny-skia fills it into a reused
+//! coverage mask, since its curve clipping is not ported (about one step in eight on
+//! default.ron). `tests` checks discs bit for bit too.
 
 use super::raster::{Affine, Canvas};
 
@@ -82,10 +85,11 @@ impl Canvas for SpanCanvas<'_> {
     }
 }
 
-/// The disc drawn by tiny-skia (its curve edges are not ported) into a coverage mask kept
-/// from frame to frame. The disc's path is rebuilt each frame in the buffers of the last
-/// one (`Path::clear`) and mapped in place, which is what `Mask::fill_path` does with a
-/// transform (a clone, then `Path::transform`), without the clone's allocations.
+/// The disc: its path rebuilt each frame in the buffers of the last one (`Path::clear`) and
+/// mapped in place, which is what `Mask::fill_path` does with a transform (a clone, then
+/// `Path::transform`) without the clone's allocations; then filled by
+/// [`fill_contained_path`], or by tiny-skia into a coverage mask kept from frame to frame
+/// when it crosses the frame's edge.
 #[derive(Default)]
 pub struct DiscMask {
     mask: Option<tiny_skia::Mask>,
@@ -97,13 +101,18 @@ impl DiscMask {
         let mut builder = self.path.take().map(tiny_skia::Path::clear).unwrap_or_default();
         builder.push_circle(cx, cy, r);
         let Some(path) = builder.finish().and_then(|p| p.transform(t.skia())) else { return };
+        let filled = fill_contained_path(out, &path, rgb);
+        self.path = Some(path);
+        if filled {
+            return;
+        }
+        let Some(path) = self.path.as_ref() else { return };
         let size = out.size as u32;
         if self.mask.as_ref().is_none_or(|m| m.width() != size) {
             self.mask = tiny_skia::Mask::new(size, size);
         }
         let Some(mask) = &mut self.mask else { return };
-        mask.fill_path(&path, tiny_skia::FillRule::Winding, false, tiny_skia::Transform::identity());
-        self.path = Some(path);
+        mask.fill_path(path, tiny_skia::FillRule::Winding, false, tiny_skia::Transform::identity());
         // Only the disc's bounding square can be covered: the centre's pixel, plus the
         // radius scaled by the map, plus a margin for the curve's flattening.
         let (px, py) = t.apply(cx, cy);
@@ -124,6 +133,103 @@ impl DiscMask {
     }
 }
 
+/// Fills a path of lines and quads (the disc's, mapped into the frame) as tiny-skia's
+/// `Mask::fill_path(path, Winding, no anti-aliasing, identity)` does, when its bounds lie
+/// inside the frame; false (nothing drawn) when they do not, since tiny-skia's curve
+/// clipping is not ported: the caller then lets tiny-skia draw it.
+fn fill_contained_path(out: &mut Planes, path: &tiny_skia::Path, rgb: [u8; 3]) -> bool {
+    let b = path.bounds();
+    let (l, tp, r, bt) = (b.left(), b.top(), b.right(), b.bottom());
+    if (r - l).abs() <= NEARLY_ZERO || (bt - tp).abs() <= NEARLY_ZERO {
+        return true; // tiny-skia draws nothing
+    }
+    if !(l >= -MAX_COORD && tp >= -MAX_COORD && r <= MAX_COORD && bt <= MAX_COORD) {
+        return true;
+    }
+    let Some((il, it, ir, ib)) = conservative_bounds(l, tp, r, bt) else { return true };
+    let size = out.size as i32;
+    // Wholly outside the frame: as for a rectangle ([`fill_rect`]), nothing is drawn.
+    let side = size as f32;
+    if r <= 0.0 || bt <= 0.0 || l >= side || tp >= side {
+        return true;
+    }
+    if !(il >= 0 && it >= 0 && ir <= size && ib <= size) {
+        return false;
+    }
+    let mut edges = Edges::<MAX_DISC_EDGES> { e: [Edge::default(); MAX_DISC_EDGES], n: 0 };
+    let xy = |p: tiny_skia::Point| (p.x, p.y);
+    let (mut start, mut last) = ((0.0, 0.0), (0.0, 0.0));
+    let mut open = false;
+    for seg in path.segments() {
+        match seg {
+            tiny_skia::PathSegment::MoveTo(p) => {
+                if open {
+                    edges.push_line(last, start);
+                }
+                open = false;
+                (start, last) = (xy(p), xy(p));
+            }
+            tiny_skia::PathSegment::LineTo(p) => {
+                edges.push_line(last, xy(p));
+                (last, open) = (xy(p), true);
+            }
+            tiny_skia::PathSegment::QuadTo(p1, p2) => {
+                // tiny-skia's `chop_quad_at_y_extrema`: monotonic pieces, the extremum flattened.
+                let src = [tiny_skia::Point::from_xy(last.0, last.1), p1, p2];
+                let (a, mut bm, c) = (src[0].y, src[1].y, src[2].y);
+                let (ab, bc) = (a - bm, bm - c);
+                let not_monotonic = ab == 0.0 || (if ab < 0.0 { -bc } else { bc }) < 0.0;
+                let mut chopped = false;
+                if not_monotonic {
+                    if let Some(t) = tiny_skia_path::path_geometry::valid_unit_divide(a - bm, a - bm - bm + c) {
+                        let mut d = [tiny_skia::Point::zero(); 5];
+                        tiny_skia_path::path_geometry::chop_quad_at(&src, t, &mut d);
+                        d[1].y = d[2].y;
+                        d[3].y = d[2].y;
+                        edges.push_quad([xy(d[0]), xy(d[1]), xy(d[2])]);
+                        edges.push_quad([xy(d[2]), xy(d[3]), xy(d[4])]);
+                        chopped = true;
+                    } else {
+                        bm = if (a - bm).abs() < (bm - c).abs() { a } else { c };
+                    }
+                }
+                if !chopped {
+                    edges.push_quad([(src[0].x, a), (src[1].x, bm), (src[2].x, c)]);
+                }
+                (last, open) = (xy(p2), true);
+            }
+            tiny_skia::PathSegment::CubicTo(..) => return false, // not a disc's
+            tiny_skia::PathSegment::Close => {
+                if open {
+                    edges.push_line(last, start);
+                }
+                open = false;
+            }
+        }
+    }
+    if open {
+        edges.push_line(last, start);
+    }
+    if edges.n < 2 {
+        return true;
+    }
+    walk(out, &mut edges, it as u32, ib as u32, size as u32, rgb);
+    true
+}
+
+/// tiny-skia's conservative integer bounds of a float rectangle (`None`: an empty one).
+fn conservative_bounds(l: f32, t: f32, r: f32, b: f32) -> Option<(i32, i32, i32, i32)> {
+    let il = saturate(((l as f64) - CONSERVATIVE_ROUND_BIAS).ceil());
+    let it = saturate(((t as f64) - CONSERVATIVE_ROUND_BIAS).ceil());
+    let ir = saturate(((r as f64) + CONSERVATIVE_ROUND_BIAS).floor());
+    let ib = saturate(((b as f64) + CONSERVATIVE_ROUND_BIAS).floor());
+    let (Some(w), Some(h)) = (ir.checked_sub(il), ib.checked_sub(it)) else { return None };
+    if w <= 0 || h <= 0 || il.checked_add(w).is_none() || it.checked_add(h).is_none() {
+        return None;
+    }
+    Some((il, it, ir, ib))
+}
+
 /// One line edge in tiny-skia's form: x in 16.16 at the current row, its step per row, the
 /// rows it covers and its direction.
 #[derive(Debug, Clone, Copy, Default)]
@@ -133,14 +239,35 @@ struct Edge {
     first_y: i32,
     last_y: i32,
     winding: i8,
+    /// A quadratic's forward differencing (tiny-skia's `QuadraticEdge`); `None` for a line.
+    quad: Option<Quad>,
+}
+
+/// The rest of a quadratic edge: line segments still to come and the 16.16 state that
+/// steps to each.
+#[derive(Debug, Clone, Copy, Default)]
+struct Quad {
+    curve_count: i8,
+    curve_shift: u8,
+    qx: i32,
+    qy: i32,
+    qdx: i32,
+    qdy: i32,
+    qddx: i32,
+    qddy: i32,
+    q_last_x: i32,
+    q_last_y: i32,
 }
 
 /// A rectangle's four lines, each clipped into at most three.
 const MAX_EDGES: usize = 12;
+/// The disc's edges: four conics of at most 16 quads each (tiny-skia's largest power of two),
+/// each chopped once at its y extremum, and the closing line.
+const MAX_DISC_EDGES: usize = 4 * 16 * 2 + 1;
 
 /// A fixed-capacity edge list (no heap).
-struct Edges {
-    e: [Edge; MAX_EDGES],
+struct Edges<const N: usize = MAX_EDGES> {
+    e: [Edge; N],
     n: usize,
 }
 
@@ -170,15 +297,7 @@ pub fn fill_rect(out: &mut Planes, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine
     if !(l >= -MAX_COORD && tp >= -MAX_COORD && r <= MAX_COORD && b <= MAX_COORD) {
         return;
     }
-    // The conservative integer bounds.
-    let il = saturate(((l as f64) - CONSERVATIVE_ROUND_BIAS).ceil());
-    let it = saturate(((tp as f64) - CONSERVATIVE_ROUND_BIAS).ceil());
-    let ir = saturate(((r as f64) + CONSERVATIVE_ROUND_BIAS).floor());
-    let ib = saturate(((b as f64) + CONSERVATIVE_ROUND_BIAS).floor());
-    let (Some(w), Some(h)) = (ir.checked_sub(il), ib.checked_sub(it)) else { return };
-    if w <= 0 || h <= 0 || il.checked_add(w).is_none() || it.checked_add(h).is_none() {
-        return;
-    }
+    let Some((il, it, ir, ib)) = conservative_bounds(l, tp, r, b) else { return };
     let size = out.size as i32;
     // Wholly outside the frame, tiny-skia's clipping leaves only edges on the frame's
     // border (spans of no width) or none: nothing is drawn.
@@ -219,12 +338,12 @@ fn saturate(x: f64) -> i32 {
     x.clamp(i32::MIN as f64, i32::MAX as f64) as i32
 }
 
-impl Edges {
+impl<const N: usize> Edges<N> {
     /// tiny-skia's `BasicEdgeBuilder::push_line`: the 26.6 edge, dropped when it covers no
-    /// row, and a vertical one combined with a vertical edge just before it at the same x.
+    /// row, and a vertical one combined with a vertical line just before it at the same x.
     fn push_line(&mut self, p0: (f32, f32), p1: (f32, f32)) {
         let Some(edge) = line_edge(p0, p1) else { return };
-        if edge.dx == 0 && self.n > 0 {
+        if edge.dx == 0 && self.n > 0 && self.e[self.n - 1].quad.is_none() {
             match combine_vertical(&edge, &mut self.e[self.n - 1]) {
                 Combine::Total => {
                     self.n -= 1;
@@ -234,11 +353,115 @@ impl Edges {
                 Combine::No => {}
             }
         }
-        if self.n < MAX_EDGES {
+        self.push(edge);
+    }
+
+    /// tiny-skia's `BasicEdgeBuilder::push_quad`, for a quad monotonic in y.
+    fn push_quad(&mut self, p: [(f32, f32); 3]) {
+        if let Some(edge) = quad_edge(p) {
+            self.push(edge);
+        }
+    }
+
+    fn push(&mut self, edge: Edge) {
+        if self.n < N {
             self.e[self.n] = edge;
             self.n += 1;
         }
     }
+}
+
+/// tiny-skia's `LineEdge::update`: the edge becomes the segment between two 16.16 points
+/// (false when it covers no row).
+fn line_update(e: &mut Edge, x0: i32, y0: i32, x1: i32, y1: i32) -> bool {
+    let (y0, y1) = (y0 >> 10, y1 >> 10);
+    let top = (y0 + 32) >> 6;
+    let bottom = (y1 + 32) >> 6;
+    if top == bottom {
+        return false;
+    }
+    let (x0, x1) = (x0 >> 10, x1 >> 10);
+    let slope = fdot6_div(x1 - x0, y1 - y0);
+    let dy = left_shift(top, 6) + 32 - y0;
+    e.x = left_shift(x0 + ((slope as i64 * dy as i64) >> 16) as i32, 10);
+    e.dx = slope;
+    e.first_y = top;
+    e.last_y = bottom - 1;
+    true
+}
+
+/// tiny-skia's `QuadraticEdge::update`: steps to the next segment of the curve that covers
+/// a row (false when none is left).
+fn quad_update(e: &mut Edge) -> bool {
+    let Some(mut q) = e.quad else { return false };
+    let (mut count, mut oldx, mut oldy, mut dx, mut dy) = (q.curve_count, q.qx, q.qy, q.qdx, q.qdy);
+    let shift = q.curve_shift;
+    let (mut newx, mut newy);
+    let mut success;
+    loop {
+        count -= 1;
+        if count > 0 {
+            newx = oldx.wrapping_add(dx >> shift);
+            dx = dx.wrapping_add(q.qddx);
+            newy = oldy.wrapping_add(dy >> shift);
+            dy = dy.wrapping_add(q.qddy);
+        } else {
+            newx = q.q_last_x;
+            newy = q.q_last_y;
+        }
+        success = line_update(e, oldx, oldy, newx, newy);
+        oldx = newx;
+        oldy = newy;
+        if count == 0 || success {
+            break;
+        }
+    }
+    (q.qx, q.qy, q.qdx, q.qdy, q.curve_count) = (newx, newy, dx, dy, count);
+    e.quad = Some(q);
+    success
+}
+
+/// tiny-skia's `QuadraticEdge::new(points, 0)` for a quad monotonic in y.
+fn quad_edge(p: [(f32, f32); 3]) -> Option<Edge> {
+    let (mut x0, mut y0) = ((p[0].0 * 64.0) as i32, (p[0].1 * 64.0) as i32);
+    let (x1, y1) = ((p[1].0 * 64.0) as i32, (p[1].1 * 64.0) as i32);
+    let (mut x2, mut y2) = ((p[2].0 * 64.0) as i32, (p[2].1 * 64.0) as i32);
+    let mut winding = 1;
+    if y0 > y2 {
+        std::mem::swap(&mut x0, &mut x2);
+        std::mem::swap(&mut y0, &mut y2);
+        winding = -1;
+    }
+    if (y0 + 32) >> 6 == (y2 + 32) >> 6 {
+        return None;
+    }
+    // Segments: 1 << shift, from the distance of the curve's middle to its chord's.
+    let ddx = (left_shift(x1, 1) - x0 - x2) >> 2;
+    let ddy = (left_shift(y1, 1) - y0 - y2) >> 2;
+    let (ax, ay) = (ddx.abs(), ddy.abs());
+    let dist = if ax > ay { ax + (ay >> 1) } else { ay + (ax >> 1) };
+    let dist = (dist + (1 << 4)) >> 3;
+    let shift = ((32 - dist.leading_zeros() as i32) >> 1).clamp(1, 6);
+    // A and B at half their value (tiny-skia's guard against overflow).
+    let half_a = |v0: i32, v1: i32, v2: i32| left_shift(v0 - v1 - v1 + v2, 16 - 6 - 1);
+    let (a, b) = (half_a(x0, x1, x2), left_shift(x1 - x0, 10));
+    let (qx, qdx, qddx) = (left_shift(x0, 10), b + (a >> shift), a >> (shift - 1));
+    let (a, b) = (half_a(y0, y1, y2), left_shift(y1 - y0, 10));
+    let (qy, qdy, qddy) = (left_shift(y0, 10), b + (a >> shift), a >> (shift - 1));
+    let quad = Quad {
+        curve_count: (1 << shift) as i8,
+        curve_shift: (shift - 1) as u8,
+        qx,
+        qy,
+        qdx,
+        qdy,
+        qddx,
+        qddy,
+        q_last_x: left_shift(x2, 10),
+        q_last_y: left_shift(y2, 10),
+    };
+    let mut edge = Edge { winding, quad: Some(quad), ..Edge::default() };
+    quad_update(&mut edge).then_some(edge)
 }
 
 fn left_shift(v: i32, s: u32) -> i32 {
@@ -273,7 +496,7 @@ fn line_edge(p0: (f32, f32), p1: (f32, f32)) -> Option<Edge> {
     let slope = fdot6_div(x1 - x0, y1 - y0);
     let dy = left_shift(top, 6) + 32 - y0;
     let x = left_shift(x0 + ((slope as i64 * dy as i64) >> 16) as i32, 10);
-    Some(Edge { x, dx: slope, first_y: top, last_y: bottom - 1, winding })
+    Some(Edge { x, dx: slope, first_y: top, last_y: bottom - 1, winding, quad: None })
 }
 
 enum Combine {
@@ -413,11 +636,11 @@ fn sect_clamp_with_vertical(src: &[(f32, f32); 2], x: f32) -> f32 {
 /// to the next crossing out of it, at the edges' x rounded to the pixel. Edges join the
 /// active list at their first row and leave it after their last, as in tiny-skia; which of
 /// two edges at the same x comes first changes no pixel.
-fn walk(out: &mut Planes, edges: &mut Edges, start_y: u32, stop_y: u32, right_clip: u32, rgb: [u8; 3]) {
+fn walk<const N: usize>(out: &mut Planes, edges: &mut Edges<N>, start_y: u32, stop_y: u32, right_clip: u32, rgb: [u8; 3]) {
     let n = edges.n;
     let e = &mut edges.e[..n];
     // The edges by first row (then x), waiting to join.
-    let mut pending = [0usize; MAX_EDGES];
+    let mut pending = [0usize; N];
     for i in 0..n {
         let mut j = i;
         while j > 0 && (e[pending[j - 1]].first_y, e[pending[j - 1]].x) > (e[i].first_y, e[i].x) {
@@ -428,7 +651,7 @@ fn walk(out: &mut Planes, edges: &mut Edges, start_y: u32, stop_y: u32, right_cl
     }
     let mut next = 0;
     // The active edges, kept sorted by x.
-    let mut active = [0usize; MAX_EDGES];
+    let mut active = [0usize; N];
     let mut m = 0;
     let mut y = start_y;
     loop {
@@ -462,6 +685,10 @@ fn walk(out: &mut Planes, edges: &mut Edges, start_y: u32, stop_y: u32, right_cl
             }
             if e[i].last_y != y as i32 {
                 e[i].x = e[i].x.wrapping_add(e[i].dx);
+                active[kept] = i;
+                kept += 1;
+            } else if e[i].quad.is_some_and(|q| q.curve_count > 0) && quad_update(&mut e[i]) {
+                // The curve's next segment starts on the next row.
                 active[kept] = i;
                 kept += 1;
             }
@@ -546,6 +773,61 @@ mod tests {
                 panic!("case {case}: rect ({x0}, {y0}, {x1}, {y1}) under {t:?}: {diff} pixels differ");
             }
         }
+    }
+
+    /// The gray plane tiny-skia fills for one disc.
+    fn skia_disc(cx: f32, cy: f32, r: f32, t: Affine) -> Vec<u8> {
+        let mut pm = Pixmap::new(S as u32, S as u32).unwrap();
+        let mut pb = PathBuilder::new();
+        pb.push_circle(cx, cy, r);
+        if let Some(path) = pb.finish() {
+            let mut paint = Paint { anti_alias: false, ..Paint::default() };
+            paint.set_color_rgba8(200, 0, 0, 255);
+            pm.fill_path(&path, &paint, FillRule::Winding, t.skia(), None);
+        }
+        pm.data().chunks_exact(4).map(|p| p[0]).collect()
+    }
+
+    #[test]
+    fn random_discs_fill_the_pixels_tiny_skia_fills() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut disc = DiscMask::default();
+        let mut ported = 0;
+        for case in 0..40_000 {
+            let mut t = random_affine(&mut rng);
+            let (mut cx, mut cy): (f32, f32) = (rng.random_range(-100.0..200.0), rng.random_range(-100.0..200.0));
+            if rng.random_range(0..2) == 0 {
+                // As the agent's view draws the target: world px to the frame (k about 0.105),
+                // rotated, the disc's centre landing inside the frame.
+                let (k, a): (f32, f32) = (rng.random_range(0.05..1.0), rng.random_range(-7.0..7.0));
+                let (sn, cs) = a.sin_cos();
+                let (px, py): (f32, f32) = (rng.random_range(5.0..79.0), rng.random_range(5.0..79.0));
+                (cx, cy) = (rng.random_range(-400.0..400.0), rng.random_range(-400.0..400.0));
+                let (mx, my) = (k * (cs * cx - sn * cy), k * (sn * cx + cs * cy));
+                t = Affine { a: k * cs, b: -k * sn, c: px - mx, d: k * sn, e: k * cs, f: py - my };
+            }
+            let r: f32 = match rng.random_range(0..4) {
+                0 => rng.random_range(0.0..1.5),
+                1 => rng.random_range(0.0..300.0),
+                _ => rng.random_range(0.0..40.0),
+            };
+            let snap = |v: f32, g: &mut ChaCha8Rng| if g.random_range(0..3) == 0 { (v * 2.0).round() / 2.0 } else { v };
+            let (cx, cy, r) = (snap(cx, &mut rng), snap(cy, &mut rng), snap(r, &mut rng));
+            let want = skia_disc(cx, cy, r, t);
+            let mut got = vec![0u8; S * S];
+            disc.fill(&mut Planes { data: &mut got, size: S, planes: 1 }, cx, cy, r, t, [200, 0, 0]);
+            if want != got {
+                let diff = want.iter().zip(&got).filter(|(a, b)| a != b).count();
+                panic!("case {case}: disc ({cx}, {cy}) r {r} under {t:?}: {diff} pixels differ");
+            }
+            // Which path drew it: the span filler when the disc's bounds are in the frame.
+            let mut pb = PathBuilder::new();
+            pb.push_circle(cx, cy, r);
+            if let Some(b) = pb.finish().and_then(|p| p.transform(t.skia())).map(|p| p.bounds()) {
+                ported += (b.left() >= 1.0 && b.top() >= 1.0 && b.right() <= S as f32 - 1.0 && b.bottom() <= S as f32 - 1.0) as usize;
+            }
+        }
+        assert!(ported > 10_000, "only {ported} discs went through the span filler");
     }
 
     #[test]
