@@ -138,24 +138,11 @@ impl DiscMask {
 /// inside the frame; false (nothing drawn) when they do not, since tiny-skia's curve
 /// clipping is not ported: the caller then lets tiny-skia draw it.
 fn fill_contained_path(out: &mut Planes, path: &tiny_skia::Path, rgb: [u8; 3]) -> bool {
-    let b = path.bounds();
-    let (l, tp, r, bt) = (b.left(), b.top(), b.right(), b.bottom());
-    if (r - l).abs() <= NEARLY_ZERO || (bt - tp).abs() <= NEARLY_ZERO {
-        return true; // tiny-skia draws nothing
-    }
-    if !(l >= -MAX_COORD && tp >= -MAX_COORD && r <= MAX_COORD && bt <= MAX_COORD) {
-        return true;
-    }
-    let Some((il, it, ir, ib)) = conservative_bounds(l, tp, r, bt) else { return true };
-    let size = out.size as i32;
-    // Wholly outside the frame: as for a rectangle ([`fill_rect`]), nothing is drawn.
-    let side = size as f32;
-    if r <= 0.0 || bt <= 0.0 || l >= side || tp >= side {
-        return true;
-    }
-    if !(il >= 0 && it >= 0 && ir <= size && ib <= size) {
+    let Some(FrameBounds { top: it, bottom: ib, contained }) = frame_bounds(path.bounds(), out.size) else { return true };
+    if !contained {
         return false;
     }
+    let size = out.size as i32;
     let mut edges = Edges::<MAX_DISC_EDGES> { e: [Edge::default(); MAX_DISC_EDGES], n: 0 };
     let xy = |p: tiny_skia::Point| (p.x, p.y);
     let (mut start, mut last) = ((0.0, 0.0), (0.0, 0.0));
@@ -217,8 +204,26 @@ fn fill_contained_path(out: &mut Planes, path: &tiny_skia::Path, rgb: [u8; 3]) -
     true
 }
 
-/// tiny-skia's conservative integer bounds of a float rectangle (`None`: an empty one).
-fn conservative_bounds(l: f32, t: f32, r: f32, b: f32) -> Option<(i32, i32, i32, i32)> {
+/// The rows a shape's fill covers, and whether its bounds lie inside the frame (else its
+/// edges need clipping).
+struct FrameBounds {
+    top: i32,
+    bottom: i32,
+    contained: bool,
+}
+
+/// tiny-skia's checks on a path's bounds before it fills (a `size × size` frame): `None` when
+/// nothing is drawn (an empty or degenerate shape, coordinates too big for its math, or one
+/// wholly outside the frame, where tiny-skia's clipping leaves only edges on the frame's
+/// border, spans of no width, or none), else its conservative integer bounds.
+fn frame_bounds(bounds: tiny_skia::Rect, size: usize) -> Option<FrameBounds> {
+    let (l, t, r, b) = (bounds.left(), bounds.top(), bounds.right(), bounds.bottom());
+    if (r - l).abs() <= NEARLY_ZERO || (b - t).abs() <= NEARLY_ZERO {
+        return None;
+    }
+    if !(l >= -MAX_COORD && t >= -MAX_COORD && r <= MAX_COORD && b <= MAX_COORD) {
+        return None;
+    }
     let il = saturate(((l as f64) - CONSERVATIVE_ROUND_BIAS).ceil());
     let it = saturate(((t as f64) - CONSERVATIVE_ROUND_BIAS).ceil());
     let ir = saturate(((r as f64) + CONSERVATIVE_ROUND_BIAS).floor());
@@ -227,7 +232,12 @@ fn conservative_bounds(l: f32, t: f32, r: f32, b: f32) -> Option<(i32, i32, i32,
     if w <= 0 || h <= 0 || il.checked_add(w).is_none() || it.checked_add(h).is_none() {
         return None;
     }
-    Some((il, it, ir, ib))
+    let side = size as f32;
+    if r <= 0.0 || b <= 0.0 || l >= side || t >= side {
+        return None;
+    }
+    let size = size as i32;
+    Some(FrameBounds { top: it, bottom: ib, contained: il >= 0 && it >= 0 && ir <= size && ib <= size })
 }
 
 /// One line edge in tiny-skia's form: x in 16.16 at the current row, its step per row, the
@@ -290,22 +300,8 @@ pub fn fill_rect(out: &mut Planes, x0: f32, y0: f32, x1: f32, y1: f32, t: Affine
     t.skia().map_points(&mut pts);
     let Some(bounds) = tiny_skia::Rect::from_points(&pts) else { return };
     let p = pts.map(|q| (q.x, q.y));
-    let (l, tp, r, b) = (bounds.left(), bounds.top(), bounds.right(), bounds.bottom());
-    if (r - l).abs() <= NEARLY_ZERO || (b - tp).abs() <= NEARLY_ZERO {
-        return;
-    }
-    if !(l >= -MAX_COORD && tp >= -MAX_COORD && r <= MAX_COORD && b <= MAX_COORD) {
-        return;
-    }
-    let Some((il, it, ir, ib)) = conservative_bounds(l, tp, r, b) else { return };
+    let Some(FrameBounds { top: it, bottom: ib, contained }) = frame_bounds(bounds, out.size) else { return };
     let size = out.size as i32;
-    // Wholly outside the frame, tiny-skia's clipping leaves only edges on the frame's
-    // border (spans of no width) or none: nothing is drawn.
-    let side = size as f32;
-    if r <= 0.0 || b <= 0.0 || l >= side || tp >= side {
-        return;
-    }
-    let contained = il >= 0 && it >= 0 && ir <= size && ib <= size;
     let mut edges = Edges { e: [Edge::default(); MAX_EDGES], n: 0 };
     let clip = (0.0, 0.0, size as f32, size as f32);
     for k in 0..4 {
@@ -374,20 +370,25 @@ impl<const N: usize> Edges<N> {
 /// tiny-skia's `LineEdge::update`: the edge becomes the segment between two 16.16 points
 /// (false when it covers no row).
 fn line_update(e: &mut Edge, x0: i32, y0: i32, x1: i32, y1: i32) -> bool {
-    let (y0, y1) = (y0 >> 10, y1 >> 10);
+    let Some((x, dx, first_y, last_y)) = fdot6_segment(x0 >> 10, y0 >> 10, x1 >> 10, y1 >> 10) else { return false };
+    (e.x, e.dx, e.first_y, e.last_y) = (x, dx, first_y, last_y);
+    true
+}
+
+/// The rows a 26.6 segment from `(x0, y0)` down to `(x1, y1)` covers (`y0 <= y1`), with x in
+/// 16.16 at the first row's centre and its step per row: `(x, dx, first_y, last_y)`, or
+/// `None` when it covers no row. What tiny-skia's `LineEdge::new` and `LineEdge::update`
+/// share.
+fn fdot6_segment(x0: i32, y0: i32, x1: i32, y1: i32) -> Option<(i32, i32, i32, i32)> {
     let top = (y0 + 32) >> 6;
     let bottom = (y1 + 32) >> 6;
     if top == bottom {
-        return false;
+        return None;
     }
-    let (x0, x1) = (x0 >> 10, x1 >> 10);
     let slope = fdot6_div(x1 - x0, y1 - y0);
     let dy = left_shift(top, 6) + 32 - y0;
-    e.x = left_shift(x0 + ((slope as i64 * dy as i64) >> 16) as i32, 10);
-    e.dx = slope;
-    e.first_y = top;
-    e.last_y = bottom - 1;
-    true
+    let x = left_shift(x0 + ((slope as i64 * dy as i64) >> 16) as i32, 10);
+    Some((x, slope, top, bottom - 1))
 }
 
 /// tiny-skia's `QuadraticEdge::update`: steps to the next segment of the curve that covers
@@ -488,15 +489,8 @@ fn line_edge(p0: (f32, f32), p1: (f32, f32)) -> Option<Edge> {
         std::mem::swap(&mut y0, &mut y1);
         winding = -1;
     }
-    let top = (y0 + 32) >> 6;
-    let bottom = (y1 + 32) >> 6;
-    if top == bottom {
-        return None;
-    }
-    let slope = fdot6_div(x1 - x0, y1 - y0);
-    let dy = left_shift(top, 6) + 32 - y0;
-    let x = left_shift(x0 + ((slope as i64 * dy as i64) >> 16) as i32, 10);
-    Some(Edge { x, dx: slope, first_y: top, last_y: bottom - 1, winding, quad: None })
+    let (x, dx, first_y, last_y) = fdot6_segment(x0, y0, x1, y1)?;
+    Some(Edge { x, dx, first_y, last_y, winding, quad: None })
 }
 
 enum Combine {
