@@ -135,18 +135,15 @@ pub struct Env {
     fixed_layout: Option<Layout>,
     needs_reset: bool,
     episode_seed: Option<u64>,
-    /// The query [`Env::body_states`] runs, made once (building a `QueryState` costs more
-    /// than reading the bodies).
-    body_query: Option<BodyQuery>,
     /// Clutter items in this episode's layout (what [`Info::clutter_items`] reports), kept
     /// when the episode is spawned: counting the entities every step built a `QueryState`
     /// per step, 16 of the step's 26 heap allocations.
     clutter_spawned: u32,
-    /// [`Env::write_state`]'s kept queries and snapshot (no allocation per state read).
+    /// The queries and snapshot [`Env::write_state`] and [`Env::body_states`] read the bodies
+    /// through, made once (building a `QueryState` costs more than reading the bodies).
     state_reader: Option<(crate::state::SnapshotReader, crate::state::Snapshot)>,
 }
 
-type BodyQuery = (QueryState<&'static RapierRigidBodySet>, QueryState<(&'static RapierRigidBodyHandle, Has<Gripper>, Has<GoalObject>, Option<&'static Clutter>)>);
 
 impl Env {
     /// An environment for a level (already validated by [`Level::load`] or
@@ -167,7 +164,7 @@ impl Env {
         app.cleanup();
         let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
-        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, body_query: None, clutter_spawned: 0, state_reader: None })
+        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, clutter_spawned: 0, state_reader: None })
     }
 
     /// The layout every episode of a level starts from: its own, or for a level that is not
@@ -397,19 +394,23 @@ impl Env {
     /// Writes the state vector into `out` (length [`Env::state_len`]); all zeros before the
     /// first reset.
     pub fn write_state(&mut self, out: &mut [f32]) {
-        if self.state_reader.is_none() {
-            self.state_reader = crate::state::SnapshotReader::new(&self.world).map(|r| (r, Default::default()));
-        }
-        match &mut self.state_reader {
-            Some((reader, s)) => {
-                if reader.read(&self.world, s) {
-                    crate::state::state_vector(&self.level.config, s, out)
-                } else {
-                    out.fill(0.0)
-                }
-            }
+        let config = &self.level.config;
+        match Self::kept_snapshot(&self.world, &mut self.state_reader) {
+            Some(s) => crate::state::state_vector(config, s, out),
             None => out.fill(0.0),
         }
+    }
+
+    /// Every body read into the kept snapshot (`None` before the first reset).
+    fn kept_snapshot<'a>(
+        world: &World,
+        kept: &'a mut Option<(crate::state::SnapshotReader, crate::state::Snapshot)>,
+    ) -> Option<&'a crate::state::Snapshot> {
+        if kept.is_none() {
+            *kept = crate::state::SnapshotReader::new(world).map(|r| (r, Default::default()));
+        }
+        let (reader, s) = kept.as_mut()?;
+        reader.read(world, s).then_some(&*s)
     }
 
     /// Ground friction in force this episode (domain randomisation draws it per episode).
@@ -467,17 +468,13 @@ impl Env {
     /// Every body's pose and velocity, read from the physics engine, in a fixed order:
     /// gripper, goal, clutter by index.
     pub fn body_states(&mut self) -> Vec<BodyState> {
-        let mut out: Vec<BodyState> = Vec::with_capacity(2 + self.level.config.clutter_items as usize);
-        let world = &mut self.world;
-        let (sets, q) = self.body_query.get_or_insert_with(|| (world.query(), world.query()));
-        let world = &*world;
-        let Some(set) = sets.iter(world).next() else { return out };
-        for (h, g, o, c) in q.iter(world) {
-            let (Some(b), Some(name)) = (set.bodies.get(h.0), BodyId::of(g, o, c)) else { continue };
-            let p = b.translation();
-            let v = b.linvel();
-            out.push(BodyState { name, pose: [p.x, p.y, b.rotation().angle()], velocity: [v.x, v.y, b.angvel()] });
-        }
+        let Some(s) = Self::kept_snapshot(&self.world, &mut self.state_reader) else { return Vec::new() };
+        let state = |name, b: &crate::state::Body| BodyState { name, pose: [b.pos.x, b.pos.y, b.angle], velocity: [b.vel.x, b.vel.y, b.spin] };
+        let mut out = Vec::with_capacity(2 + s.clutter.len());
+        out.push(state(BodyId::Gripper, &s.gripper));
+        out.push(state(BodyId::Goal, &s.goal));
+        // Clutter indices are the layout's positions (`spawn_episode`), as the snapshot orders them.
+        out.extend(s.clutter.iter().enumerate().map(|(i, b)| state(BodyId::Clutter(i), b)));
         out.sort_by_key(|b| b.name);
         out
     }
