@@ -7,7 +7,7 @@ pub mod report;
 
 use crate::env::{CurriculumMode, Env, EnvError};
 use crate::level::Level;
-use crate::policy::{LoadedPolicy, PolicyError};
+use crate::policy::{LoadedPolicy, Member, Memory, PolicyError};
 use crate::record::{EncodedEpisode, EpisodeRecorder};
 use crate::sim::{LeftWorld, Outcome, StepRecord};
 use crate::util::episode_seed;
@@ -159,9 +159,13 @@ pub fn action_rng(seed: u64) -> ChaCha8Rng {
     r
 }
 
+/// An environment a worker steps, with everything that belongs to its episode (its action
+/// stream and the policy's memory of it, so the episode does not depend on its place in
+/// the batch).
 struct Slot {
     env: Env,
     rng: ChaCha8Rng,
+    memory: Memory,
     episode: Option<(usize, u64)>,
     recorder: Option<EpisodeRecorder>,
 }
@@ -191,12 +195,12 @@ pub fn evaluate_with(
     EnvError::check_count("the first episode's index plus the number of episodes", opts.first.saturating_add(opts.episodes) as u64, MAX_EPISODES)?;
     EnvError::check_count("the number of jobs", opts.jobs as u64, MAX_JOBS)?;
     EnvError::check_count("the batch size", opts.batch as u64, MAX_BATCH)?;
-    let next = AtomicUsize::new(0);
     let results = Mutex::new(Vec::with_capacity(opts.episodes));
     let first_error: Mutex<Option<EvalError>> = Mutex::new(None);
     let jobs = opts.jobs.min(opts.episodes);
     // No more environments per worker than it can have episodes for.
     let opts = &EvalOptions { jobs, batch: opts.batch.min(opts.episodes.div_ceil(jobs)), ..opts.clone() };
+    let next = AtomicUsize::new(0);
     let fail = |e: EvalError| {
         first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
         next.store(usize::MAX / 2, Ordering::SeqCst);
@@ -247,15 +251,16 @@ fn worker(
     sinks: EvalSinks<'_>,
     recording: Option<std::sync::mpsc::SyncSender<(u64, EncodedEpisode)>>,
 ) -> Result<(), EvalError> {
-    let policy = spec.instantiate()?;
+    let mut policy = spec.instantiate()?;
     let (policy_name, sha) = spec.identity();
     let mode = if opts.curriculum_final { CurriculumMode::Final } else { CurriculumMode::Progress };
-    let take = |slot: &mut Slot| -> Result<(), EvalError> {
+    // Gives the slot the next episode, if any is left; false when none is.
+    let take = |slot: &mut Slot| -> Result<bool, EvalError> {
         let stopped = sinks.stop.is_some_and(|s| s.load(Ordering::SeqCst));
         let i = if stopped { usize::MAX } else { next.fetch_add(1, Ordering::SeqCst) };
         if i >= opts.episodes {
             slot.episode = None;
-            return Ok(());
+            return Ok(false);
         }
         let i = opts.first + i;
         let seed = episode_seed(opts.seed, i as u64);
@@ -266,40 +271,30 @@ fn worker(
         }
         slot.rng = action_rng(seed);
         slot.episode = Some((i, seed));
-        Ok(())
+        Ok(true)
     };
     let mut slots = Vec::with_capacity(opts.batch);
     for _ in 0..opts.batch {
         let env = Env::new(level.clone())?;
         let recorder = sinks.recorder.is_some().then(|| EpisodeRecorder::new(&env, &policy_name, sha.clone()));
-        let mut slot = Slot { env, rng: action_rng(0), episode: None, recorder };
-        take(&mut slot)?;
-        if slot.episode.is_some() {
+        let mut slot = Slot { env, rng: action_rng(0), memory: Memory::default(), episode: None, recorder };
+        if take(&mut slot)? {
             slots.push(slot);
         }
     }
-    // One agent step of every active environment: the policy decides for all of them in
-    // one batched call (each episode's RNG travels with its observation, so every draw
-    // belongs to its episode whatever the batch), then each steps. A plain loop: the
-    // worker's state is its own, nothing here is shared with another system.
-    let mut policy = policy;
-    let (mut active, mut actions, mut rngs, mut finished) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    loop {
-        active.clear();
-        active.extend((0..slots.len()).filter(|&k| slots[k].episode.is_some()));
-        if active.is_empty() {
-            return Ok(());
-        }
-        rngs.clear();
-        rngs.extend(active.iter().map(|&k| slots[k].rng.clone()));
+    // One agent step of every environment this worker holds: the policy decides for all of
+    // them in one batched call (each episode's RNG and policy memory travel with its
+    // environment, so every draw belongs to its episode whatever the batch), then each
+    // steps. A finished episode's environment takes the next one; once there is none, it
+    // leaves the batch.
+    let (mut actions, mut finished) = (Vec::new(), Vec::new());
+    while !slots.is_empty() {
         {
-            let envs: Vec<&Env> = active.iter().map(|&k| &slots[k].env).collect();
-            policy.act(&envs, &mut rngs, &mut actions)?;
+            let mut batch: Vec<Member<'_>> = slots.iter_mut().map(|s| Member { env: &s.env, rng: &mut s.rng, memory: &mut s.memory }).collect();
+            policy.act(&mut batch, &mut actions)?;
         }
         finished.clear();
-        for ((&k, &a), rng) in active.iter().zip(&actions).zip(rngs.drain(..)) {
-            let slot = &mut slots[k];
-            slot.rng = rng;
+        for (k, (slot, &a)) in slots.iter_mut().zip(&actions).enumerate() {
             let r = slot.env.step(a as i64)?;
             if let Some(rec) = &mut slot.recorder {
                 rec.after_step(&mut slot.env, &r.record);
@@ -308,7 +303,8 @@ fn worker(
                 finished.push(k);
             }
         }
-        for &k in &finished {
+        // From the back, so that removing one leaves the indices still to visit in place.
+        for &k in finished.iter().rev() {
             let slot = &mut slots[k];
             let (index, seed) = slot.episode.unwrap_or((0, 0));
             let result = EpisodeResult::of(index, seed, &slot.env.last_record());
@@ -322,8 +318,10 @@ fn worker(
             }
             on_done(&result);
             results.lock().unwrap_or_else(|p| p.into_inner()).push(result);
-            take(slot)?;
+            if !take(slot)? {
+                slots.remove(k);
+            }
         }
     }
+    Ok(())
 }
-

@@ -23,13 +23,12 @@
 //! keeps spinning once turned; a knocked goal leaves the mouth at about 4/3 of the gripper's
 //! speed and slides v²/(2µg), 300 to 400 px.
 
-use super::{Policy, PolicyError};
+use super::{Member, Policy, PolicyError};
 use crate::config::{EnvConfig, GripperControl};
 use crate::env::Env;
 use crate::sim::{Action, DT};
 use crate::state::{snapshot, to_frame, Snapshot};
 use bevy::math::Vec2;
-use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
 use std::f32::consts::PI;
 
@@ -255,21 +254,17 @@ fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, repeat
     -(rest.unwrap_or(e.d_gt)) - GRIPPER_WEIGHT * e.d_gg
 }
 
-/// The expert as a [`Policy`]: one [`Expert`] (scratch physics and loop memory) per
-/// environment position in the batch it is called with.
+/// The expert as a [`Policy`]: each environment's [`Expert`] (scratch physics and loop
+/// memory) lives in that environment's [`super::Memory`].
 #[derive(Default)]
-pub struct ExpertPolicy {
-    experts: Vec<Expert>,
-}
+pub struct ExpertPolicy;
 
 impl Policy for ExpertPolicy {
-    fn act(&mut self, envs: &[&Env], _rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
+    fn act(&mut self, batch: &mut [Member<'_>], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
         actions.clear();
-        if self.experts.len() < envs.len() {
-            self.experts.resize_with(envs.len(), Expert::new);
-        }
-        for (env, expert) in envs.iter().zip(&mut self.experts) {
-            actions.push(expert.action(env).index());
+        for m in batch {
+            let expert = m.memory.expert.get_or_insert_with(|| Box::new(Expert::new()));
+            actions.push(expert.action(m.env).index());
         }
         Ok(())
     }

@@ -19,12 +19,30 @@ use std::path::PathBuf;
 pub use expert::{Expert, ExpertPolicy};
 pub use onnx::{OnnxPolicy, PolicyError, Selection};
 
+/// What a policy keeps for one environment from one call to the next: the expert's loop
+/// memory and scratch physics (nothing, for a stateless policy). It travels with its
+/// environment, as the episode's random stream does, so whichever worker's policy decides
+/// for an environment, it decides the same.
+#[derive(Default)]
+pub struct Memory {
+    expert: Option<Box<Expert>>,
+}
+
+/// One environment of a batch: what a policy decides from, and what it may change.
+pub struct Member<'a> {
+    /// The environment: a pixel policy reads `env.observation()`; a privileged one (the
+    /// expert) reads the world.
+    pub env: &'a Env,
+    /// The random stream of the episode it runs.
+    pub rng: &'a mut ChaCha8Rng,
+    /// The policy's memory of this environment.
+    pub memory: &'a mut Memory,
+}
+
 /// Chooses actions for a batch of environments.
 pub trait Policy: Send {
-    /// Writes one action (0..=3) per environment into `actions`; `rngs[i]` is the random
-    /// stream of the episode `envs[i]` runs. A pixel policy reads `env.observation()`; a
-    /// privileged one (the expert) reads the world.
-    fn act(&mut self, envs: &[&Env], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError>;
+    /// Writes one action (0..=3) per member of the batch into `actions`, in order.
+    fn act(&mut self, batch: &mut [Member<'_>], actions: &mut Vec<u8>) -> Result<(), PolicyError>;
 }
 
 /// Uniformly random actions.
@@ -32,9 +50,9 @@ pub trait Policy: Send {
 pub struct RandomPolicy;
 
 impl Policy for RandomPolicy {
-    fn act(&mut self, envs: &[&Env], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
+    fn act(&mut self, batch: &mut [Member<'_>], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
         actions.clear();
-        actions.extend(rngs.iter_mut().take(envs.len()).map(|r| r.random_range(0..4u8)));
+        actions.extend(batch.iter_mut().map(|m| m.rng.random_range(0..4u8)));
         Ok(())
     }
 }
@@ -162,7 +180,7 @@ impl LoadedPolicy {
         match (&self.spec, &self.model) {
             (PolicySpec::Onnx { path, selection }, Some(m)) => Ok(Box::new(OnnxPolicy::from_bytes(path, &m.0, m.1.clone(), *selection)?)),
             (PolicySpec::Onnx { path, .. }, None) => Err(PolicyError::Io { path: path.clone(), message: "the model was not read".into() }),
-            (PolicySpec::Expert, _) => Ok(Box::new(ExpertPolicy::default())),
+            (PolicySpec::Expert, _) => Ok(Box::new(ExpertPolicy)),
             (PolicySpec::Random, _) => Ok(Box::new(RandomPolicy)),
         }
     }

@@ -28,6 +28,8 @@ pub struct Live {
     /// The keyboard drives (else the agent does).
     pub keyboard: bool,
     rng: ChaCha8Rng,
+    /// The agent's memory of this environment (the expert's loop memory).
+    memory: crate::policy::Memory,
     run_seed: u64,
     episode: u64,
     /// Paused (agent driving).
@@ -101,6 +103,7 @@ impl Live {
             agent,
             keyboard,
             rng: action_rng(0),
+            memory: crate::policy::Memory::default(),
             run_seed: seed,
             episode: 0,
             paused: false,
@@ -211,7 +214,8 @@ impl Live {
     fn agent_action(&mut self) -> Option<u8> {
         let p = &mut self.agent.as_mut()?.policy;
         let mut out = Vec::with_capacity(1);
-        match p.act(&[&self.env], std::slice::from_mut(&mut self.rng), &mut out) {
+        let member = crate::policy::Member { env: &self.env, rng: &mut self.rng, memory: &mut self.memory };
+        match p.act(&mut [member], &mut out) {
             Ok(()) => out.first().copied(),
             Err(e) => {
                 self.error = Some(e.to_string());

@@ -106,6 +106,25 @@ fn evaluation_is_the_same_for_any_jobs_and_batch() {
 }
 
 #[test]
+fn expert_evaluation_is_the_same_for_any_jobs_and_batch() {
+    // The expert remembers the states of its episode (loop memory). That memory travels
+    // with the environment: it used to belong to a batch position, so an environment that
+    // moved up the batch as others finished lost it, and episodes 185, 198 and 199 below
+    // ended differently with 2 jobs × batch 8 than with 1 × 1.
+    use bge::eval::{EvalOptions, evaluate};
+    use bge::policy::PolicySpec;
+    let level = bge::level::Level::load(crate::repo("levels/exp6.ron")).unwrap();
+    let run = |jobs, batch| {
+        let opts = EvalOptions { episodes: 40, seed: 0, jobs, batch, curriculum_final: true, record_offset: 0, first: 160 };
+        let (expert, _) = PolicySpec::Expert.resolve(&level.config, None).unwrap();
+        evaluate(&level, &expert, &opts, &|_| {}).unwrap()
+    };
+    let a = run(1, 1);
+    assert_eq!(a, run(2, 8));
+    assert_eq!(a.len(), 40);
+}
+
+#[test]
 fn an_env_given_a_new_level_plays_what_a_fresh_env_plays() {
     // Env::set_level keeps the app and gives it another level (the editor's preview): the
     // episodes it then plays are bit for bit those of Env::new on that level.

@@ -404,9 +404,14 @@ impl OnnxPolicy {
 }
 
 impl super::Policy for OnnxPolicy {
-    fn act(&mut self, envs: &[&crate::env::Env], rngs: &mut [ChaCha8Rng], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
-        let obs: Vec<&[u8]> = envs.iter().map(|e| e.observation()).collect();
-        self.act_on(&obs, rngs, actions)
+    fn act(&mut self, batch: &mut [super::Member<'_>], actions: &mut Vec<u8>) -> Result<(), PolicyError> {
+        let obs: Vec<&[u8]> = batch.iter().map(|m| m.env.observation()).collect();
+        let out = self.infer(&obs)?;
+        actions.clear();
+        for (i, m) in batch.iter_mut().enumerate() {
+            actions.push(self.choose(&out, i, m.rng));
+        }
+        Ok(())
     }
 }
 
@@ -418,12 +423,17 @@ impl OnnxPolicy {
         let out = self.infer(obs)?;
         actions.clear();
         for (i, rng) in rngs.iter_mut().take(obs.len()).enumerate() {
-            let a = match self.output {
-                OutputKind::Actions => out[i] as usize,
-                _ => self.selection.choose(&out[i * 4..i * 4 + 4], rng),
-            };
-            actions.push(a as u8);
+            actions.push(self.choose(&out, i, rng));
         }
         Ok(())
+    }
+
+    /// The action of row `i` of an [`OnnxPolicy::infer`] output.
+    fn choose(&self, out: &[f32], i: usize, rng: &mut ChaCha8Rng) -> u8 {
+        let a = match self.output {
+            OutputKind::Actions => out[i] as usize,
+            _ => self.selection.choose(&out[i * 4..i * 4 + 4], rng),
+        };
+        a as u8
     }
 }
