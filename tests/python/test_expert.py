@@ -234,11 +234,12 @@ def test_state_dagger_clones_aggregates_and_resumes(tmp_path):
     assert [x["round"] for x in json.loads((out / "rounds.json").read_text())["rounds"]] == [0, 1, 2]
 
 
-def test_the_committed_state_teacher_loads_and_solves_half_of_exp3():
+def test_the_committed_state_teacher_loads_and_solves_most_of_exp3():
     """models/teachers/exp3_state_teacher.zip is what its card says: an SB3 PPO policy over
     exp3's state vector that distill.py --teacher and train.py --init-from take, and that
-    succeeds on about half of exp3's fresh episodes (0.56 on the card's 100; the floor
-    here leaves room for other CPUs' rounding)."""
+    succeeds on most of exp3's fresh episodes (0.815 on the card's 200, 28 of these 40;
+    the teacher it replaced won 26 of them; the floor leaves room for other CPUs'
+    rounding)."""
     import torch
     from stable_baselines3 import PPO
     model = PPO.load(ROOT / "models/teachers/exp3_state_teacher.zip", device="cpu")
@@ -254,7 +255,7 @@ def test_the_committed_state_teacher_loads_and_solves_half_of_exp3():
             if term or trunc:
                 wins += bool(term and info["is_success"])
                 break
-    assert wins >= 14, f"{wins}/40 successes"
+    assert wins >= 24, f"{wins}/40 successes"
     with np.load(ROOT / "models/teachers/exp3_demos.npz") as f:
         assert f["snapshots"].shape == (33692, bge.NativeVectorEnv(1, str(ROOT / "levels/exp3.ron")).snapshot_len)
 
