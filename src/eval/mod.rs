@@ -195,12 +195,12 @@ pub fn evaluate_with(
     EnvError::check_count("the first episode's index plus the number of episodes", opts.first.saturating_add(opts.episodes) as u64, MAX_EPISODES)?;
     EnvError::check_count("the number of jobs", opts.jobs as u64, MAX_JOBS)?;
     EnvError::check_count("the batch size", opts.batch as u64, MAX_BATCH)?;
+    let next = AtomicUsize::new(0);
     let results = Mutex::new(Vec::with_capacity(opts.episodes));
     let first_error: Mutex<Option<EvalError>> = Mutex::new(None);
     let jobs = opts.jobs.min(opts.episodes);
     // No more environments per worker than it can have episodes for.
     let opts = &EvalOptions { jobs, batch: opts.batch.min(opts.episodes.div_ceil(jobs)), ..opts.clone() };
-    let next = AtomicUsize::new(0);
     let fail = |e: EvalError| {
         first_error.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
         next.store(usize::MAX / 2, Ordering::SeqCst);
@@ -259,8 +259,7 @@ fn worker(
         let stopped = sinks.stop.is_some_and(|s| s.load(Ordering::SeqCst));
         let i = if stopped { usize::MAX } else { next.fetch_add(1, Ordering::SeqCst) };
         if i >= opts.episodes {
-            slot.episode = None;
-            return Ok(false);
+            return Ok(false); // the caller drops the slot
         }
         let i = opts.first + i;
         let seed = episode_seed(opts.seed, i as u64);
