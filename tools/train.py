@@ -612,6 +612,9 @@ a saved replay buffer (--save-buffer) refills it for learning_starts steps befor
     ap.add_argument("--obs", choices=("pixels", "state"), default=None,
                     help="observation: pixels (default; an engine policy, exported to ONNX) or the "
                          "privileged state vector (a teacher for tools/distill.py --teacher; MlpPolicy)")
+    ap.add_argument("--state-view", choices=("full", "seen"), default=None,
+                    help="--obs state: the whole state vector (full, default), or only what the agent's view "
+                         "shows (seen: bodies outside it read as zeros; a teacher a pixel student can imitate)")
     ap.add_argument("--reward-scale", type=float, default=1.0,
                     help="multiply training rewards by this (evaluation reports the level's own; default 1)")
     ap.add_argument("--step-cost", type=float, default=0.0,
@@ -647,6 +650,8 @@ def resolve_config(a) -> tuple[dict, Path]:
             v = getattr(a, flag)
             if v is not None and v != cfg[key]:
                 raise TrainError(f"--resume: --{flag.replace('_', '-')} {v} differs from the run's {cfg[key]}")
+        if a.state_view is not None and a.state_view != cfg.get("state_view", "full"):
+            raise TrainError(f"--resume: --state-view {a.state_view} differs from the run's {cfg.get('state_view', 'full')}")
         if a.obs is not None and a.obs != cfg.get("obs_type", "pixels"):
             raise TrainError(f"--resume: --obs {a.obs} differs from the run's {cfg.get('obs_type', 'pixels')}")
         if a.level and resolve_level(a.level).resolve() != Path(cfg["level_file"]).resolve():
@@ -674,6 +679,8 @@ def resolve_config(a) -> tuple[dict, Path]:
     n_envs = a.n_envs or (1 if algo == "dqn" else 8)
     arch = a.arch or "spec"
     obs_type = a.obs or "pixels"
+    if a.state_view == "seen" and obs_type != "state":
+        raise TrainError("--state-view seen needs --obs state")
     hp = dict(SPEC_HP[algo])
     notes = []
     if algo == "dqn":
@@ -693,6 +700,7 @@ def resolve_config(a) -> tuple[dict, Path]:
         "notes": notes, "env_overrides": env_set, "reward_scale": a.reward_scale,
         "step_cost": a.step_cost, "failure_cost": a.failure_cost,
         "demo_starts": str(a.demo_starts) if a.demo_starts else None, "demo_start_prob": a.demo_start_prob,
+        "state_view": a.state_view or "full",
     }
     return cfg, out
 
@@ -839,6 +847,13 @@ def train(a) -> int:
                 policy_kwargs = dict(src.policy_kwargs)
                 cfg["network"] = f"as in {init}: {jsonable(policy_kwargs)}"
                 log(f"network (adopted from --init-from): {cfg['network']}")
+        if cfg.get("state_view", "full") == "seen":
+            # What a pixel policy can see: the extractor has no weights, so a full-state
+            # policy's --init-from fits, and the saved model keeps applying it.
+            from bge.sb3 import SeenState
+
+            policy_kwargs["features_extractor_class"] = SeenState
+            cfg["network"] = "seen state (bge.sb3.SeenState: bodies outside the view zeroed) -> " + cfg["network"]
         model = cls(cfg["policy"], venv, seed=cfg["seed"], device=a.device, verbose=a.verbose,
                     policy_kwargs=policy_kwargs,
                     **{k: v for k, v in cfg["hyperparameters"].items() if k != "policy_kwargs"})

@@ -187,3 +187,56 @@ class BgeVecEnv(VecEnv):
 
     def get_images(self):
         return [sub.render() for sub in self._subs]
+
+
+# --------------------------------------------------------------------------- the seen state
+
+#: The state vector's layout (levels/README.md, `src/state.rs`): values before the clutter
+#: slots and values per slot.
+STATE_HEAD, STATE_SLOT = 21, 12
+#: Each body's "inside the agent's view" flag, and the values that describe it (what a
+#: pixel policy cannot know while the body is outside its view): the goal's position,
+#: angle, velocity and world position; the target's position and world position. A clutter
+#: slot's flag is at offset 7 and covers the whole slot, its presence included.
+GOAL_IN_VIEW, GOAL_FIELDS = 13, (7, 8, 9, 10, 11, 12, 17, 18)
+TARGET_IN_VIEW, TARGET_FIELDS = 16, (14, 15, 19, 20)
+SLOT_IN_VIEW = 7
+
+
+def seen_state_gate(states):
+    """The 0/1 gate that keeps of each state vector (torch, `[B, D]`) only what the agent's
+    view shows: a body outside the view reads as zeros (a clutter slot as an absent item)."""
+    import torch
+
+    d = states.shape[-1]
+    slots = (d - STATE_HEAD) // STATE_SLOT
+    if d != STATE_HEAD + STATE_SLOT * slots:
+        raise ValueError(f"a state vector has {STATE_HEAD} + {STATE_SLOT} x slots values, found {d}")
+    gate = torch.ones_like(states)
+    gate[:, list(GOAL_FIELDS)] = states[:, GOAL_IN_VIEW:GOAL_IN_VIEW + 1]
+    gate[:, list(TARGET_FIELDS)] = states[:, TARGET_IN_VIEW:TARGET_IN_VIEW + 1]
+    for k in range(slots):
+        o = STATE_HEAD + STATE_SLOT * k
+        gate[:, o:o + STATE_SLOT] = states[:, o + SLOT_IN_VIEW:o + SLOT_IN_VIEW + 1]
+    return gate
+
+
+try:
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor as _Extractor
+except ImportError:  # pragma: no cover - SB3 is what this module is for
+    _Extractor = object
+
+
+class SeenState(_Extractor):
+    """SB3 features extractor for a state policy that must act on what a pixel policy can
+    see (`tools/train.py --obs state --state-view seen`): the state vector with every body
+    outside the agent's view zeroed (`seen_state_gate`). It has no weights, so a policy
+    trained on the full state (SB3's `FlattenExtractor`) loads into it unchanged, and a
+    saved model applies it wherever it is loaded (distillation, fine-tuning, rollouts)."""
+
+    def __init__(self, observation_space):
+        super().__init__(observation_space, int(np.prod(observation_space.shape)))
+
+    def forward(self, observations):
+        x = observations.flatten(1).float()
+        return x * seen_state_gate(x)
