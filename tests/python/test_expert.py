@@ -234,15 +234,19 @@ def test_state_dagger_clones_aggregates_and_resumes(tmp_path):
     assert [x["round"] for x in json.loads((out / "rounds.json").read_text())["rounds"]] == [0, 1, 2]
 
 
-def test_the_committed_state_teacher_loads_and_solves_most_of_exp3():
-    """models/teachers/exp3_state_teacher.zip is what its card says: an SB3 PPO policy over
-    exp3's state vector that distill.py --teacher and train.py --init-from take, and that
-    succeeds on most of exp3's fresh episodes (0.815 on the card's 200, 28 of these 40;
-    the teacher it replaced won 26 of them; the floor leaves room for other CPUs'
-    rounding)."""
+@pytest.mark.parametrize("name, floor", [("exp3_state_teacher", 24), ("exp3_seen_teacher", 24)])
+def test_the_committed_state_teachers_load_and_solve_most_of_exp3(name, floor):
+    """models/teachers/*.zip are what their card says: SB3 PPO policies over exp3's state
+    vector that distill.py --teacher and train.py --init-from take, and that succeed on most
+    of exp3's fresh episodes. exp3_state_teacher: 0.815 on the card's 200, 28 of these 40
+    (the teacher it replaced won 26). exp3_seen_teacher observes only what the view shows
+    (bge.sb3.SeenState): 0.70 on the card's 200, 28 of these 40. The floor leaves room for
+    other CPUs' rounding."""
     import torch
+    from bge.sb3 import SeenState
     from stable_baselines3 import PPO
-    model = PPO.load(ROOT / "models/teachers/exp3_state_teacher.zip", device="cpu")
+    model = PPO.load(ROOT / f"models/teachers/{name}.zip", device="cpu")
+    assert isinstance(model.policy.features_extractor, SeenState) == (name == "exp3_seen_teacher")
     env = bge.GripperEnv(level="exp3", curriculum="final", obs_type="state")
     assert model.observation_space.shape == env.observation_space.shape
     wins = 0
@@ -255,7 +259,7 @@ def test_the_committed_state_teacher_loads_and_solves_most_of_exp3():
             if term or trunc:
                 wins += bool(term and info["is_success"])
                 break
-    assert wins >= 24, f"{wins}/40 successes"
+    assert wins >= floor, f"{wins}/40 successes"
     with np.load(ROOT / "models/teachers/exp3_demos.npz") as f:
         assert f["snapshots"].shape == (33692, bge.NativeVectorEnv(1, str(ROOT / "levels/exp3.ron")).snapshot_len)
 
