@@ -21,7 +21,8 @@ labels every visited state with the teacher, adds them to the data and trains on
 it (DAgger). The student is SB3's network for the algorithm (PPO: the SPEC §10 actor-
 critic CnnPolicy that tools/train.py builds; DQN: the CnnPolicy Q-network), trained with
 cross-entropy on the teacher's distribution; random shifts of up to `--shift` px augment the
-frames (DrQ); in channels-last layout under bf16 autocast (`--no-bf16`: float32).
+frames (DrQ); in channels-last layout, under bf16 autocast where the CPU has bf16 units
+(`--bf16` / `--no-bf16` force it either way).
 
 The data keeps every frame once and each sample as the indices of its stacked frames, so
 memory is 1/agent_history_len of storing stacks.
@@ -120,6 +121,17 @@ class ExpertTeacher:
 
     def label(self, vec, live: np.ndarray) -> tuple[np.ndarray, None]:
         return vec.expert_actions().copy(), None
+
+
+def cpu_has_bf16() -> bool:
+    """Whether torch runs bfloat16 on this CPU's own units (AMX tiles or AVX512-BF16). Without
+    them bf16 autocast is emulated: Nature CNN training, batch 256, 2 threads, torch 2.15,
+    ran 88 samples/s under bf16 against 823 in float32 on an AVX2-only AMD EPYC, and 5.3k
+    against 2.0k on an AMX Xeon."""
+    import torch
+
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
 
 
 class StateTeacher:
@@ -543,9 +555,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-envs", type=int, default=16, help="environments stepped together (default 16)")
     ap.add_argument("--batch-size", type=int, default=256)
     ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=True,
-                    help="bf16 autocast for training and acting (default on: measured 2.6x faster training and "
-                         "2.7x faster inference than float32 on this CPU's AMX, torch 2.15; --no-bf16 for float32)")
+    ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
+                    help="bf16 autocast for training and acting (default: on when the CPU has bf16 units, AMX or "
+                         "AVX512-BF16, where it measured 2.6x faster training than float32; off elsewhere, e.g. "
+                         "an AVX2-only CPU, where it measured 9x slower)")
     ap.add_argument("--aux", type=float, default=0.0, metavar="WEIGHT",
                     help="weight of an auxiliary loss regressing the state vector from the student's "
                          "trunk (training only; 0: none, the default)")
@@ -595,7 +608,9 @@ def run(a) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(a.seed)
     torch.manual_seed(a.seed)
-    bf16 = a.bf16
+    bf16 = a.bf16 if a.bf16 is not None else cpu_has_bf16()
+    log(f"bf16 autocast {'on' if bf16 else 'off'}" + ("" if a.bf16 is not None else
+        f" (the CPU {'has' if bf16 else 'has no'} bf16 units; --bf16 / --no-bf16 choose)"))
     t_start = time.time()
 
     vec = bge.NativeVectorEnv(a.n_envs, str(level), overrides, a.curriculum, a.threads, "next_step")

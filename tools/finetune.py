@@ -102,8 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--kick-steps", type=int, default=2_000_000)
     ap.add_argument("--train-trunk", action="store_true", help="train the convolutions too (slow)")
     ap.add_argument("--bf16", action="store_true",
-                    help="run the convolutions under torch.autocast(bfloat16) (the CPU's AMX: about 2.5x faster "
-                         "here, tools/distill.py's default); the heads and critics stay float32")
+                    help="run the convolutions under torch.autocast(bfloat16): about 2.5x faster on a CPU with AMX, "
+                         "about 9x slower on one without bf16 units (AVX2); the heads and critics stay float32")
     ap.add_argument("--eval-every", type=int, default=500_000)
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--eval-seed", type=int, default=1000)
