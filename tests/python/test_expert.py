@@ -238,8 +238,8 @@ def test_state_dagger_clones_aggregates_and_resumes(tmp_path):
     assert [x["round"] for x in json.loads((out / "rounds.json").read_text())["rounds"]] == [0, 1, 2]
 
 
-@pytest.mark.parametrize("name, floor", [("exp3_state_teacher", 24), ("exp3_seen_teacher", 24)])
-def test_the_committed_state_teachers_load_and_solve_most_of_exp3(name, floor):
+@pytest.mark.parametrize("name", ["exp3_state_teacher", "exp3_seen_teacher"])
+def test_the_committed_state_teachers_load_and_solve_most_of_exp3(name):
     """models/teachers/*.zip are what their card says: SB3 PPO policies over exp3's state
     vector that distill.py --teacher and train.py --init-from take, and that succeed on most
     of exp3's fresh episodes. exp3_state_teacher: 0.815 on the card's 200, 28 of these 40
@@ -263,7 +263,7 @@ def test_the_committed_state_teachers_load_and_solve_most_of_exp3(name, floor):
             if term or trunc:
                 wins += bool(term and info["is_success"])
                 break
-    assert wins >= floor, f"{wins}/40 successes"
+    assert wins >= 24, f"{wins}/40 successes"
     with np.load(ROOT / "models/teachers/exp3_demos.npz") as f:
         assert f["snapshots"].shape == (33692, bge.NativeVectorEnv(1, str(ROOT / "levels/exp3.ron")).snapshot_len)
 
