@@ -32,6 +32,9 @@ Outputs in OUT: model.zip (+ model.bge.json) loadable by SB3 (so `tools/train.py
 model_round<R>.zip (the student after each round, to export an earlier one, or to continue
 from with --init-from);
 model.onnx (the engine's contract); rounds.csv (per round: samples, time, student success);
+collect.npz and resume.json (each finished round's executed actions, the settings and the rng
+state: `--out OUT --resume [--rounds N]` rebuilds the data by replaying the actions, checks
+every round against its record, and continues with the last round's student and optimizer);
 run.json (settings, timings, throughput); eval.json (`bge eval` of model.onnx, when the
 bge binary is found: $BGE_BIN or the cargo target dir).
 """
@@ -464,10 +467,17 @@ def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
 # --------------------------------------------------------------------------- collection
 
 def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: float, beta: float, bf16: bool,
-            rng, seed: int, channels: int, teacher) -> dict:
+            rng, seed: int, channels: int, teacher, replay: np.ndarray | None = None) -> dict:
     """Steps the vector env `steps` env-steps; every live state becomes a sample labelled
-    by `teacher`. `drive`: "expert" (the teacher) or "student" (the teacher w.p. beta)."""
+    by `teacher`. `drive`: "expert" (the teacher) or "student" (the teacher w.p. beta).
+    The executed actions are returned (`actions`, uint8 [steps // n, n]); given back as
+    `replay`, they are executed instead of the driver's (and `rng` is not drawn from), which
+    rebuilds the same frames, states and labels: the engine is deterministic."""
     n = vec.num_envs
+    n_steps = max(1, steps // n)
+    if replay is not None and replay.shape != (n_steps, n):
+        raise DistillError(f"the recorded round has {replay.shape} actions, the run's settings make {(n_steps, n)}")
+    executed = np.zeros((n_steps, n), np.uint8)
     obs, _rew, term, trunc, _ = vec.buffers()
     vec.reset(seed)
     hist = data.history
@@ -477,14 +487,16 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
     episodes = successes = 0
     t0 = time.time()
     t_expert = t_student = 0.0
-    for _ in range(max(1, steps // n)):
+    for k in range(n_steps):
         t = time.time()
         labels, probs = teacher.label(vec, ~pending)
         t_expert += time.time() - t
         live = ~pending
         data.add_samples(stacks[live], labels[live], None if probs is None else probs[live],
                          np.asarray(vec.states())[live])
-        if drive == "expert":
+        if replay is not None:
+            actions = replay[k].astype(np.int64)
+        elif drive == "expert":
             actions = labels.copy()
         else:
             t = time.time()
@@ -492,8 +504,10 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
             t_student += time.time() - t
             use_expert = rng.random(n) < beta
             actions[use_expert] = labels[use_expert]
-        flip = rng.random(n) < noise
-        actions[flip] = rng.integers(0, 4, int(flip.sum()))
+        if replay is None:
+            flip = rng.random(n) < noise
+            actions[flip] = rng.integers(0, 4, int(flip.sum()))
+        executed[k] = actions
         vec.step(actions)
         new = data.add_frames(obs[:, -channels:])
         # An env that ended last step was reset by this one: its stack restarts.
@@ -509,7 +523,7 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
             raise DistillError("internal: the frame-index stacks disagree with the observations")
     dt = time.time() - t0
     return {"episodes": episodes, "success_rate": successes / max(episodes, 1), "collect_s": dt,
-            "expert_s": t_expert, "student_s": t_student}
+            "expert_s": t_expert, "student_s": t_student, "actions": executed}
 
 
 def evaluate_student(bge, algo, model, level: Path, overrides: dict, episodes: int, seed: int, bf16: bool,
@@ -535,8 +549,12 @@ def bge_binary() -> Path | None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--level", required=True, help="level file or name in levels/")
+    ap.add_argument("--level", help="level file or name in levels/ (required unless --resume)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the run in OUT after its last finished round, from OUT/resume.json, "
+                         "OUT/collect.npz and the round's model zip (the frames are replayed, not stored); "
+                         "only --rounds and the evaluation, thread and store-size options may change")
     ap.add_argument("--algo", choices=("ppo", "dqn"), default="ppo", help="the student's contract (default ppo)")
     ap.add_argument("--teacher", default="expert",
                     help="who labels: expert (the engine's privileged controller, default) or a state "
@@ -583,13 +601,132 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+# What a resumed run may change: how many rounds, how it is evaluated and threaded. Every
+# other option shapes the data or the training, so it is the run's.
+RESUME_MAY_CHANGE = ("rounds", "eval_episodes", "eval_seed", "final_episodes", "torch_threads", "threads", "max_frames")
+
+
+def given_options(argv) -> dict:
+    """The options given on the command line (not defaulted), by destination."""
+    ap = build_parser()
+    for action in ap._actions:
+        action.default = argparse.SUPPRESS
+        action.required = False
+    return vars(ap.parse_args(argv))
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     a = build_parser().parse_args(argv)
     try:
+        if a.resume:
+            a = resume_args(a, given_options(argv))
+        elif a.level is None:
+            raise DistillError("--level is required (unless --resume)")
         return run(a)
     except (DistillError, ExportError, _train.TrainError) as e:
         print(f"distill: {e}", file=sys.stderr)
         return 1
+
+
+RESUME_FILE = "resume.json"
+COLLECT_FILE = "collect.npz"
+
+
+def file_sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def saved_args(a) -> dict:
+    """The settings a resumed run keeps, as JSON values."""
+    out = {}
+    for k, v in vars(a).items():
+        if k in ("resume",):
+            continue
+        out[k] = [str(x) for x in v] if k == "demos" else (str(v) if isinstance(v, Path) else v)
+    return out
+
+
+def resume_args(a, given: dict):
+    """The run's own settings from OUT/resume.json, with what the command line may change;
+    any other option given with a different value is refused, naming both."""
+    path = a.out / RESUME_FILE
+    if not path.is_file():
+        raise DistillError(f"--resume: {path} not found (no finished round to continue from)")
+    try:
+        state = json.loads(path.read_text())
+        saved = state["args"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise DistillError(f"--resume: {path} is not a distill.py resume file ({e})") from e
+    for k, v in given.items():
+        if k in ("resume", "out") or k in RESUME_MAY_CHANGE:
+            continue
+        mine = [str(x) for x in v] if k == "demos" else (str(v) if isinstance(v, Path) else v)
+        if k not in saved or mine != saved[k]:
+            flag = "--" + k.replace("_", "-")
+            raise DistillError(f"--resume: {flag} {mine} differs from the run's {saved.get(k)} ({path}); "
+                               "start a new run (--out) to change it")
+    for k, v in saved.items():
+        if k in ("out", "resume") or (k in RESUME_MAY_CHANGE and k in given):
+            continue
+        if k == "demos":
+            v = [Path(x) for x in v]
+        elif k in ("init_from",) and v is not None:
+            v = Path(v)
+        setattr(a, k, v)
+    a.resume_state = state
+    return a
+
+
+def write_resume(out: Path, a, level: Path, round_actions: list, rows: list, rng, wall_s: float) -> None:
+    """What `--resume` needs after a finished round, written atomically: the executed
+    actions of every round (the frames, states and labels are rebuilt from them), then the
+    settings, the rng state and the round's student (`model_round<R>.zip`, already saved)."""
+    tmp = out / (COLLECT_FILE + ".tmp.npz")
+    np.savez_compressed(tmp, **{f"round{r}": x for r, x in enumerate(round_actions)})
+    os.replace(tmp, out / COLLECT_FILE)
+    _train.write_json(out / RESUME_FILE, {
+        "version": 1, "args": saved_args(a), "level_file": str(level), "level_sha256": file_sha256(level),
+        "rounds_done": len(rows) - 1, "model": f"model_round{len(rows) - 1}.zip", "rows": rows,
+        "rng": rng.bit_generator.state, "wall_s": round(wall_s, 1)})
+
+
+def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teacher, channels: int, bf16: bool, rng):
+    """Rebuilds the data of the run's finished rounds by replaying their recorded actions
+    (labelled again by the teacher), checks each round against its record, and loads the
+    last round's student (network and optimizer) and the rng state. Returns the rounds'
+    rows and actions and the wall time they took."""
+    state = a.resume_state
+    if state.get("level_sha256") != file_sha256(level):
+        raise DistillError(f"--resume: {level} has changed since the run's rounds were collected "
+                           "(its sha256 differs), so they cannot be replayed; start a new run")
+    try:
+        with np.load(out / COLLECT_FILE) as f:
+            actions = [f[f"round{r}"] for r in range(state["rounds_done"] + 1)]
+    except (OSError, KeyError, ValueError) as e:
+        raise DistillError(f"--resume: {out / COLLECT_FILE}: the recorded actions are missing or damaged ({e})") from e
+    rows = state["rows"]
+    t0 = time.time()
+    for r, (row, acts) in enumerate(zip(rows, actions)):
+        steps, seed = (a.bc_steps, a.seed) if r == 0 else (a.dagger_steps, a.seed + 7919 * r)
+        c = collect(vec, data, steps, "replay", model, a.algo, 0.0, 0.0, bf16, rng, seed, channels, teacher,
+                    replay=acts)
+        if (c["episodes"], data.n) != (row["collect_episodes"], row["samples"]) or \
+                round(c["success_rate"], 3) != row["collect_success"]:
+            raise DistillError(f"--resume: round {r} replays to {c['episodes']} episodes, {data.n} samples, success "
+                               f"{c['success_rate']:.3f}; the run recorded {row['collect_episodes']}, {row['samples']}, "
+                               f"{row['collect_success']} (a different engine build?)")
+    path = out / state["model"]
+    try:
+        model.set_parameters(str(path), exact_match=True, device="cpu")
+    except Exception as e:  # noqa: BLE001 - SB3 raises many kinds for a missing or foreign file
+        raise DistillError(f"--resume: {path}: cannot load the round's student ({e})") from e
+    rng.bit_generator.state = state["rng"]
+    log(f"resume: replayed rounds 0-{len(rows) - 1} ({data.n} samples) in {time.time() - t0:.0f} s; "
+        f"the student is {path}")
+    return rows, actions, float(state.get("wall_s", 0.0))
 
 
 def run(a) -> int:
@@ -605,6 +742,9 @@ def run(a) -> int:
     level = _train.resolve_level(a.level)
     overrides = _train.parse_kv(a.set, "--set")
     out: Path = a.out
+    if not a.resume and (out / RESUME_FILE).exists():
+        raise DistillError(f"{out} already holds a distill run ({RESUME_FILE}): --resume continues it, "
+                           "or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(a.seed)
     torch.manual_seed(a.seed)
@@ -638,15 +778,22 @@ def run(a) -> int:
                                  a.rollout_reward_scale, a.n_envs, a.threads)
     log(f"teacher: {teacher.name}")
     model, _env = make_student(a.algo, level, overrides, a.lr, a.seed)
-    if a.init_from is not None:
+    if a.init_from is not None and not a.resume:
         init_student(model, a.algo, a.init_from)
         log(f"student starts from {a.init_from}")
     aux = AuxHead(features_dim(a.algo, model.policy), vec.state_len, a.lr, a.aux) if a.aux > 0 else None
-    rows = []
+    rows, round_actions = [], []
     for path in a.demos:
         k = load_demos(path, data, channels)
         log(f"{path}: {k} demonstration samples")
-    for r in range(a.rounds + 1):
+    first = 0
+    if a.resume:
+        rows, round_actions, wall_before = replay_rounds(a, out, level, vec, data, model, teacher, channels, bf16, rng)
+        t_start -= wall_before
+        first = len(rows)
+        if first > a.rounds:
+            log(f"resume: the run has finished its {a.rounds} rounds (raise --rounds to add more); exporting")
+    for r in range(first, a.rounds + 1):
         t_round = time.time()
         start = data.n
         if r == 0:
@@ -666,7 +813,8 @@ def run(a) -> int:
         if a.eval_episodes > 0:
             succ = evaluate_student(bge, a.algo, model, level, overrides, a.eval_episodes, a.eval_seed, bf16)
         row = {"round": r, "samples": data.n, "driver": "expert" if r == 0 else f"student (beta {a.beta ** r:.3f})",
-               "collect_success": round(c["success_rate"], 3), "collect_s": round(c["collect_s"], 1),
+               "collect_episodes": c["episodes"], "collect_success": round(c["success_rate"], 3),
+               "collect_s": round(c["collect_s"], 1),
                "expert_label_s": round(c["expert_s"], 2), "train_s": round(tr["train_s"], 1),
                "bc_samples_per_s": round(tr["samples_per_s"]), "loss": round(tr["loss"], 4),
                "train_acc": round(tr["train_acc"], 3),
@@ -682,6 +830,8 @@ def run(a) -> int:
         model.save(out / "model.zip")
         # Every round's student too: the last round is not always the best one.
         model.save(out / f"model_round{r}.zip")
+        round_actions.append(c["actions"])
+        write_resume(out, a, level, round_actions, rows, rng, time.time() - t_start)
 
     obs_meta = {"history_len": hist, "grayscale": bool(cfg["grayscale"]), "transpose": bool(cfg["transpose"]),
                 "act_repeat": int(cfg["agent_act_repeat"])}

@@ -126,6 +126,51 @@ def test_short_distillation_trains_exports_and_evaluates(tmp_path, algo):
     assert r.returncode != 0 and "--init-from Cargo.toml: not an SB3" in r.stdout + r.stderr, r.stdout + r.stderr
 
 
+def test_distillation_resumes_from_its_recorded_actions(tmp_path):
+    """distill.py --resume: the data is rebuilt by replaying each finished round's recorded
+    actions (no frames are kept), the student and rng continue from the last round, and the
+    resumed rounds are those of an uninterrupted run, bit for bit (one thread each)."""
+    level = tmp_path / "exp2.ron"
+    level.write_text((ROOT / "levels/exp2.ron").read_text())
+    base = [sys.executable, "tools/distill.py", "--level", str(level), "--bc-steps", "128", "--dagger-steps", "64",
+            "--epochs", "1", "--n-envs", "4", "--batch-size", "32", "--eval-episodes", "1", "--final-episodes", "0",
+            "--torch-threads", "1", "--threads", "1"]
+
+    def distill(*args):
+        r = subprocess.run(base + list(args), cwd=ROOT, capture_output=True, text=True, timeout=900)
+        return r, r.stdout + r.stderr
+
+    def rounds(out):
+        with open(out / "rounds.csv") as f:
+            return [{k: row[k] for k in ("round", "samples", "collect_episodes", "collect_success", "loss",
+                                         "train_acc", "new_acc")} for row in csv.DictReader(f)]
+
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    r, text = distill("--out", str(whole), "--rounds", "2")
+    assert r.returncode == 0, text[-3000:]
+    r, text = distill("--out", str(cut), "--rounds", "1")
+    assert r.returncode == 0, text[-3000:]
+    assert len(rounds(cut)) == 2
+    with np.load(cut / "collect.npz") as f:  # what a resume keeps: the executed actions, not frames
+        assert sorted(f.files) == ["round0", "round1"] and f["round0"].shape == (32, 4) and f["round0"].dtype == np.uint8
+    # Another run into the same folder, or a resume that changes the data's settings, is refused.
+    r, text = distill("--out", str(cut), "--rounds", "2")
+    assert r.returncode != 0 and "already holds a distill run" in text, text
+    r, text = distill("--out", str(cut), "--rounds", "2", "--resume", "--lr", "0.01")
+    assert r.returncode != 0 and "--lr 0.01 differs from the run's 0.0003" in text, text
+    resume = [sys.executable, "tools/distill.py", "--out", str(cut), "--resume", "--rounds", "2",
+              "--torch-threads", "1", "--threads", "1"]
+    r = subprocess.run(resume, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+    assert "resume: replayed rounds 0-1" in r.stdout + r.stderr
+    assert rounds(cut) == rounds(whole)
+    assert json.loads((cut / "resume.json").read_text())["rounds_done"] == 2
+    # A level that changed since cannot be replayed.
+    level.write_text(level.read_text() + "\n// edited\n")
+    r = subprocess.run(resume[:-4] + ["--rounds", "3"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode != 0 and f"{level} has changed since" in r.stdout + r.stderr, r.stdout + r.stderr
+
+
 def test_vector_expert_scores():
     from bge._bge import NativeVectorEnv
     vec = NativeVectorEnv(3, "levels/exp3.ron", None, curriculum="final", threads=1)
