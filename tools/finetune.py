@@ -101,9 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--kick-end", type=float, default=0.05)
     ap.add_argument("--kick-steps", type=int, default=2_000_000)
     ap.add_argument("--train-trunk", action="store_true", help="train the convolutions too (slow)")
-    ap.add_argument("--bf16", action="store_true",
-                    help="run the convolutions under torch.autocast(bfloat16): about 2.5x faster on a CPU with AMX, "
-                         "about 9x slower on one without bf16 units (AVX2); the heads and critics stay float32")
+    ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
+                    help="run the convolutions under torch.autocast(bfloat16) (default: on where the CPU has bf16 "
+                         "units, AMX or AVX512-BF16, as tools/distill.py decides; off elsewhere, where bf16 is "
+                         "emulated and about 9x slower); the heads and critics stay float32")
     ap.add_argument("--eval-every", type=int, default=500_000)
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--eval-seed", type=int, default=1000)
@@ -162,6 +163,10 @@ def run(a) -> int:
     overrides = _train.parse_kv(a.set, "--set")
     out: Path = a.out
     out.mkdir(parents=True, exist_ok=True)
+    if a.bf16 is None:
+        a.bf16 = _distill.cpu_has_bf16()
+        log(f"bf16 autocast {'on' if a.bf16 else 'off'} (the CPU {'has' if a.bf16 else 'has no'} bf16 units; "
+            "--bf16 / --no-bf16 choose)")
     _train.require_at_least_one(a, ("steps", "n_envs", "n_steps", "epochs", "minibatch"), FinetuneError)
     if a.temperature_end is None:
         a.temperature_end = a.temperature

@@ -62,6 +62,14 @@ def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
     assert len((out / "evals.csv").read_text().strip().splitlines()) == 3  # header + 2 evaluations
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["level"] == "exp3" and cfg["hyperparameters"]["temperature"] == 0.5
+    # bf16 autocast follows the CPU unless told, as in distill.py (emulated bf16 is 9x slower).
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from distill import cpu_has_bf16
+    finally:
+        sys.path.pop(0)
+    assert cfg["hyperparameters"]["bf16"] is cpu_has_bf16()
+    assert f"bf16 autocast {'on' if cpu_has_bf16() else 'off'} (the CPU" in r.stdout + r.stderr
 
     def weights(p):
         return {i.name: numpy_helper.to_array(i) for i in onnx.load(str(p)).graph.initializer}
