@@ -456,6 +456,16 @@ def accuracy_on(algo, model, data: FrameData, start: int, bf16: bool, batch: int
     return correct / len(rows)
 
 
+def anchor_probs(algo, policy, obs: np.ndarray, bf16: bool) -> np.ndarray:
+    """The action distribution of a frozen copy of the starting student (repair mode's
+    anchor), float32 [B, 4]."""
+    import torch
+
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        logits = student_logits(algo, policy, torch.from_numpy(obs).float())
+    return torch.softmax(logits.float(), 1).numpy()
+
+
 def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
     import torch
 
@@ -467,12 +477,15 @@ def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
 # --------------------------------------------------------------------------- collection
 
 def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: float, beta: float, bf16: bool,
-            rng, seed: int, channels: int, teacher, replay: np.ndarray | None = None) -> dict:
+            rng, seed: int, channels: int, teacher, replay: np.ndarray | None = None, anchor=None,
+            repair_from: int = 0) -> dict:
     """Steps the vector env `steps` env-steps; every live state becomes a sample labelled
     by `teacher`. `drive`: "expert" (the teacher) or "student" (the teacher w.p. beta).
     The executed actions are returned (`actions`, uint8 [steps // n, n]); given back as
     `replay`, they are executed instead of the driver's (and `rng` is not drawn from), which
-    rebuilds the same frames, states and labels: the engine is deterministic."""
+    rebuilds the same frames, states and labels: the engine is deterministic.
+    With `anchor` (repair mode) a state before step `repair_from` of its episode is labelled
+    by the anchor network's own distribution instead of the teacher's."""
     n = vec.num_envs
     n_steps = max(1, steps // n)
     if replay is not None and replay.shape != (n_steps, n):
@@ -484,6 +497,8 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
     new = data.add_frames(obs[:, -channels:])
     stacks = np.repeat(new[:, None], hist, axis=1)
     pending = np.zeros(n, bool)
+    ep_step = np.zeros(n, np.int64)  # each env's step within its episode
+    repaired = 0
     episodes = successes = 0
     t0 = time.time()
     t_expert = t_student = 0.0
@@ -492,6 +507,13 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
         labels, probs = teacher.label(vec, ~pending)
         t_expert += time.time() - t
         live = ~pending
+        if anchor is not None:
+            own = anchor_probs(algo, anchor, obs, bf16)
+            late = ep_step >= repair_from
+            probs = np.where(late[:, None], np.eye(4, dtype=np.float32)[labels] if probs is None else probs, own)
+            probs = probs.astype(np.float16)
+            labels = np.where(late, labels, own.argmax(1))
+            repaired += int((late & live).sum())
         data.add_samples(stacks[live], labels[live], None if probs is None else probs[live],
                          np.asarray(vec.states())[live])
         if replay is not None:
@@ -514,6 +536,7 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
         stacks = np.where(pending[:, None], np.repeat(new[:, None], hist, axis=1),
                           np.concatenate([stacks[:, 1:], new[:, None]], axis=1))
         ended = term | trunc
+        ep_step = np.where(pending, 0, ep_step + 1)
         episodes += int(ended.sum())
         successes += int(sum(s for s, e in zip(vec.successes(), ended) if e))
         pending = ended.copy()
@@ -523,17 +546,18 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
             raise DistillError("internal: the frame-index stacks disagree with the observations")
     dt = time.time() - t0
     return {"episodes": episodes, "success_rate": successes / max(episodes, 1), "collect_s": dt,
-            "expert_s": t_expert, "student_s": t_student, "actions": executed}
+            "expert_s": t_expert, "student_s": t_student, "actions": executed, "teacher_labelled": repaired}
 
 
 def evaluate_student(bge, algo, model, level: Path, overrides: dict, episodes: int, seed: int, bf16: bool,
-                     batch: int = 16) -> float:
-    """Greedy success rate over episodes seeded as `bge eval --seed SEED` seeds them."""
+                     batch: int = 16, metrics: bool = False):
+    """Greedy success rate over episodes seeded as `bge eval --seed SEED` seeds them (with
+    `metrics`, all of `bge.metrics`' dict)."""
     from bge.evaluation import evaluate_seeded
 
     m = evaluate_seeded(lambda obs: act_student(algo, model, obs, bf16), str(level), episodes, seed,
                         overrides=overrides, batch=batch)
-    return float(m["success_rate"])
+    return m if metrics else float(m["success_rate"])
 
 
 # --------------------------------------------------------------------------- main
@@ -566,6 +590,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with a state teacher: label with its choice improved by H-step rollouts "
                          "(tools/rollouts.py; 0: the teacher alone, the default)")
     _rollouts.add_args(ap, prefix="rollout-", horizon=False)
+    ap.add_argument("--repair-from", type=int, default=0, metavar="STEP",
+                    help="repair mode (needs --init-from): the student drives every round, round 0 too; a state "
+                         "at step STEP or later of its episode (where a student that should have finished "
+                         "loops or wanders) is labelled by the teacher, an earlier one by the starting "
+                         "student's own distribution, so what it already does well is kept (0: off)")
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning (default 4)")
     ap.add_argument("--bc-steps", type=int, default=60000, help="expert-driven labelled steps (default 60,000)")
     ap.add_argument("--dagger-steps", type=int, default=40000, help="student-driven labelled steps per round")
@@ -693,7 +722,8 @@ def write_resume(out: Path, a, level: Path, round_actions: list, rows: list, rng
         "rng": rng.bit_generator.state, "wall_s": round(wall_s, 1)})
 
 
-def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teacher, channels: int, bf16: bool, rng):
+def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teacher, channels: int, bf16: bool, rng,
+                  anchor=None):
     """Rebuilds the data of the run's finished rounds by replaying their recorded actions
     (labelled again by the teacher), checks each round against its record, and loads the
     last round's student (network and optimizer) and the rng state. Returns the rounds'
@@ -710,9 +740,10 @@ def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teache
     rows = state["rows"]
     t0 = time.time()
     for r, (row, acts) in enumerate(zip(rows, actions)):
-        steps, seed = (a.bc_steps, a.seed) if r == 0 else (a.dagger_steps, a.seed + 7919 * r)
+        steps = a.bc_steps if r == 0 else a.dagger_steps
+        seed = a.seed + 7919 * r if (r > 0 or anchor is not None) else a.seed
         c = collect(vec, data, steps, "replay", model, a.algo, 0.0, 0.0, bf16, rng, seed, channels, teacher,
-                    replay=acts)
+                    replay=acts, anchor=anchor, repair_from=a.repair_from)
         if (c["episodes"], data.n) != (row["collect_episodes"], row["samples"]) or \
                 round(c["success_rate"], 3) != row["collect_success"]:
             raise DistillError(f"--resume: round {r} replays to {c['episodes']} episodes, {data.n} samples, success "
@@ -781,6 +812,21 @@ def run(a) -> int:
     if a.init_from is not None and not a.resume:
         init_student(model, a.algo, a.init_from)
         log(f"student starts from {a.init_from}")
+    anchor = None
+    if a.repair_from < 0:
+        raise DistillError(f"--repair-from must be at least 0, found {a.repair_from}")
+    if a.repair_from > 0:
+        if a.init_from is None:
+            raise DistillError("--repair-from repairs a student: give it with --init-from")
+        if a.teacher_reload:
+            raise DistillError("--repair-from keeps the starting student's labels, which --teacher-reload would "
+                               "overwrite: drop one of them")
+        frozen, _ = make_student(a.algo, level, overrides, a.lr, a.seed)
+        init_student(frozen, a.algo, a.init_from)
+        anchor = frozen.policy
+        anchor.set_training_mode(False)
+        log(f"repair mode: the teacher labels states from step {a.repair_from} of an episode on, "
+            f"{a.init_from} the earlier ones")
     aux = AuxHead(features_dim(a.algo, model.policy), vec.state_len, a.lr, a.aux) if a.aux > 0 else None
     rows, round_actions = [], []
     for path in a.demos:
@@ -788,7 +834,8 @@ def run(a) -> int:
         log(f"{path}: {k} demonstration samples")
     first = 0
     if a.resume:
-        rows, round_actions, wall_before = replay_rounds(a, out, level, vec, data, model, teacher, channels, bf16, rng)
+        rows, round_actions, wall_before = replay_rounds(a, out, level, vec, data, model, teacher, channels, bf16, rng,
+                                                         anchor)
         t_start -= wall_before
         first = len(rows)
         if first > a.rounds:
@@ -796,7 +843,11 @@ def run(a) -> int:
     for r in range(first, a.rounds + 1):
         t_round = time.time()
         start = data.n
-        if r == 0:
+        if anchor is not None:  # repair: the student drives every round
+            c = collect(vec, data, a.bc_steps if r == 0 else a.dagger_steps, "student", model, a.algo, a.noise * 0.5,
+                        0.0, bf16, rng, a.seed + 7919 * r, channels, teacher, anchor=anchor,
+                        repair_from=a.repair_from)
+        elif r == 0:
             c = collect(vec, data, a.bc_steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, a.seed, channels,
                         teacher)
         else:
@@ -809,10 +860,13 @@ def run(a) -> int:
             log(f"teacher {teacher.name} changed: relabelled the data ({relabelled} of {data.n} choices changed)")
         new_acc = accuracy_on(a.algo, model, data, start, bf16) if r > 0 or a.init_from is not None else None
         tr = train_round(a.algo, model, data, a.epochs, a.batch_size, bf16, a.shift, rng, aux)
-        succ = None
+        succ = trunc = None
         if a.eval_episodes > 0:
-            succ = evaluate_student(bge, a.algo, model, level, overrides, a.eval_episodes, a.eval_seed, bf16)
-        row = {"round": r, "samples": data.n, "driver": "expert" if r == 0 else f"student (beta {a.beta ** r:.3f})",
+            m = evaluate_student(bge, a.algo, model, level, overrides, a.eval_episodes, a.eval_seed, bf16, metrics=True)
+            succ, trunc = float(m["success_rate"]), float(m["truncation_rate"])
+        driver = ("student (repair)" if anchor is not None else "expert" if r == 0
+                  else f"student (beta {a.beta ** r:.3f})")
+        row = {"round": r, "samples": data.n, "driver": driver, "teacher_labelled": c["teacher_labelled"],
                "collect_episodes": c["episodes"], "collect_success": round(c["success_rate"], 3),
                "collect_s": round(c["collect_s"], 1),
                "expert_label_s": round(c["expert_s"], 2), "train_s": round(tr["train_s"], 1),
@@ -820,7 +874,7 @@ def run(a) -> int:
                "train_acc": round(tr["train_acc"], 3),
                "new_acc": None if new_acc is None else round(new_acc, 3), "relabelled": relabelled,
                "aux_loss": None if tr["aux_loss"] is None else round(tr["aux_loss"], 4), "student_success": succ,
-               "round_s": round(time.time() - t_round, 1)}
+               "student_truncation": trunc, "round_s": round(time.time() - t_round, 1)}
         rows.append(row)
         log(json.dumps(row))
         with open(out / "rounds.csv", "w", newline="") as f:
@@ -855,7 +909,7 @@ def run(a) -> int:
     _train.write_json(out / "run.json", run_info)
     # What tools/model_card.py reads.
     hp = {k: getattr(a, k) for k in ("rounds", "bc_steps", "dagger_steps", "epochs", "n_envs", "batch_size", "lr",
-                                     "aux", "shift", "noise", "beta", "curriculum")}
+                                     "aux", "shift", "noise", "beta", "curriculum", "repair_from")}
     hp["bf16"] = bf16
     hp["teacher"] = teacher.name
     hp["teacher_rollouts"] = a.teacher_rollouts
