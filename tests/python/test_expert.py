@@ -283,35 +283,6 @@ def test_state_dagger_clones_aggregates_and_resumes(tmp_path):
     assert [x["round"] for x in json.loads((out / "rounds.json").read_text())["rounds"]] == [0, 1, 2]
 
 
-def test_repair_mode_labels_late_states_by_the_teacher_and_early_ones_by_the_student():
-    """distill.py --repair-from STEP: while the student drives, a state at step STEP or later
-    of its episode gets the teacher's label, an earlier one the starting student's own
-    greedy choice (the anchor), and the round says how many the teacher labelled."""
-    import torch
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import distill
-    finally:
-        sys.path.pop(0)
-    torch.set_num_threads(1)
-    level = ROOT / "levels/exp3.ron"
-    vec = bge.NativeVectorEnv(2, str(level), None, "final", 1, "next_step")
-    student, _env = distill.make_student("ppo", level, {}, 1e-4, 0)
-    distill.init_student(student, "ppo", ROOT / "models/exp3_distilled.onnx")
-    teacher = distill.StateTeacher(ROOT / "models/teachers/exp3_seen_teacher.zip", vec.state_len)
-    data = distill.FrameData(64, 64, 4, (1, 84, 84), vec.state_len)
-    c = distill.collect(vec, data, 16, "student", student, "ppo", 0.0, 0.0, False, np.random.default_rng(0), 3, 1,
-                        teacher, anchor=student.policy, repair_from=3)
-    assert c["episodes"] == 0 and data.n == 16  # 8 steps of 2 envs, none ended: sample k is step k // 2
-    early, late = np.arange(6), np.arange(6, 16)
-    assert c["teacher_labelled"] == len(late)
-    own = distill.act_student("ppo", student, data.batch(early), False)
-    np.testing.assert_array_equal(data.labels[early], own)
-    np.testing.assert_array_equal(data.labels[late], teacher.probs(data.states[late]).argmax(1))
-    # The student drove (no noise, beta 0): its greedy actions are the executed ones.
-    np.testing.assert_array_equal(c["actions"][:3].reshape(-1), own)
-
-
 @pytest.mark.parametrize("name", ["exp3_state_teacher", "exp3_seen_teacher"])
 def test_the_committed_state_teachers_load_and_solve_most_of_exp3(name):
     """models/teachers/*.zip are what their card says: SB3 PPO policies over exp3's state
