@@ -456,16 +456,6 @@ def accuracy_on(algo, model, data: FrameData, start: int, bf16: bool, batch: int
     return correct / len(rows)
 
 
-def anchor_probs(algo, policy, obs: np.ndarray, bf16: bool) -> np.ndarray:
-    """The action distribution of a frozen copy of the starting student (repair mode's
-    anchor), float32 [B, 4]."""
-    import torch
-
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        logits = student_logits(algo, policy, torch.from_numpy(obs).float())
-    return torch.softmax(logits.float(), 1).numpy()
-
-
 def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
     import torch
 
@@ -477,15 +467,12 @@ def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
 # --------------------------------------------------------------------------- collection
 
 def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: float, beta: float, bf16: bool,
-            rng, seed: int, channels: int, teacher, replay: np.ndarray | None = None, anchor=None,
-            repair_from: int = 0) -> dict:
+            rng, seed: int, channels: int, teacher, replay: np.ndarray | None = None) -> dict:
     """Steps the vector env `steps` env-steps; every live state becomes a sample labelled
     by `teacher`. `drive`: "expert" (the teacher) or "student" (the teacher w.p. beta).
     The executed actions are returned (`actions`, uint8 [steps // n, n]); given back as
     `replay`, they are executed instead of the driver's (and `rng` is not drawn from), which
-    rebuilds the same frames, states and labels: the engine is deterministic.
-    With `anchor` (repair mode) a state before step `repair_from` of its episode is labelled
-    by the anchor network's own distribution instead of the teacher's."""
+    rebuilds the same frames, states and labels: the engine is deterministic."""
     n = vec.num_envs
     n_steps = max(1, steps // n)
     if replay is not None and replay.shape != (n_steps, n):
@@ -497,8 +484,6 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
     new = data.add_frames(obs[:, -channels:])
     stacks = np.repeat(new[:, None], hist, axis=1)
     pending = np.zeros(n, bool)
-    ep_step = np.zeros(n, np.int64)  # each env's step within its episode
-    repaired = 0
     episodes = successes = 0
     t0 = time.time()
     t_expert = t_student = 0.0
@@ -507,13 +492,6 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
         labels, probs = teacher.label(vec, ~pending)
         t_expert += time.time() - t
         live = ~pending
-        if anchor is not None:
-            own = anchor_probs(algo, anchor, obs, bf16)
-            late = ep_step >= repair_from
-            probs = np.where(late[:, None], np.eye(4, dtype=np.float32)[labels] if probs is None else probs, own)
-            probs = probs.astype(np.float16)
-            labels = np.where(late, labels, own.argmax(1))
-            repaired += int((late & live).sum())
         data.add_samples(stacks[live], labels[live], None if probs is None else probs[live],
                          np.asarray(vec.states())[live])
         if replay is not None:
@@ -536,7 +514,6 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
         stacks = np.where(pending[:, None], np.repeat(new[:, None], hist, axis=1),
                           np.concatenate([stacks[:, 1:], new[:, None]], axis=1))
         ended = term | trunc
-        ep_step = np.where(pending, 0, ep_step + 1)
         episodes += int(ended.sum())
         successes += int(sum(s for s, e in zip(vec.successes(), ended) if e))
         pending = ended.copy()
@@ -546,7 +523,7 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
             raise DistillError("internal: the frame-index stacks disagree with the observations")
     dt = time.time() - t0
     return {"episodes": episodes, "success_rate": successes / max(episodes, 1), "collect_s": dt,
-            "expert_s": t_expert, "student_s": t_student, "actions": executed, "teacher_labelled": repaired}
+            "expert_s": t_expert, "student_s": t_student, "actions": executed}
 
 
 def evaluate_student(bge, algo, model, level: Path, overrides: dict, episodes: int, seed: int, bf16: bool,
@@ -590,11 +567,6 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with a state teacher: label with its choice improved by H-step rollouts "
                          "(tools/rollouts.py; 0: the teacher alone, the default)")
     _rollouts.add_args(ap, prefix="rollout-", horizon=False)
-    ap.add_argument("--repair-from", type=int, default=0, metavar="STEP",
-                    help="repair mode (needs --init-from): the student drives every round, round 0 too; a state "
-                         "at step STEP or later of its episode (where a student that should have finished "
-                         "loops or wanders) is labelled by the teacher, an earlier one by the starting "
-                         "student's own distribution, so what it already does well is kept (0: off)")
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning (default 4)")
     ap.add_argument("--bc-steps", type=int, default=60000, help="expert-driven labelled steps (default 60,000)")
     ap.add_argument("--dagger-steps", type=int, default=40000, help="student-driven labelled steps per round")
@@ -722,8 +694,7 @@ def write_resume(out: Path, a, level: Path, round_actions: list, rows: list, rng
         "rng": rng.bit_generator.state, "wall_s": round(wall_s, 1)})
 
 
-def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teacher, channels: int, bf16: bool, rng,
-                  anchor=None):
+def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teacher, channels: int, bf16: bool, rng):
     """Rebuilds the data of the run's finished rounds by replaying their recorded actions
     (labelled again by the teacher), checks each round against its record, and loads the
     last round's student (network and optimizer) and the rng state. Returns the rounds'
@@ -740,10 +711,9 @@ def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teache
     rows = state["rows"]
     t0 = time.time()
     for r, (row, acts) in enumerate(zip(rows, actions)):
-        steps = a.bc_steps if r == 0 else a.dagger_steps
-        seed = a.seed + 7919 * r if (r > 0 or anchor is not None) else a.seed
+        steps, seed = (a.bc_steps, a.seed) if r == 0 else (a.dagger_steps, a.seed + 7919 * r)
         c = collect(vec, data, steps, "replay", model, a.algo, 0.0, 0.0, bf16, rng, seed, channels, teacher,
-                    replay=acts, anchor=anchor, repair_from=a.repair_from)
+                    replay=acts)
         if (c["episodes"], data.n) != (row["collect_episodes"], row["samples"]) or \
                 round(c["success_rate"], 3) != row["collect_success"]:
             raise DistillError(f"--resume: round {r} replays to {c['episodes']} episodes, {data.n} samples, success "
@@ -812,21 +782,6 @@ def run(a) -> int:
     if a.init_from is not None and not a.resume:
         init_student(model, a.algo, a.init_from)
         log(f"student starts from {a.init_from}")
-    anchor = None
-    if a.repair_from < 0:
-        raise DistillError(f"--repair-from must be at least 0, found {a.repair_from}")
-    if a.repair_from > 0:
-        if a.init_from is None:
-            raise DistillError("--repair-from repairs a student: give it with --init-from")
-        if a.teacher_reload:
-            raise DistillError("--repair-from keeps the starting student's labels, which --teacher-reload would "
-                               "overwrite: drop one of them")
-        frozen, _ = make_student(a.algo, level, overrides, a.lr, a.seed)
-        init_student(frozen, a.algo, a.init_from)
-        anchor = frozen.policy
-        anchor.set_training_mode(False)
-        log(f"repair mode: the teacher labels states from step {a.repair_from} of an episode on, "
-            f"{a.init_from} the earlier ones")
     aux = AuxHead(features_dim(a.algo, model.policy), vec.state_len, a.lr, a.aux) if a.aux > 0 else None
     rows, round_actions = [], []
     for path in a.demos:
@@ -834,8 +789,7 @@ def run(a) -> int:
         log(f"{path}: {k} demonstration samples")
     first = 0
     if a.resume:
-        rows, round_actions, wall_before = replay_rounds(a, out, level, vec, data, model, teacher, channels, bf16, rng,
-                                                         anchor)
+        rows, round_actions, wall_before = replay_rounds(a, out, level, vec, data, model, teacher, channels, bf16, rng)
         t_start -= wall_before
         first = len(rows)
         if first > a.rounds:
@@ -843,11 +797,7 @@ def run(a) -> int:
     for r in range(first, a.rounds + 1):
         t_round = time.time()
         start = data.n
-        if anchor is not None:  # repair: the student drives every round
-            c = collect(vec, data, a.bc_steps if r == 0 else a.dagger_steps, "student", model, a.algo, a.noise * 0.5,
-                        0.0, bf16, rng, a.seed + 7919 * r, channels, teacher, anchor=anchor,
-                        repair_from=a.repair_from)
-        elif r == 0:
+        if r == 0:
             c = collect(vec, data, a.bc_steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, a.seed, channels,
                         teacher)
         else:
@@ -864,9 +814,8 @@ def run(a) -> int:
         if a.eval_episodes > 0:
             m = evaluate_student(bge, a.algo, model, level, overrides, a.eval_episodes, a.eval_seed, bf16, metrics=True)
             succ, trunc = float(m["success_rate"]), float(m["truncation_rate"])
-        driver = ("student (repair)" if anchor is not None else "expert" if r == 0
-                  else f"student (beta {a.beta ** r:.3f})")
-        row = {"round": r, "samples": data.n, "driver": driver, "teacher_labelled": c["teacher_labelled"],
+        driver = "expert" if r == 0 else f"student (beta {a.beta ** r:.3f})"
+        row = {"round": r, "samples": data.n, "driver": driver,
                "collect_episodes": c["episodes"], "collect_success": round(c["success_rate"], 3),
                "collect_s": round(c["collect_s"], 1),
                "expert_label_s": round(c["expert_s"], 2), "train_s": round(tr["train_s"], 1),
@@ -909,7 +858,7 @@ def run(a) -> int:
     _train.write_json(out / "run.json", run_info)
     # What tools/model_card.py reads.
     hp = {k: getattr(a, k) for k in ("rounds", "bc_steps", "dagger_steps", "epochs", "n_envs", "batch_size", "lr",
-                                     "aux", "shift", "noise", "beta", "curriculum", "repair_from")}
+                                     "aux", "shift", "noise", "beta", "curriculum")}
     hp["bf16"] = bf16
     hp["teacher"] = teacher.name
     hp["teacher_rollouts"] = a.teacher_rollouts
