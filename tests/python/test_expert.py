@@ -122,6 +122,7 @@ def test_short_distillation_trains_exports_and_evaluates(tmp_path, algo):
                        text=True, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "student starts from" in r.stdout
+    base[base.index("--out") + 1] = str(tmp_path / "bad")
     r = subprocess.run(base + ["--init-from", "Cargo.toml"], cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode != 0 and "--init-from Cargo.toml: not an SB3" in r.stdout + r.stderr, r.stdout + r.stderr
 
