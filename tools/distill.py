@@ -128,8 +128,9 @@ class ExpertTeacher:
 
 def cpu_has_bf16() -> bool:
     """Whether torch runs bfloat16 on this CPU's own units (AMX tiles or AVX512-BF16). Without
-    them bf16 autocast is emulated: Nature CNN training, batch 256, 2 threads, torch 2.15,
-    ran 88 samples/s under bf16 against 823 in float32 on an AVX2-only AMD EPYC, and 5.3k
+    them bf16 autocast is emulated: this tool's training step (batch 256, 2 threads, torch
+    2.15) ran 145 samples/s under bf16 against 1,905 in float32 on an AVX2-only AMD EPYC; the
+    Nature CNN trained at 5.3k
     against 2.0k on an AMX Xeon."""
     import torch
 
@@ -577,7 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
                     help="bf16 autocast for training and acting (default: on when the CPU has bf16 units, AMX or "
                          "AVX512-BF16, where it measured 2.6x faster training than float32; off elsewhere, e.g. "
-                         "an AVX2-only CPU, where it measured 9x slower)")
+                         "an AVX2-only CPU, where it measured 13x slower)")
     ap.add_argument("--aux", type=float, default=0.0, metavar="WEIGHT",
                     help="weight of an auxiliary loss regressing the state vector from the student's "
                          "trunk (training only; 0: none, the default)")

@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
                     help="run the convolutions under torch.autocast(bfloat16) (default: on where the CPU has bf16 "
                          "units, AMX or AVX512-BF16, as tools/distill.py decides; off elsewhere, where bf16 is "
-                         "emulated and about 9x slower); the heads and critics stay float32")
+                         "emulated and about 13x slower); the heads and critics stay float32")
     ap.add_argument("--eval-every", type=int, default=500_000)
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--eval-seed", type=int, default=1000)

@@ -104,7 +104,7 @@ def test_short_distillation_trains_exports_and_evaluates(tmp_path, algo):
     assert rounds[0].startswith("round,samples,") and len(rounds) == 3
     run = json.loads((out / "run.json").read_text())
     assert run["algo"] == algo and run["samples"] > 384
-    # bf16 autocast follows the CPU unless told (emulated bf16 is 9x slower than float32).
+    # bf16 autocast follows the CPU unless told (emulated bf16 is 13x slower than float32).
     sys.path.insert(0, str(ROOT / "tools"))
     from distill import cpu_has_bf16
     assert run["bf16"] is cpu_has_bf16() and f"bf16 autocast {'on' if run['bf16'] else 'off'} (the CPU" in r.stdout

@@ -62,7 +62,7 @@ def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
     assert len((out / "evals.csv").read_text().strip().splitlines()) == 3  # header + 2 evaluations
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["level"] == "exp3" and cfg["hyperparameters"]["temperature"] == 0.5
-    # bf16 autocast follows the CPU unless told, as in distill.py (emulated bf16 is 9x slower).
+    # bf16 autocast follows the CPU unless told, as in distill.py (emulated bf16 is 13x slower).
     sys.path.insert(0, str(ROOT / "tools"))
     try:
         from distill import cpu_has_bf16
