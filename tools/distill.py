@@ -130,8 +130,7 @@ def cpu_has_bf16() -> bool:
     """Whether torch runs bfloat16 on this CPU's own units (AMX tiles or AVX512-BF16). Without
     them bf16 autocast is emulated: this tool's training step (batch 256, 2 threads, torch
     2.15) ran 145 samples/s under bf16 against 1,905 in float32 on an AVX2-only AMD EPYC; the
-    Nature CNN trained at 5.3k
-    against 2.0k on an AMX Xeon."""
+    Nature CNN trained at 5.3k against 2.0k on an AMX Xeon."""
     import torch
 
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
