@@ -47,6 +47,7 @@ import os
 import subprocess
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -706,7 +707,7 @@ def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teache
     try:
         with np.load(out / COLLECT_FILE) as f:
             actions = [f[f"round{r}"] for r in range(state["rounds_done"] + 1)]
-    except (OSError, KeyError, ValueError) as e:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise DistillError(f"--resume: {out / COLLECT_FILE}: the recorded actions are missing or damaged ({e})") from e
     rows = state["rows"]
     t0 = time.time()

@@ -166,6 +166,13 @@ def test_distillation_resumes_from_its_recorded_actions(tmp_path):
     assert "resume: replayed rounds 0-1" in r.stdout + r.stderr
     assert rounds(cut) == rounds(whole)
     assert json.loads((cut / "resume.json").read_text())["rounds_done"] == 2
+    # A damaged record of the actions is an error naming the file, not a traceback.
+    good = (cut / "collect.npz").read_bytes()
+    (cut / "collect.npz").write_bytes(good[:len(good) // 2])
+    r = subprocess.run(resume[:-4] + ["--rounds", "3"], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode != 0 and "collect.npz: the recorded actions are missing or damaged" in r.stdout + r.stderr, \
+        r.stdout + r.stderr
+    (cut / "collect.npz").write_bytes(good)
     # A level that changed since cannot be replayed.
     level.write_text(level.read_text() + "\n// edited\n")
     r = subprocess.run(resume[:-4] + ["--rounds", "3"], cwd=ROOT, capture_output=True, text=True, timeout=900)
