@@ -138,6 +138,16 @@ def cpu_has_bf16() -> bool:
     return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
 
 
+def resolve_bf16(flag: bool | None, log) -> bool:
+    """`--bf16` / `--no-bf16` as given, or else whether the CPU has bf16 units (logged)."""
+    if flag is not None:
+        return flag
+    on = cpu_has_bf16()
+    log(f"bf16 autocast {'on' if on else 'off'} (the CPU {'has' if on else 'has no'} bf16 units; "
+        "--bf16 / --no-bf16 choose)")
+    return on
+
+
 class StateTeacher:
     """A policy over the privileged state vector (`tools/train.py --obs state`, SB3 PPO/A2C
     MlpPolicy): its action distribution for every environment's `vec.states()`. A network
@@ -621,11 +631,12 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     a = build_parser().parse_args(argv)
     try:
+        state = None
         if a.resume:
-            a = resume_args(a, given_options(argv))
+            a, state = resume_args(a, given_options(argv))
         elif a.level is None:
             raise DistillError("--level is required (unless --resume)")
-        return run(a)
+        return run(a, state)
     except (DistillError, ExportError, _train.TrainError) as e:
         print(f"distill: {e}", file=sys.stderr)
         return 1
@@ -641,19 +652,22 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def arg_json(v):
+    """An option's value as resume.json keeps it (paths as strings)."""
+    if isinstance(v, list):
+        return [arg_json(x) for x in v]
+    return str(v) if isinstance(v, Path) else v
+
+
 def saved_args(a) -> dict:
     """The settings a resumed run keeps, as JSON values."""
-    out = {}
-    for k, v in vars(a).items():
-        if k in ("resume",):
-            continue
-        out[k] = [str(x) for x in v] if k == "demos" else (str(v) if isinstance(v, Path) else v)
-    return out
+    return {k: arg_json(v) for k, v in vars(a).items() if k != "resume"}
 
 
 def resume_args(a, given: dict):
-    """The run's own settings from OUT/resume.json, with what the command line may change;
-    any other option given with a different value is refused, naming both."""
+    """The run's own settings from OUT/resume.json, with what the command line may change,
+    and the file's contents; any other option given with a different value is refused,
+    naming both."""
     path = a.out / RESUME_FILE
     if not path.is_file():
         raise DistillError(f"--resume: {path} not found (no finished round to continue from)")
@@ -665,7 +679,7 @@ def resume_args(a, given: dict):
     for k, v in given.items():
         if k in ("resume", "out") or k in RESUME_MAY_CHANGE:
             continue
-        mine = [str(x) for x in v] if k == "demos" else (str(v) if isinstance(v, Path) else v)
+        mine = arg_json(v)
         if k not in saved or mine != saved[k]:
             flag = "--" + k.replace("_", "-")
             raise DistillError(f"--resume: {flag} {mine} differs from the run's {saved.get(k)} ({path}); "
@@ -675,14 +689,19 @@ def resume_args(a, given: dict):
             continue
         if k == "demos":
             v = [Path(x) for x in v]
-        elif k in ("init_from",) and v is not None:
+        elif k == "init_from" and v is not None:
             v = Path(v)
         setattr(a, k, v)
-    a.resume_state = state
-    return a
+    return a, state
 
 
-def write_resume(out: Path, a, level: Path, round_actions: list, rows: list, rng, wall_s: float) -> None:
+def round_plan(a, r: int) -> tuple[int, int]:
+    """(labelled steps, reset seed) of round `r`: behaviour cloning in round 0, DAgger after."""
+    return (a.bc_steps if r == 0 else a.dagger_steps), a.seed + 7919 * r
+
+
+def write_resume(out: Path, a, level: Path, level_sha256: str, round_actions: list, rows: list, rng,
+                 wall_s: float) -> None:
     """What `--resume` needs after a finished round, written atomically: the executed
     actions of every round (the frames, states and labels are rebuilt from them), then the
     settings, the rng state and the round's student (`model_round<R>.zip`, already saved)."""
@@ -690,18 +709,18 @@ def write_resume(out: Path, a, level: Path, round_actions: list, rows: list, rng
     np.savez_compressed(tmp, **{f"round{r}": x for r, x in enumerate(round_actions)})
     os.replace(tmp, out / COLLECT_FILE)
     _train.write_json(out / RESUME_FILE, {
-        "version": 1, "args": saved_args(a), "level_file": str(level), "level_sha256": file_sha256(level),
+        "version": 1, "args": saved_args(a), "level_file": str(level), "level_sha256": level_sha256,
         "rounds_done": len(rows) - 1, "model": f"model_round{len(rows) - 1}.zip", "rows": rows,
         "rng": rng.bit_generator.state, "wall_s": round(wall_s, 1)})
 
 
-def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teacher, channels: int, bf16: bool, rng):
+def replay_rounds(a, state: dict, out: Path, level: Path, level_sha256: str, vec, data: FrameData, model, teacher,
+                  channels: int, bf16: bool, rng):
     """Rebuilds the data of the run's finished rounds by replaying their recorded actions
     (labelled again by the teacher), checks each round against its record, and loads the
     last round's student (network and optimizer) and the rng state. Returns the rounds'
     rows and actions and the wall time they took."""
-    state = a.resume_state
-    if state.get("level_sha256") != file_sha256(level):
+    if state.get("level_sha256") != level_sha256:
         raise DistillError(f"--resume: {level} has changed since the run's rounds were collected "
                            "(its sha256 differs), so they cannot be replayed; start a new run")
     try:
@@ -712,7 +731,7 @@ def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teache
     rows = state["rows"]
     t0 = time.time()
     for r, (row, acts) in enumerate(zip(rows, actions)):
-        steps, seed = (a.bc_steps, a.seed) if r == 0 else (a.dagger_steps, a.seed + 7919 * r)
+        steps, seed = round_plan(a, r)
         c = collect(vec, data, steps, "replay", model, a.algo, 0.0, 0.0, bf16, rng, seed, channels, teacher,
                     replay=acts)
         if (c["episodes"], data.n) != (row["collect_episodes"], row["samples"]) or \
@@ -731,7 +750,7 @@ def replay_rounds(a, out: Path, level: Path, vec, data: FrameData, model, teache
     return rows, actions, float(state.get("wall_s", 0.0))
 
 
-def run(a) -> int:
+def run(a, resume_state: dict | None = None) -> int:
     import torch
 
     import bge
@@ -742,6 +761,7 @@ def run(a) -> int:
         if getattr(a, name) < (0 if name == "rounds" else 1):
             raise DistillError(f"--{name.replace('_', '-')} must be at least {0 if name == 'rounds' else 1}")
     level = _train.resolve_level(a.level)
+    level_sha256 = file_sha256(level)
     overrides = _train.parse_kv(a.set, "--set")
     out: Path = a.out
     if not a.resume and (out / RESUME_FILE).exists():
@@ -750,9 +770,9 @@ def run(a) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(a.seed)
     torch.manual_seed(a.seed)
-    bf16 = a.bf16 if a.bf16 is not None else cpu_has_bf16()
-    log(f"bf16 autocast {'on' if bf16 else 'off'}" + ("" if a.bf16 is not None else
-        f" (the CPU {'has' if bf16 else 'has no'} bf16 units; --bf16 / --no-bf16 choose)"))
+    bf16 = resolve_bf16(a.bf16, log)
+    if a.bf16 is not None:
+        log(f"bf16 autocast {'on' if bf16 else 'off'}")
     t_start = time.time()
 
     vec = bge.NativeVectorEnv(a.n_envs, str(level), overrides, a.curriculum, a.threads, "next_step")
@@ -790,7 +810,8 @@ def run(a) -> int:
         log(f"{path}: {k} demonstration samples")
     first = 0
     if a.resume:
-        rows, round_actions, wall_before = replay_rounds(a, out, level, vec, data, model, teacher, channels, bf16, rng)
+        rows, round_actions, wall_before = replay_rounds(a, resume_state, out, level, level_sha256, vec, data, model,
+                                                         teacher, channels, bf16, rng)
         t_start -= wall_before
         first = len(rows)
         if first > a.rounds:
@@ -798,13 +819,12 @@ def run(a) -> int:
     for r in range(first, a.rounds + 1):
         t_round = time.time()
         start = data.n
+        steps, seed = round_plan(a, r)
         if r == 0:
-            c = collect(vec, data, a.bc_steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, a.seed, channels,
-                        teacher)
+            c = collect(vec, data, steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, seed, channels, teacher)
         else:
-            beta = a.beta ** r
-            c = collect(vec, data, a.dagger_steps, "student", model, a.algo, a.noise * 0.5, beta, bf16, rng,
-                        a.seed + 7919 * r, channels, teacher)
+            c = collect(vec, data, steps, "student", model, a.algo, a.noise * 0.5, a.beta ** r, bf16, rng, seed,
+                        channels, teacher)
         relabelled = None
         if a.teacher_reload and isinstance(teacher, StateTeacher) and teacher.reload_if_changed():
             relabelled = teacher.relabel(data)
@@ -835,7 +855,7 @@ def run(a) -> int:
         # Every round's student too: the last round is not always the best one.
         model.save(out / f"model_round{r}.zip")
         round_actions.append(c["actions"])
-        write_resume(out, a, level, round_actions, rows, rng, time.time() - t_start)
+        write_resume(out, a, level, level_sha256, round_actions, rows, rng, time.time() - t_start)
 
     obs_meta = {"history_len": hist, "grayscale": bool(cfg["grayscale"]), "transpose": bool(cfg["transpose"]),
                 "act_repeat": int(cfg["agent_act_repeat"])}

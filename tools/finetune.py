@@ -163,10 +163,7 @@ def run(a) -> int:
     overrides = _train.parse_kv(a.set, "--set")
     out: Path = a.out
     out.mkdir(parents=True, exist_ok=True)
-    if a.bf16 is None:
-        a.bf16 = _distill.cpu_has_bf16()
-        log(f"bf16 autocast {'on' if a.bf16 else 'off'} (the CPU {'has' if a.bf16 else 'has no'} bf16 units; "
-            "--bf16 / --no-bf16 choose)")
+    a.bf16 = _distill.resolve_bf16(a.bf16, log)
     _train.require_at_least_one(a, ("steps", "n_envs", "n_steps", "epochs", "minibatch"), FinetuneError)
     if a.temperature_end is None:
         a.temperature_end = a.temperature

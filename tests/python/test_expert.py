@@ -165,7 +165,9 @@ def test_distillation_resumes_from_its_recorded_actions(tmp_path):
     assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
     assert "resume: replayed rounds 0-1" in r.stdout + r.stderr
     assert rounds(cut) == rounds(whole)
-    assert json.loads((cut / "resume.json").read_text())["rounds_done"] == 2
+    state = json.loads((cut / "resume.json").read_text())
+    assert state["rounds_done"] == 2
+    assert not any(isinstance(v, dict) for v in state["args"].values())  # no earlier state nested in it
     # A damaged record of the actions is an error naming the file, not a traceback.
     good = (cut / "collect.npz").read_bytes()
     (cut / "collect.npz").write_bytes(good[:len(good) // 2])
