@@ -1,0 +1,101 @@
+"""tools/perception_probe.py: the canonical seen state, and both probes at tiny sizes."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "tools"))
+import perception_probe as pp  # noqa: E402
+
+LEVEL = str(ROOT / "levels/exp3.ron")
+TEACHER = str(ROOT / "models/teachers/exp3_seen_teacher.zip")
+
+
+def states(n=64, steps=6):
+    """Real exp3 state vectors, a few random steps into their episodes."""
+    import bge
+
+    vec = bge.NativeVectorEnv(n, LEVEL, None, "final", 1, "next_step")
+    vec.set_pixels(False)
+    vec.reset(3)
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        vec.step(rng.integers(0, 4, n))
+    return np.asarray(vec.states()).copy()
+
+
+def turn(x, cols, angle):
+    c, s = x[:, cols[0]].copy(), x[:, cols[1]].copy()
+    x[:, cols[0]], x[:, cols[1]] = c * np.cos(angle) - s * np.sin(angle), s * np.cos(angle) + c * np.sin(angle)
+
+
+def test_the_canonical_state_is_the_same_for_states_the_pixels_cannot_tell_apart():
+    x = states()
+    base = pp.canonical(x)
+    # The goal (a square) turned by 90 degrees.
+    y = x.copy()
+    turn(y, pp.GOAL_ANGLE, np.pi / 2)
+    # A clutter rectangle turned by 180 degrees, another by 90 with its sides swapped.
+    o0, o1 = pp.H, pp.H + pp.S
+    turn(y, (o0 + 3, o0 + 4), np.pi)
+    turn(y, (o1 + 3, o1 + 4), np.pi / 2)
+    y[:, [o1 + 5, o1 + 6]] = y[:, [o1 + 6, o1 + 5]]
+    # And the slots numbered the other way round.
+    k = pp.slots_of(x.shape[1])
+    slots = y[:, pp.H:].reshape(len(y), k, pp.S)[:, ::-1]
+    y[:, pp.H:] = slots.reshape(len(y), -1)
+    assert np.allclose(pp.canonical(y), base, atol=1e-5)
+    # Nothing outside the view survives, and the goal's decoded angle is within 45 degrees.
+    out = x[:, 13] == 0
+    assert np.all(base[out][:, [7, 8, 9, 10, 11, 12]] == 0)
+    seen = x[:, 13] == 1
+    assert seen.any() and np.all(base[seen, 9] >= np.cos(np.pi / 4) - 1e-5)
+    assert np.allclose(base[seen, 9] ** 2 + base[seen, 10] ** 2, 1, atol=1e-5)
+    # Visible, present slots come first, nearest first.
+    d = np.hypot(base[:, pp.H + 1::pp.S], base[:, pp.H + 2::pp.S])
+    vis = base[:, pp.H::pp.S] * base[:, pp.H + 7::pp.S]
+    for row_d, row_v in zip(d, vis):
+        shown = row_d[row_v > 0]
+        assert np.all(row_v[:len(shown)] > 0) and np.all(np.diff(shown) >= 0)
+
+
+def test_decode_inverts_encode_on_canonical_states():
+    import torch
+
+    c = pp.canonical(states())
+    again = pp.decode(torch.from_numpy(pp.encode(c))).numpy()
+    assert np.allclose(again, c, atol=1e-5)
+
+
+def test_both_probes_run_and_report(tmp_path):
+    out = tmp_path / "t.json"
+    r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), "teacher", "--level", LEVEL,
+                        "--teacher", TEACHER, "--episodes", "3", "--vel-noise", "0.1", "--json", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(out.read_text())["rows"]
+    assert [x["view"] for x in rows][:2] == ["as given", "canonical"] and len(rows) == 3
+    assert all(abs(x["success"] + x["failure"] + x["truncation"] - 1) < 1e-9 for x in rows)
+    out = tmp_path / "l.json"
+    r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), "localize", "--level", LEVEL,
+                        "--teacher", TEACHER, "--samples", "320", "--steps", "2", "--eval-every", "1",
+                        "--batch-size", "16", "--n-envs", "16", "--arch", "ssm", "--json", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert res["samples"] >= 300 and res["held_out"] >= 16 and [x["step"] for x in res["rows"]] == [1, 2]
+    goal = res["rows"][-1]["goal position"]
+    assert goal["unit"] == "px" and np.isfinite(goal["mae"]) and goal["mean_predictor"] > 0
+
+
+def test_bad_arguments_are_refused_with_a_message():
+    for args, text in ((["teacher", "--episodes", "0"], "--episodes"),
+                       (["teacher", "--vel-noise", "nan"], "noise"),
+                       (["localize", "--steps", "0"], "--steps")):
+        r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), args[0], "--level", LEVEL,
+                            "--teacher", TEACHER, *args[1:]], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and text in r.stderr, (args, r.stderr)
