@@ -15,9 +15,12 @@ That is how well a perfect, and a slightly wrong, state estimator would do with 
         --teacher models/teachers/exp3_seen_teacher.zip --samples 30000 --steps 1200 [--fields goal]
 
 collects frames with the teacher driving (each action random with probability `--noise`), and
-trains a convolutional network (`--arch nature`: SB3's Nature CNN and an FC layer; `ssm`: the
-same with a spatial soft-argmax over 32 keypoint maps of its first layer) to regress the
-canonical seen state from the stacked frames. Every `--eval-every` steps it prints the mean
+trains a network to regress the canonical seen state from the stacked frames: `--arch nature`,
+SB3's Nature CNN and an FC layer; `ssm`, the same with a spatial soft-argmax over 32 keypoint
+maps of its first layer; `values`, the Nature trunk beside an FC layer over each frame's
+per-gray-value moments (the share of the pixels of each of the 256 gray values, their centroid
+and second moments: the frames are flat colours, so a gray value is an object class; the
+moments have no weights). Every `--eval-every` steps it prints the mean
 absolute error on frames of other episodes (seed + 1), in px and fractions of `agent_speed`,
 next to predicting the training mean.
 
@@ -220,7 +223,41 @@ def build_net(arch: str, channels: int, out: int):
             f = torch.cat([(p * self.gx).sum(-1), (p * self.gy).sum(-1), torch.tanh(m.amax(-1) / 5)], 1)
             return self.out(torch.cat([f, self.rest(h)], 1))
 
-    return Nature() if arch == "nature" else SoftArgmax()
+    class Values(nn.Module):
+        """Per frame and gray value, the share of the frame's pixels of that value and their
+        centroid and second moments (no weights: the frames are flat colours, so each object
+        class is a gray value), read by an FC layer beside the Nature trunk."""
+
+        def __init__(self):
+            super().__init__()
+            self.channels = channels
+            g = (torch.arange(84).float() + 0.5) / 84 * 2 - 1
+            gx, gy = g.view(1, 84).expand(84, 84).reshape(-1), g.view(84, 1).expand(84, 84).reshape(-1)
+            self.register_buffer("basis", torch.stack([torch.ones_like(gx), gx, gy, gx * gx, gy * gy, gx * gy], 1))
+            self.fc = nn.Sequential(nn.Linear(channels * 256 * 6, 512), nn.ReLU())
+            self.c1 = nn.Sequential(nn.Conv2d(channels, 32, 8, 4), nn.ReLU())
+            self.rest = rest(256)
+            self.out = nn.Sequential(nn.Linear(512 + 256, 512), nn.ReLU(), nn.Linear(512, out))
+
+        def moments(self, x):
+            n = x.shape[0] * self.channels
+            v = torch.round(x.reshape(n, -1) * 255).long().clamp(0, 255)
+            onehot_sum = torch.zeros(n, 256, 6)
+            onehot_sum.scatter_add_(1, v.unsqueeze(-1).expand(n, v.shape[1], 6), self.basis.expand(n, -1, -1))
+            area = onehot_sum[..., 0]
+            safe = area.clamp_min(1.0)
+            cx, cy = onehot_sum[..., 1] / safe, onehot_sum[..., 2] / safe
+            has = (area > 0).float()
+            f = torch.stack([area / 7056 * 10, cx, cy, (onehot_sum[..., 3] / safe - cx * cx) * 10 * has,
+                             (onehot_sum[..., 4] / safe - cy * cy) * 10 * has, (onehot_sum[..., 5] / safe - cx * cy) * 10 * has], -1)
+            return f.reshape(x.shape[0], -1)
+
+        def forward(self, x):
+            with torch.no_grad():
+                f = self.moments(x)
+            return self.out(torch.cat([self.fc(f), self.rest(self.c1(x))], 1))
+
+    return {"nature": Nature, "ssm": SoftArgmax, "values": Values}[arch]()
 
 
 class _CanonicalTeacher:
@@ -320,7 +357,7 @@ def main(argv=None) -> int:
     lo.add_argument("--steps", type=int, default=1200, help="gradient steps")
     lo.add_argument("--batch-size", type=int, default=256)
     lo.add_argument("--lr", type=float, default=3e-4)
-    lo.add_argument("--arch", choices=("nature", "ssm"), default="nature")
+    lo.add_argument("--arch", choices=("nature", "ssm", "values"), default="nature")
     lo.add_argument("--fields", choices=("all", "groups", "goal"), default="all",
                     help="which fields the loss covers: all, the reported groups, or the goal's position")
     lo.add_argument("--invert", action="store_true", help="feed 1 - frame (dark background)")

@@ -80,16 +80,32 @@ def test_both_probes_run_and_report(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert [x["view"] for x in rows][:2] == ["as given", "canonical"] and len(rows) == 3
     assert all(abs(x["success"] + x["failure"] + x["truncation"] - 1) < 1e-9 for x in rows)
-    out = tmp_path / "l.json"
-    r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), "localize", "--level", LEVEL,
-                        "--teacher", TEACHER, "--samples", "320", "--steps", "2", "--eval-every", "1",
-                        "--batch-size", "16", "--n-envs", "16", "--arch", "ssm", "--json", str(out)],
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    res = json.loads(out.read_text())
-    assert res["samples"] >= 300 and res["held_out"] >= 16 and [x["step"] for x in res["rows"]] == [1, 2]
-    goal = res["rows"][-1]["goal position"]
-    assert goal["unit"] == "px" and np.isfinite(goal["mae"]) and goal["mean_predictor"] > 0
+    for arch in ("nature", "ssm", "values"):
+        out = tmp_path / f"l-{arch}.json"
+        r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), "localize", "--level", LEVEL,
+                            "--teacher", TEACHER, "--samples", "320", "--steps", "2", "--eval-every", "1",
+                            "--batch-size", "16", "--n-envs", "16", "--arch", arch, "--json", str(out)],
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, (arch, r.stderr)
+        res = json.loads(out.read_text())
+        assert res["arch"] == arch and res["samples"] >= 300 and res["held_out"] >= 16
+        assert [x["step"] for x in res["rows"]] == [1, 2]
+        goal = res["rows"][-1]["goal position"]
+        assert goal["unit"] == "px" and np.isfinite(goal["mae"]) and goal["mean_predictor"] > 0
+
+
+def test_the_value_moments_are_each_gray_values_share_and_centroid():
+    import torch
+
+    net = pp.build_net("values", 1, 4)
+    x = torch.full((1, 1, 84, 84), 1.0)
+    x[0, 0, 10:14, 20:24] = 117 / 255  # a 4 x 4 block, rows 10-13, columns 20-23
+    f = net.moments(x).view(256, 6)
+    g = (np.arange(84) + 0.5) / 84 * 2 - 1
+    assert np.isclose(float(f[117, 0]), 16 / 7056 * 10) and np.isclose(float(f[255, 0]), (7056 - 16) / 7056 * 10)
+    assert np.isclose(float(f[117, 1]), g[20:24].mean(), atol=1e-6)  # x: the columns
+    assert np.isclose(float(f[117, 2]), g[10:14].mean(), atol=1e-6)  # y: the rows
+    assert float(f[0].abs().sum()) == 0.0  # an absent gray value: all zeros
 
 
 def test_bad_arguments_are_refused_with_a_message():
