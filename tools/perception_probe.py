@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Probes for a pixel policy split into perception and control: a network that estimates the
 state a view-limited teacher reads (`bge.sb3.SeenState`), and the teacher acting on the
-estimate. Two measurements, neither of which trains a shipped model:
+estimate. Three probes (none has trained a shipped model so far):
 
     python tools/perception_probe.py teacher --level levels/exp3.ron \\
         --teacher models/teachers/exp3_seen_teacher.zip --episodes 200 --vel-noise 0.05 --vel-noise 0.1
@@ -23,6 +23,17 @@ and second moments: the frames are flat colours, so a gray value is an object cl
 moments have no weights). Every `--eval-every` steps it prints the mean
 absolute error on frames of other episodes (seed + 1), in px and fractions of `agent_speed`,
 next to predicting the training mean.
+
+    python tools/perception_probe.py student --level levels/exp3.ron \\
+        --teacher models/teachers/exp3_seen_teacher.zip --out runs/perc1 [--bc-steps 150000 --rounds 1]
+
+builds the split as one policy: the `values` network estimates the canonical seen state, and
+the teacher's own actor and critic (copied, not trained) act on the estimate. Round 0 trains
+the estimator by regression on teacher-driven frames; each later round lets the student drive,
+adds its frames and trains on all of them (DAgger, with the state as the label). After each
+round it plays `--eval-episodes` closed-loop episodes (seed `--eval-seed`). OUT gets
+student_round<R>.pt (the policy's state dict) and model.onnx, an engine model written with only
+the operators the engine's model check allows (`engine_form`), so `bge eval` runs it.
 
 The canonical form removes what the pixels cannot tell apart, so that a regression target is
 a function of the frames: the goal (a square) looks the same turned by 90 degrees, so its angle is
@@ -338,10 +349,248 @@ def probe_localize(a) -> dict:
             "samples_per_s": a.steps * a.batch_size / max(dt, 1e-9), "rows": rows}
 
 
+# --------------------------------------------------------------------------- the student
+
+def _seen_student_class():
+    """SB3 features extractor of the perception student: the `values` network's estimate,
+    de-standardised and decoded into the state vector the teacher's MLP reads."""
+    import torch
+    from bge.sb3 import _Extractor
+
+    class SeenEstimate(_Extractor):
+        def __init__(self, observation_space, state_len: int, mean: list, std: list):
+            super().__init__(observation_space, state_len)
+            self.net = build_net("values", int(observation_space.shape[0]), state_len)
+            self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32))
+            self.register_buffer("std", torch.tensor(std, dtype=torch.float32))
+
+        def regress(self, x):
+            return self.net(x)
+
+        def forward(self, x):
+            return decode(self.regress(x) * self.std + self.mean)
+
+    return SeenEstimate
+
+
+def build_student(level: str, teacher: Teacher, mean: np.ndarray, std: np.ndarray):
+    """An SB3 PPO model whose features extractor estimates the canonical seen state from the
+    frames and whose actor and critic are the teacher's (copied, not trained here)."""
+    import stable_baselines3 as sb3
+    from torch import nn
+
+    import bge.sb3
+
+    env = bge.sb3.BgeVecEnv(1, level)
+    kw = dict(features_extractor_class=_seen_student_class(),
+              features_extractor_kwargs=dict(state_len=len(mean), mean=mean.tolist(), std=std.tolist()),
+              net_arch=teacher.policy.net_arch, activation_fn=teacher.policy.activation_fn, ortho_init=False)
+    model = sb3.PPO("CnnPolicy", env, policy_kwargs=kw, device="cpu", verbose=0, seed=0)
+    own, src = model.policy.state_dict(), teacher.policy.state_dict()
+    for k in own:
+        if k.startswith(("mlp_extractor.", "action_net.", "value_net.")):
+            if k not in src or src[k].shape != own[k].shape:
+                raise _train.TrainError(f"the teacher has no {k} of shape {tuple(own[k].shape)}")
+            own[k] = src[k]
+    model.policy.load_state_dict(own)
+    model.policy.set_training_mode(False)
+    return model
+
+
+NEWTON_STEPS = 12  # square roots by Newton's method from (1 + a) / 2: below 1e-3 absolute for a >= 1e-6
+
+
+def _engine_sqrt(a):
+    y = 0.5 * (1.0 + a)
+    for _ in range(NEWTON_STEPS):
+        y = 0.5 * (y + a / y)
+    return y
+
+
+def _engine_sign(x):
+    import torch
+
+    return torch.clamp(x * 1e6, -1.0, 1.0)
+
+
+def engine_form(student, palette: list[int]):
+    """The student's features extractor rewritten with the operators the engine's model
+    check allows (src/policy/onnx_check.rs: no Shape, Gather, Scatter, Round, Sqrt or Sign):
+    the gray-value moments as a comparison against `palette` (the gray values that occur in
+    the training frames; the FC columns of the others only ever saw zeros) and a MatMul,
+    columns picked and placed by MatMuls with one-hot constants, thresholds as steep Clips,
+    square roots by Newton steps. The same function to about 1e-4 (tested)."""
+    import torch
+    from torch import nn
+
+    from bge.sb3 import GOAL_FIELDS, GOAL_IN_VIEW, SLOT_IN_VIEW, TARGET_FIELDS, TARGET_IN_VIEW
+
+    fe = student.policy.features_extractor
+    values, d = fe.net, int(fe.mean.shape[0])
+    channels, k = values.channels, len(palette)
+
+    class EngineValues(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.register_buffer("palette", torch.tensor(palette, dtype=torch.float32).view(1, 1, -1, 1, 1))
+            self.register_buffer("basis", values.basis.clone())
+            self.register_buffer("pick", torch.eye(6))
+            cols = [c * 256 * 6 + v * 6 + j for c in range(channels) for v in palette for j in range(6)]
+            self.fc = nn.Sequential(nn.Linear(len(cols), values.fc[0].out_features), nn.ReLU())
+            with torch.no_grad():
+                self.fc[0].weight.copy_(values.fc[0].weight[:, cols])
+                self.fc[0].bias.copy_(values.fc[0].bias)
+            self.c1, self.rest, self.out = values.c1, values.rest, values.out
+
+        def forward(self, x):
+            dist = x.unsqueeze(2) * 255.0 - self.palette
+            hot = torch.relu(1.0 - torch.relu(dist) - torch.relu(-1.0 * dist))
+            m = torch.matmul(hot.reshape(-1, channels, k, 7056), self.basis)
+            a, s1, s2, s3, s4, s5 = [torch.matmul(m, self.pick[:, j:j + 1]) for j in range(6)]
+            safe, has = torch.clamp(a, 1.0, 1e9), torch.clamp(a, 0.0, 1.0)
+            cx, cy = s1 / safe, s2 / safe
+            f = torch.cat([a / 7056 * 10, cx, cy, (s3 / safe - cx * cx) * 10 * has,
+                           (s4 / safe - cy * cy) * 10 * has, (s5 / safe - cx * cy) * 10 * has], -1)
+            return self.out(torch.cat([self.fc(f.reshape(-1, channels * k * 6)), self.rest(self.c1(x))], 1))
+
+    slots = slots_of(d)
+    flags = list(FLAGS_HEAD) + [H + S * j + f for j in range(slots) for f in SLOT_FLAGS]
+    angles = [GOAL_ANGLE] + [(H + S * j + SLOT_ANGLE[0], H + S * j + SLOT_ANGLE[1]) for j in range(slots)]
+
+    class EngineDecode(nn.Module):
+        def __init__(self):
+            super().__init__()
+            keep = torch.ones(d)
+            keep[flags] = 0
+            keep[[i for pair in angles for i in pair]] = 0
+            gated = {j: GOAL_IN_VIEW for j in GOAL_FIELDS} | {j: TARGET_IN_VIEW for j in TARGET_FIELDS}
+            for j in range(slots):
+                o = H + S * j
+                gated |= {i: o + SLOT_IN_VIEW for i in range(o, o + S)}
+            ungated, spread = torch.ones(d), torch.zeros(d, d)
+            for i, f in gated.items():
+                ungated[i], spread[f, i] = 0.0, 1.0
+            for name, t in (("keep", keep), ("ungated", ungated), ("spread", spread), ("unit", torch.eye(d))):
+                self.register_buffer(name, t)
+
+        def forward(self, z):
+            col = lambda i: torch.matmul(z, self.unit[:, i:i + 1])  # noqa: E731
+            out = z * self.keep
+            for i in flags:
+                out = out + torch.clamp((col(i) - 0.5) * 1e6, 0.0, 1.0) * self.unit[i]
+            for ic, js in angles:
+                c4, s4 = col(ic), col(js)
+                r = torch.clamp(_engine_sqrt(c4 * c4 + s4 * s4), 1e-6, 1e9)
+                c4, s4 = c4 / r, s4 / r
+                c2 = _engine_sqrt(torch.clamp((1 + c4) / 2, 0.0, 1.0))
+                s2 = _engine_sign(s4) * _engine_sqrt(torch.clamp((1 - c4) / 2, 0.0, 1.0))
+                c1 = _engine_sqrt(torch.clamp((1 + c2) / 2, 0.0, 1.0))
+                s1 = _engine_sign(s2) * _engine_sqrt(torch.clamp((1 - c2) / 2, 0.0, 1.0))
+                out = out + c1 * self.unit[ic] + s1 * self.unit[js]
+            return out * (self.ungated + torch.matmul(out, self.spread))
+
+    class EngineEstimate(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.values, self.decode = EngineValues(), EngineDecode()
+            self.register_buffer("mean", fe.mean.clone())
+            self.register_buffer("std", fe.std.clone())
+            self.features_dim = d
+
+        def forward(self, x):
+            return self.decode(self.values(x) * self.std + self.mean)
+
+    return EngineEstimate()
+
+
+def export_student(student, palette: list[int], path: Path, level_name: str, hist: int, gray: bool):
+    """Writes the student as an engine model (tools/export_onnx.py's checks and metadata)."""
+    import copy
+
+    from export_onnx import export_model
+
+    m = copy.copy(student)
+    m.policy = copy.deepcopy(student.policy)
+    est = engine_form(student, palette)
+    m.policy.features_extractor = m.policy.pi_features_extractor = m.policy.vf_features_extractor = est
+    return export_model(m, "ppo", str(path), level=level_name,
+                        obs_meta={"history_len": hist, "grayscale": gray, "transpose": True, "act_repeat": 4})
+
+
+def probe_student(a) -> dict:
+    """Regression rounds (module doc): round 0 on teacher-driven frames, then DAgger rounds in
+    which the student drives; each round's closed-loop success (seed `--eval-seed`)."""
+    import torch
+
+    import bge
+    import distill
+    from bge.evaluation import evaluate_seeded
+
+    torch.manual_seed(a.seed)
+    rng = np.random.default_rng(a.seed)
+    level = str(_train.resolve_level(a.level))
+    a.out.mkdir(parents=True, exist_ok=True)
+    vec = bge.NativeVectorEnv(a.n_envs, level, None, "final", a.threads, "next_step")
+    cfg = vec.config()
+    hist, channels = int(cfg["agent_history_len"]), 1 if cfg["grayscale"] else 3
+    if not cfg["transpose"]:
+        raise _train.TrainError(f"{a.level}: the student is for the agent-centric view (transpose: true)")
+    teacher = Teacher(Path(a.teacher), vec.state_len)
+    labeller = _CanonicalTeacher(teacher)
+    total = a.bc_steps + a.rounds * a.dagger_steps + a.n_envs * (a.rounds + 2)
+    data = distill.FrameData(total + a.n_envs * (a.rounds + 2), total, hist, (channels, 84, 84), vec.state_len)
+    targets = np.zeros((total, vec.state_len), np.float32)
+    student, opt, rows = None, None, []
+    for r in range(a.rounds + 1):
+        t0, start = time.time(), data.n
+        if r == 0:
+            c = distill.collect(vec, data, a.bc_steps, "expert", None, "ppo", a.noise, 1.0, False, rng, a.seed, channels,
+                                labeller)
+        else:
+            c = distill.collect(vec, data, a.dagger_steps, "student", student, "ppo", a.noise / 2, 0.0, False, rng,
+                                a.seed + 7919 * r, channels, labeller)
+        targets[start:data.n] = encode(data.states[start:data.n])
+        row = {"round": r, "samples": data.n, "collect_episodes": c["episodes"], "collect_success": c["success_rate"]}
+        if student is None:
+            mean, std = targets[:data.n].mean(0), np.maximum(targets[:data.n].std(0), 1e-2)
+            student = build_student(level, teacher, mean, std)
+            opt = torch.optim.Adam(student.policy.features_extractor.net.parameters(), lr=a.lr)
+        else:
+            new = np.arange(start, data.n)
+            row["held_out_agreement"] = float((distill.act_student("ppo", student, data.batch(new), False)
+                                               == data.labels[new]).mean())
+        fe = student.policy.features_extractor
+        steps, losses, t1 = max(1, int(a.epochs * data.n / a.batch_size)), [], time.time()
+        fe.train()
+        for _ in range(steps):
+            idx = rng.integers(0, data.n, a.batch_size)
+            obs = torch.from_numpy(data.batch(idx)).float() / 255.0
+            y = (torch.from_numpy(targets[idx]) - fe.mean) / fe.std
+            loss = ((fe.regress(obs) - y) ** 2).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+        fe.eval()
+        row.update(loss=float(np.mean(losses[-max(1, steps // 10):])), samples_per_s=steps * a.batch_size / (time.time() - t1))
+        if a.eval_episodes:
+            m = evaluate_seeded(lambda o: distill.act_student("ppo", student, o, False), level, a.eval_episodes,
+                                a.eval_seed, batch=16)
+            row.update(success=m["success_rate"], failure=m["failure_rate"], truncation=m["truncation_rate"])
+        row["round_s"] = time.time() - t0
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        torch.save(student.policy.state_dict(), a.out / f"student_round{r}.pt")
+    palette = sorted(int(v) for v in np.unique(data.frames[:data.n_frames]))
+    res = export_student(student, palette, a.out / "model.onnx", Path(level).stem, hist, channels == 1)
+    return {"probe": "student", "level": a.level, "teacher": a.teacher, "palette": palette, "rows": rows,
+            "model": str(res.path)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="probe", required=True)
-    for name in ("teacher", "localize"):
+    for name in ("teacher", "localize", "student"):
         p = sub.add_parser(name)
         p.add_argument("--level", required=True, help="level file or name in levels/")
         p.add_argument("--teacher", required=True, help="a state policy MODEL.zip (tools/train.py --obs state)")
@@ -365,8 +614,27 @@ def main(argv=None) -> int:
     lo.add_argument("--n-envs", type=int, default=32)
     lo.add_argument("--threads", type=int, default=None, help="env threads")
     lo.add_argument("--eval-every", type=int, default=200)
+    st = sub.choices["student"]
+    st.add_argument("--out", type=Path, required=True, help="output folder")
+    st.add_argument("--bc-steps", type=int, default=150000, help="teacher-driven samples of round 0")
+    st.add_argument("--dagger-steps", type=int, default=100000, help="student-driven samples per later round")
+    st.add_argument("--rounds", type=int, default=1, help="DAgger rounds after round 0")
+    st.add_argument("--epochs", type=float, default=3.0, help="passes over all the samples per round")
+    st.add_argument("--batch-size", type=int, default=256)
+    st.add_argument("--lr", type=float, default=3e-4)
+    st.add_argument("--noise", type=float, default=0.1, help="probability of a random executed action (halved later)")
+    st.add_argument("--n-envs", type=int, default=32)
+    st.add_argument("--threads", type=int, default=None, help="env threads")
+    st.add_argument("--eval-episodes", type=int, default=100, help="closed-loop episodes per round (0: none)")
+    st.add_argument("--eval-seed", type=int, default=1000)
     a = ap.parse_args(argv)
-    if a.probe == "teacher":
+    if a.probe == "student":
+        for name in ("bc_steps", "dagger_steps", "batch_size", "n_envs"):
+            if getattr(a, name) < 1:
+                ap.error(f"--{name.replace('_', '-')} must be at least 1")
+        if a.rounds < 0 or a.eval_episodes < 0 or not (np.isfinite(a.epochs) and a.epochs > 0):
+            ap.error("--rounds and --eval-episodes must be 0 or more, --epochs positive")
+    elif a.probe == "teacher":
         if a.episodes < 1:
             ap.error("--episodes must be at least 1")
         if not (np.isfinite(a.pos_noise) and a.pos_noise >= 0) or not all(np.isfinite(v) and v >= 0 for v in a.vel_noise or []):
@@ -381,7 +649,7 @@ def main(argv=None) -> int:
 
     if a.torch_threads:
         torch.set_num_threads(a.torch_threads)
-    res = probe_teacher(a) if a.probe == "teacher" else probe_localize(a)
+    res = {"teacher": probe_teacher, "localize": probe_localize, "student": probe_student}[a.probe](a)
     if a.json:
         _train.write_json(a.json, res)
     return 0

@@ -115,3 +115,54 @@ def test_bad_arguments_are_refused_with_a_message():
         r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), args[0], "--level", LEVEL,
                             "--teacher", TEACHER, *args[1:]], capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and text in r.stderr, (args, r.stderr)
+
+
+def test_the_engine_form_of_a_student_is_the_same_function():
+    import torch
+
+    import bge
+
+    vec = bge.NativeVectorEnv(8, LEVEL, None, "final", 1, "next_step")
+    obs, *_ = vec.buffers()
+    vec.reset(11)
+    rng = np.random.default_rng(0)
+    frames, raw = [], []
+    for _ in range(12):
+        vec.step(rng.integers(0, 4, 8))
+        frames.append(np.asarray(obs).copy())
+        raw.append(np.asarray(vec.states()).copy())
+    frames, raw = np.concatenate(frames), np.concatenate(raw)
+    teacher = pp.Teacher(ROOT / "models/teachers/exp3_seen_teacher.zip", raw.shape[1])
+    y = pp.encode(raw)
+    student = pp.build_student(LEVEL, teacher, y.mean(0), np.maximum(y.std(0), 1e-2))
+    # The teacher's actor and critic are copied.
+    assert all(torch.equal(student.policy.state_dict()[k], v) for k, v in teacher.policy.state_dict().items()
+               if k.startswith(("mlp_extractor.", "action_net.")))
+    palette = sorted(int(v) for v in np.unique(frames))
+    engine = pp.engine_form(student, palette)
+    x = torch.from_numpy(frames).float() / 255.0
+    with torch.no_grad():
+        fe = student.policy.features_extractor
+        z = fe.regress(x) * fe.std + fe.mean
+        assert torch.allclose(engine.values(x) * fe.std + fe.mean, z, atol=1e-4)
+        assert torch.allclose(engine.decode(z), pp.decode(z), atol=1e-3)
+        # Decoding an exact estimate gives the canonical state the teacher was measured on.
+        assert torch.allclose(engine.decode(torch.from_numpy(y)), torch.from_numpy(pp.canonical(raw)), atol=1e-3)
+
+
+def test_a_tiny_student_trains_and_exports_a_model_the_engine_accepts(tmp_path):
+    from conftest import run_bge
+
+    out = tmp_path / "st"
+    r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), "student", "--level", LEVEL,
+                        "--teacher", TEACHER, "--out", str(out), "--bc-steps", "320", "--dagger-steps", "160",
+                        "--rounds", "1", "--epochs", "0.2", "--eval-episodes", "0", "--n-envs", "16",
+                        "--json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "s.json").read_text())
+    assert [x["round"] for x in res["rows"]] == [0, 1] and 0 <= res["rows"][1]["held_out_agreement"] <= 1
+    assert set(res["palette"]) >= {0, 255} and (out / "student_round1.pt").exists()
+    info = run_bge("model", "info", out / "model.onnx", "--level", LEVEL, timeout=120)
+    assert info.returncode == 0 and "fits" in info.stdout, info.stdout + info.stderr
+    ev = run_bge("eval", LEVEL, "--policy", out / "model.onnx", "--episodes", "2", "--jobs", "1", timeout=600)
+    assert ev.returncode == 0 and "success rate" in ev.stdout, ev.stderr
