@@ -55,12 +55,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import distill  # noqa: E402  (the frame store, collection, the state teacher)
 import train as _train  # noqa: E402  (level resolution, errors, JSON)
+from bge.sb3 import GOAL_IN_VIEW, SLOT_IN_VIEW, STATE_HEAD as H, STATE_SLOT as S, TARGET_IN_VIEW  # noqa: E402
 
-H, S = 21, 12  # the state vector's head and clutter-slot sizes (levels/README.md)
 GOAL_ANGLE, SLOT_ANGLE, SLOT_SIDES = (9, 10), (3, 4), (5, 6)
-FLAGS_HEAD = (13, 16)  # goal and target inside the view
-SLOT_FLAGS = (0, 7)  # present, inside the view
+FLAGS_HEAD = (GOAL_IN_VIEW, TARGET_IN_VIEW)
+SLOT_FLAGS = (0, SLOT_IN_VIEW)  # present, inside the view
 POSITIONS_HEAD = (7, 8, 14, 15)
 VELOCITIES_HEAD = (0, 1, 11, 12)
 SLOT_POSITIONS, SLOT_VELOCITIES = (1, 2), (8, 9)
@@ -111,16 +112,31 @@ def encode(raw: np.ndarray) -> np.ndarray:
     return x * seen_state_gate(torch.from_numpy(x)).numpy()
 
 
-def _quarter(c4, s4):
-    """cos and sin of a from those of 4a, a within 45 degrees of 0 (two half-angle steps;
-    no atan2, so the function exports to ONNX as it is)."""
+def _quarter(c4, s4, sqrt=None, sign=None):
+    """cos and sin of a from those of 4a, a within 45 degrees of 0, by two half-angle steps (no
+    atan2). `sqrt` and `sign` are torch's unless given: the engine form passes its own, made of
+    the operators the engine's model check allows (`engine_form`)."""
     import torch
 
-    r = torch.sqrt(c4 * c4 + s4 * s4).clamp_min(1e-6)
+    sqrt, sign = sqrt or torch.sqrt, sign or torch.sign
+    r = torch.clamp(sqrt(c4 * c4 + s4 * s4), 1e-6, 1e9)
     c4, s4 = c4 / r, s4 / r
-    c2 = torch.sqrt(((1 + c4) / 2).clamp_min(0))
-    s2 = torch.sign(s4) * torch.sqrt(((1 - c4) / 2).clamp_min(0))
-    return torch.sqrt(((1 + c2) / 2).clamp_min(0)), torch.sign(s2) * torch.sqrt(((1 - c2) / 2).clamp_min(0))
+    c2 = sqrt(torch.clamp((1 + c4) / 2, 0.0, 1.0))
+    s2 = sign(s4) * sqrt(torch.clamp((1 - c4) / 2, 0.0, 1.0))
+    return sqrt(torch.clamp((1 + c2) / 2, 0.0, 1.0)), sign(s2) * sqrt(torch.clamp((1 - c2) / 2, 0.0, 1.0))
+
+
+def _moment_features(a, s1, s2, s3, s4, s5):
+    """One gray value's features in a frame from its pixel count `a` and its pixels' sums of x,
+    y, x^2, y^2 and xy (each with a trailing axis of 1): its share of the frame, its centroid and
+    its (co)variances, all zero for a value absent from the frame. Written with Clip, not a
+    comparison, so that the engine form shares it."""
+    import torch
+
+    safe, has = torch.clamp(a, 1.0, 1e9), torch.clamp(a, 0.0, 1.0)
+    cx, cy = s1 / safe, s2 / safe
+    return torch.cat([a / 7056 * 10, cx, cy, (s3 / safe - cx * cx) * 10 * has, (s4 / safe - cy * cy) * 10 * has,
+                      (s5 / safe - cx * cy) * 10 * has], -1)
 
 
 def decode(z):
@@ -158,28 +174,13 @@ def add_noise(x: np.ndarray, pos_px: float, vel: float, rng) -> np.ndarray:
     return x
 
 
-class Teacher:
-    """The state teacher, greedy, reading `view(raw states)`."""
-
-    def __init__(self, path: Path, state_len: int):
-        from rollouts import load_state_policy
-
-        self.policy = load_state_policy(path, state_len)
-
-    def probs(self, x: np.ndarray) -> np.ndarray:
-        import torch
-
-        with torch.no_grad():
-            return self.policy.get_distribution(torch.from_numpy(np.asarray(x, np.float32))).distribution.probs.numpy()
-
-
 def probe_teacher(a) -> dict:
     from bge.evaluation import evaluate_seeded
     import bge
 
     level = str(_train.resolve_level(a.level))
     d = bge.NativeVectorEnv(1, level, None, "final", 1, "next_step").state_len
-    teacher = Teacher(Path(a.teacher), d)
+    teacher = distill.StateTeacher(Path(a.teacher), d)
     rng = np.random.default_rng(a.seed)
     views = [("as given", lambda x: x), ("canonical", canonical)]
     for v in a.vel_noise or [0.05]:
@@ -255,12 +256,7 @@ def build_net(arch: str, channels: int, out: int):
             v = torch.round(x.reshape(n, -1) * 255).long().clamp(0, 255)
             onehot_sum = torch.zeros(n, 256, 6)
             onehot_sum.scatter_add_(1, v.unsqueeze(-1).expand(n, v.shape[1], 6), self.basis.expand(n, -1, -1))
-            area = onehot_sum[..., 0]
-            safe = area.clamp_min(1.0)
-            cx, cy = onehot_sum[..., 1] / safe, onehot_sum[..., 2] / safe
-            has = (area > 0).float()
-            f = torch.stack([area / 7056 * 10, cx, cy, (onehot_sum[..., 3] / safe - cx * cx) * 10 * has,
-                             (onehot_sum[..., 4] / safe - cy * cy) * 10 * has, (onehot_sum[..., 5] / safe - cx * cy) * 10 * has], -1)
+            f = _moment_features(*(onehot_sum[..., j:j + 1] for j in range(6)))
             return f.reshape(x.shape[0], -1)
 
         def forward(self, x):
@@ -274,7 +270,7 @@ def build_net(arch: str, channels: int, out: int):
 class _CanonicalTeacher:
     """distill.collect's labeller: the teacher on the canonical state."""
 
-    def __init__(self, teacher: Teacher):
+    def __init__(self, teacher: distill.StateTeacher):
         self.teacher = teacher
 
     def label(self, vec, live):
@@ -286,7 +282,6 @@ def probe_localize(a) -> dict:
     import torch
 
     import bge
-    import distill
 
     torch.manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
@@ -294,7 +289,7 @@ def probe_localize(a) -> dict:
     vec = bge.NativeVectorEnv(a.n_envs, level, None, "final", a.threads, "next_step")
     cfg = vec.config()
     hist, channels = int(cfg["agent_history_len"]), 1 if cfg["grayscale"] else 3
-    teacher = _CanonicalTeacher(Teacher(Path(a.teacher), vec.state_len))
+    teacher = _CanonicalTeacher(distill.StateTeacher(Path(a.teacher), vec.state_len))
     held = max(a.n_envs, a.samples // 10)
 
     def gather(n: int, seed: int):
@@ -373,7 +368,7 @@ def _seen_student_class():
     return SeenEstimate
 
 
-def build_student(level: str, teacher: Teacher, mean: np.ndarray, std: np.ndarray):
+def build_student(level: str, teacher: distill.StateTeacher, mean: np.ndarray, std: np.ndarray):
     """An SB3 PPO model whose features extractor estimates the canonical seen state from the
     frames and whose actor and critic are the teacher's (copied, not trained here)."""
     import stable_baselines3 as sb3
@@ -452,11 +447,7 @@ def engine_form(student, palette: list[int]):
             # gray values of a frame, whatever the float error of x * 255.
             hot = torch.clamp(2.0 - 4.0 * (torch.relu(dist) + torch.relu(-1.0 * dist)), 0.0, 1.0)
             m = torch.matmul(hot.reshape(-1, channels, k, 7056), self.basis)
-            a, s1, s2, s3, s4, s5 = [torch.matmul(m, self.pick[:, j:j + 1]) for j in range(6)]
-            safe, has = torch.clamp(a, 1.0, 1e9), torch.clamp(a, 0.0, 1.0)
-            cx, cy = s1 / safe, s2 / safe
-            f = torch.cat([a / 7056 * 10, cx, cy, (s3 / safe - cx * cx) * 10 * has,
-                           (s4 / safe - cy * cy) * 10 * has, (s5 / safe - cx * cy) * 10 * has], -1)
+            f = _moment_features(*(torch.matmul(m, self.pick[:, j:j + 1]) for j in range(6)))
             return self.out(torch.cat([self.fc(f.reshape(-1, channels * k * 6)), self.rest(self.c1(x))], 1))
 
     slots = slots_of(d)
@@ -485,13 +476,7 @@ def engine_form(student, palette: list[int]):
             for i in flags:
                 out = out + torch.clamp((col(i) - 0.5) * STEP_GAIN + 0.5, 0.0, 1.0) * self.unit[i]
             for ic, js in angles:
-                c4, s4 = col(ic), col(js)
-                r = torch.clamp(_engine_sqrt(c4 * c4 + s4 * s4), 1e-6, 1e9)
-                c4, s4 = c4 / r, s4 / r
-                c2 = _engine_sqrt(torch.clamp((1 + c4) / 2, 0.0, 1.0))
-                s2 = _engine_sign(s4) * _engine_sqrt(torch.clamp((1 - c4) / 2, 0.0, 1.0))
-                c1 = _engine_sqrt(torch.clamp((1 + c2) / 2, 0.0, 1.0))
-                s1 = _engine_sign(s2) * _engine_sqrt(torch.clamp((1 - c2) / 2, 0.0, 1.0))
+                c1, s1 = _quarter(col(ic), col(js), _engine_sqrt, _engine_sign)
                 out = out + c1 * self.unit[ic] + s1 * self.unit[js]
             return out * (self.ungated + torch.matmul(out, self.spread))
 
@@ -531,7 +516,6 @@ def probe_student(a) -> dict:
     import torch
 
     import bge
-    import distill
     from bge.evaluation import evaluate_seeded
 
     torch.manual_seed(a.seed)
@@ -543,7 +527,7 @@ def probe_student(a) -> dict:
     hist, channels = int(cfg["agent_history_len"]), 1 if cfg["grayscale"] else 3
     if not cfg["transpose"]:
         raise _train.TrainError(f"{a.level}: the student is for the agent-centric view (transpose: true)")
-    teacher = Teacher(Path(a.teacher), vec.state_len)
+    teacher = distill.StateTeacher(Path(a.teacher), vec.state_len)
     labeller = _CanonicalTeacher(teacher)
     total = a.bc_steps + a.rounds * a.dagger_steps + a.n_envs * (a.rounds + 2)
     data = distill.FrameData(total + a.n_envs * (a.rounds + 2), total, hist, (channels, 84, 84), vec.state_len)
@@ -609,18 +593,21 @@ def main(argv=None) -> int:
     t.add_argument("--episodes", type=int, default=200)
     t.add_argument("--pos-noise", type=float, default=3.0, help="px (default 3, about a cell of the 84 x 84 frame)")
     t.add_argument("--vel-noise", type=float, action="append", help="fraction of agent_speed; repeat (default 0.05)")
+    for name in ("localize", "student"):  # both collect frames and train a network
+        p = sub.choices[name]
+        p.add_argument("--batch-size", type=int, default=256)
+        p.add_argument("--lr", type=float, default=3e-4)
+        p.add_argument("--noise", type=float, default=0.1,
+                       help="probability of a random executed action (student: halved in its DAgger rounds)")
+        p.add_argument("--n-envs", type=int, default=32)
+        p.add_argument("--threads", type=int, default=None, help="env threads")
     lo = sub.choices["localize"]
     lo.add_argument("--samples", type=int, default=30000, help="training samples (10%% more are held out)")
     lo.add_argument("--steps", type=int, default=1200, help="gradient steps")
-    lo.add_argument("--batch-size", type=int, default=256)
-    lo.add_argument("--lr", type=float, default=3e-4)
     lo.add_argument("--arch", choices=("nature", "ssm", "values"), default="nature")
     lo.add_argument("--fields", choices=("all", "groups", "goal"), default="all",
                     help="which fields the loss covers: all, the reported groups, or the goal's position")
     lo.add_argument("--invert", action="store_true", help="feed 1 - frame (dark background)")
-    lo.add_argument("--noise", type=float, default=0.1, help="probability of a random executed action")
-    lo.add_argument("--n-envs", type=int, default=32)
-    lo.add_argument("--threads", type=int, default=None, help="env threads")
     lo.add_argument("--eval-every", type=int, default=200)
     st = sub.choices["student"]
     st.add_argument("--out", type=Path, required=True, help="output folder")
@@ -628,11 +615,6 @@ def main(argv=None) -> int:
     st.add_argument("--dagger-steps", type=int, default=100000, help="student-driven samples per later round")
     st.add_argument("--rounds", type=int, default=1, help="DAgger rounds after round 0")
     st.add_argument("--epochs", type=float, default=3.0, help="passes over all the samples per round")
-    st.add_argument("--batch-size", type=int, default=256)
-    st.add_argument("--lr", type=float, default=3e-4)
-    st.add_argument("--noise", type=float, default=0.1, help="probability of a random executed action (halved later)")
-    st.add_argument("--n-envs", type=int, default=32)
-    st.add_argument("--threads", type=int, default=None, help="env threads")
     st.add_argument("--eval-episodes", type=int, default=100, help="closed-loop episodes per round (0: none)")
     st.add_argument("--eval-seed", type=int, default=1000)
     a = ap.parse_args(argv)
@@ -664,4 +646,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    _train.run_tool("perception_probe.py", main, (_train.TrainError,))
+    _train.run_tool("perception_probe.py", main, (_train.TrainError, distill.DistillError))

@@ -132,7 +132,7 @@ def test_the_engine_form_of_a_student_is_the_same_function():
         frames.append(np.asarray(obs).copy())
         raw.append(np.asarray(vec.states()).copy())
     frames, raw = np.concatenate(frames), np.concatenate(raw)
-    teacher = pp.Teacher(ROOT / "models/teachers/exp3_seen_teacher.zip", raw.shape[1])
+    teacher = pp.distill.StateTeacher(ROOT / "models/teachers/exp3_seen_teacher.zip", raw.shape[1])
     y = pp.encode(raw)
     student = pp.build_student(LEVEL, teacher, y.mean(0), np.maximum(y.std(0), 1e-2))
     # The teacher's actor and critic are copied.
