@@ -326,7 +326,15 @@ impl NativeVectorEnv {
             Some(s) if s.is_none() => vec![None; n],
             Some(s) => {
                 if let Ok(base) = s.extract::<u64>() {
-                    (0..n).map(|i| Some(base.wrapping_add(i as u64))).collect()
+                    // Environment i gets seed + i: a seed so near 2^64 that this would wrap
+                    // (and give two runs overlapping seeds) is refused.
+                    if base.checked_add(n.saturating_sub(1) as u64).is_none() {
+                        return Err(PyValueError::new_err(format!(
+                            "seed {base}: environment i is seeded with seed + i, and seed + {} passes 2^64 - 1; give a smaller seed or one seed per environment",
+                            n.saturating_sub(1)
+                        )));
+                    }
+                    (0..n).map(|i| Some(base + i as u64)).collect()
                 } else {
                     let list: Vec<Option<u64>> = s.extract().map_err(|_| PyValueError::new_err("seed must be an int, a list of ints, or None"))?;
                     if list.len() != n {
@@ -548,6 +556,12 @@ impl PyRecording {
     #[getter]
     fn truncated(&self) -> bool {
         self.rec.truncated
+    }
+
+    /// How the file ends early (where it is cut, what is lost), or None for a complete file.
+    #[getter]
+    fn cut(&self) -> Option<String> {
+        self.rec.cut.clone()
     }
 
     /// Episode `k`: `(frames, actions, outcome, policy)`. `frames` is uint8

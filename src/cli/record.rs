@@ -12,6 +12,16 @@ use std::process::ExitCode;
 pub struct VerifyArgs {
     /// The recording.
     pub file: PathBuf,
+    /// The policy the recording says drove it (`random`, `expert` or the model): every
+    /// recorded action must be the one it chooses, and a model's sha256 the one recorded.
+    #[arg(long)]
+    pub policy: Option<String>,
+    /// The recording's actions were drawn from softmax(logits) (`bge eval --sample`).
+    #[arg(long, requires = "policy")]
+    pub sample: bool,
+    /// The recording's actions were ε-greedy (`bge eval --epsilon E`).
+    #[arg(long, value_name = "E", requires = "policy")]
+    pub epsilon: Option<f32>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -42,25 +52,37 @@ pub struct RenderArgs {
 
 pub fn run_verify(a: VerifyArgs) -> anyhow::Result<ExitCode> {
     let rec = Recording::open(&a.file)?;
-    match crate::verify::resimulate(&rec)? {
+    let mut check = match &a.policy {
+        Some(p) => {
+            let selection = crate::policy::Selection::from_flags(a.sample, a.epsilon).map_err(anyhow::Error::msg)?;
+            let config = rec.episodes.first().map(|e| e.header.config.clone()).unwrap_or_default();
+            let spec = crate::policy::PolicySpec::parse(p, selection);
+            let (loaded, _) = spec.resolve(&config, None).with_context(|| format!("verifying {} against {p}", a.file.display()))?;
+            Some(crate::verify::PolicyCheck::new(&loaded)?)
+        }
+        None => None,
+    };
+    match crate::verify::resimulate_with(&rec, check.as_mut())? {
         Ok(c) => {
+            let actions = if check.is_some() { format!("; every one of {} actions is the policy's", c.actions) } else { String::new() };
             println!(
-                "{}: identical: {} episodes, {} steps re-simulated bit for bit (reward, flags, every body's pose and velocity)",
+                "{}: identical: {} episodes, {} steps re-simulated bit for bit (reward, flags, every body's pose and velocity, every frame, every header field){actions}",
                 a.file.display(),
                 c.episodes,
                 c.steps
             );
+            let cut = rec.cut.as_deref().unwrap_or("the file ends early");
             if let (Some((k, steps)), true) = (c.cut_off, c.stopped) {
                 eprintln!("note: {}: episode {k} was stopped by its recorder after step {steps} (its steps were re-simulated too)", a.file.display());
             } else if let Some((k, steps)) = c.cut_off {
-                eprintln!("warning: {}: the file ends early: episode {k} is cut off after step {steps} (its steps were re-simulated too)", a.file.display());
+                eprintln!("warning: {}: {cut}: episode {k} is cut off after step {steps} (its steps were re-simulated too)", a.file.display());
             } else if rec.truncated {
-                eprintln!("warning: {}: the file ends early (between episodes; every recorded episode was re-simulated)", a.file.display());
+                eprintln!("warning: {}: {cut}: the cut is between episodes (every recorded episode was re-simulated)", a.file.display());
             }
             Ok(ExitCode::SUCCESS)
         }
         Err(diff) => {
-            println!("{}: differs: {diff}", a.file.display());
+            println!("{}: differs: {}", a.file.display(), crate::util::printable(&diff));
             Ok(ExitCode::from(1))
         }
     }
@@ -140,6 +162,9 @@ fn write_gif(path: &Path, ep: &EpisodeRecord, view: RenderView, scale: u32, dela
 
 pub fn run_render(a: RenderArgs) -> anyhow::Result<ExitCode> {
     let rec = Recording::open(&a.file)?;
+    if let Some(cut) = &rec.cut {
+        eprintln!("warning: {}: {cut}", a.file.display());
+    }
     let ep = rec.episode(a.episode)?;
     let n = frame_count(ep, a.view);
     if n == 0 {

@@ -34,8 +34,9 @@ use std::path::{Path, PathBuf};
 /// A recording could not be written or read.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    /// The file could not be opened, read or written.
-    #[error("{path}: {error}")]
+    /// The file could not be opened, read or written (a full file system is "no space
+    /// left on PATH").
+    #[error("{}", crate::util::io_message(.path, .error))]
     Io {
         /// The file.
         path: PathBuf,
@@ -217,12 +218,30 @@ struct Channels {
     tf: u16,
 }
 
+/// Where a recording's bytes go: a file, or (in tests) any seekable writer.
+pub trait RecordSink: std::io::Write + std::io::Seek + Send {}
+impl<T: std::io::Write + std::io::Seek + Send> RecordSink for T {}
+
+type McapWriter = mcap::Writer<BufWriter<Box<dyn RecordSink>>>;
+
+/// An MCAP error on `path`: an I/O error stays one (so a full disk reads "no space left on
+/// PATH"), anything else is the mcap crate's message.
+fn mcap_error(path: &Path, e: mcap::McapError) -> RecordError {
+    match e {
+        mcap::McapError::Io(error) => RecordError::Io { path: path.to_owned(), error },
+        e => RecordError::Mcap { path: path.to_owned(), message: e.to_string() },
+    }
+}
+
 /// An MCAP file being written. Call [`Recorder::finish`]: the mcap writer's `Drop`
-/// swallows errors.
+/// swallows errors. Each episode is written as chunks of its own and flushed to the file
+/// when it is submitted, so a recorder killed at any moment (or stopped by a full disk)
+/// leaves a file whose every submitted episode but the one being written reads.
 pub struct Recorder {
     path: PathBuf,
-    writer: Option<mcap::Writer<BufWriter<std::fs::File>>>,
-    ch: Channels,
+    writer: Option<(McapWriter, Channels)>,
+    /// The file is created when the first episode is written ([`Recorder::create_deferred`]).
+    deferred: bool,
     time_ns: u64,
     episodes: u64,
     sequence: u32,
@@ -234,8 +253,63 @@ pub struct Recorder {
 impl Recorder {
     /// Creates the file and registers the schemas and channels.
     pub fn create(path: &Path) -> Result<Recorder, RecordError> {
-        let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.to_owned(), message: e.to_string() };
-        let file = std::fs::File::create(path).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
+        let mut r = Recorder::create_deferred(path)?;
+        r.open()?;
+        Ok(r)
+    }
+
+    /// A recorder that creates (or replaces) the file only when its first episode is
+    /// written: a run that fails before it (a refused model, no backend) leaves a file
+    /// already at `path` as it was. What can be checked now is: a target that exists and
+    /// is not a regular file (a directory, a FIFO) is refused, and so is a missing folder.
+    pub fn create_deferred(path: &Path) -> Result<Recorder, RecordError> {
+        let io = |error: std::io::Error| RecordError::Io { path: path.to_owned(), error };
+        if let Ok(m) = std::fs::metadata(path)
+            && !m.is_file()
+        {
+            return Err(io(std::io::Error::new(std::io::ErrorKind::InvalidInput, "exists and is not a regular file (refusing to record into it)")));
+        }
+        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        if !dir.is_dir() {
+            return Err(io(std::io::Error::new(std::io::ErrorKind::NotFound, format!("the folder {} does not exist", dir.display()))));
+        }
+        Ok(Recorder::new(path, None, true))
+    }
+
+    /// A recorder writing to `sink` (`path` names it in messages): for tests of what a
+    /// failing file system does to a recording.
+    pub fn on_sink(path: &Path, sink: Box<dyn RecordSink>) -> Result<Recorder, RecordError> {
+        let w = Recorder::start(path, sink)?;
+        Ok(Recorder::new(path, Some(w), false))
+    }
+
+    fn new(path: &Path, writer: Option<(McapWriter, Channels)>, deferred: bool) -> Recorder {
+        Recorder {
+            path: path.to_owned(),
+            writer,
+            deferred,
+            time_ns: 0,
+            episodes: 0,
+            sequence: 0,
+            attached: BTreeMap::new(),
+            pending: BTreeMap::new(),
+            next: 0,
+        }
+    }
+
+    /// Creates the file, if it is not yet.
+    fn open(&mut self) -> Result<(), RecordError> {
+        if self.deferred {
+            let file = std::fs::File::create(&self.path).map_err(|error| RecordError::Io { path: self.path.clone(), error })?;
+            self.writer = Some(Recorder::start(&self.path, Box::new(file))?);
+            self.deferred = false;
+        }
+        Ok(())
+    }
+
+    /// Writes the header, schemas and channels.
+    fn start(path: &Path, sink: Box<dyn RecordSink>) -> Result<(McapWriter, Channels), RecordError> {
+        let mcap_err = |e| mcap_error(path, e);
         let mut w = mcap::WriteOptions::new()
             // zstd at its default level: on a random-action exp3 evaluation (2000 episodes,
             // `--jobs 2`, best of 5) it costs the same CPU time as LZ4 (+44% against +47%
@@ -248,14 +322,14 @@ impl Recorder {
             .chunk_size(Some(1 << 20))
             .profile("")
             .library(concat!("bge ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
+            .create(BufWriter::new(sink))
             .map_err(mcap_err)?;
         let no_meta = BTreeMap::new();
-        let json = |w: &mut mcap::Writer<_>, schema: &str, topic: &str, text: String| -> Result<u16, RecordError> {
+        let json = |w: &mut McapWriter, schema: &str, topic: &str, text: String| -> Result<u16, RecordError> {
             let sid = w.add_schema(schema, "jsonschema", text.as_bytes()).map_err(mcap_err)?;
             w.add_channel(sid, topic, "json", &no_meta).map_err(mcap_err)
         };
-        let proto = |w: &mut mcap::Writer<_>, schema: foxglove::Schema, topic: &str| -> Result<u16, RecordError> {
+        let proto = |w: &mut McapWriter, schema: foxglove::Schema, topic: &str| -> Result<u16, RecordError> {
             let sid = w.add_schema(&schema.name, &schema.encoding, &schema.data).map_err(mcap_err)?;
             w.add_channel(sid, topic, "protobuf", &no_meta).map_err(mcap_err)
         };
@@ -267,17 +341,7 @@ impl Recorder {
             scene: proto(&mut w, schemas::foxglove_schema::<SceneUpdate>(), "/bge/scene")?,
             tf: proto(&mut w, schemas::foxglove_schema::<FrameTransforms>(), "/tf")?,
         };
-        Ok(Recorder {
-            path: path.to_owned(),
-            writer: Some(w),
-            ch,
-            time_ns: 0,
-            episodes: 0,
-            sequence: 0,
-            attached: BTreeMap::new(),
-            pending: BTreeMap::new(),
-            next: 0,
-        })
+        Ok((w, ch))
     }
 
     /// The file.
@@ -288,6 +352,12 @@ impl Recorder {
     /// Episodes written so far.
     pub fn episodes(&self) -> u64 {
         self.episodes
+    }
+
+    /// Whether the file has been created (a deferred recorder creates it with its first
+    /// episode).
+    pub fn created(&self) -> bool {
+        !self.deferred
     }
 
     /// Queues episode `index` and writes every episode that is now next in order, so
@@ -308,9 +378,10 @@ impl Recorder {
     }
 
     fn write_encoded(&mut self, mut ep: EncodedEpisode) -> Result<(), RecordError> {
+        self.open()?;
         let path = self.path.clone();
-        let mcap_err = |e: mcap::McapError| RecordError::Mcap { path: path.clone(), message: e.to_string() };
-        let w = self.writer.as_mut().ok_or_else(|| RecordError::Format { path: path.clone(), message: "the recording is finished".into() })?;
+        let mcap_err = |e| mcap_error(&path, e);
+        let (w, ch) = self.writer.as_mut().ok_or_else(|| RecordError::Format { path: path.clone(), message: "the recording is finished".into() })?;
         let index = self.episodes;
         let t0 = self.time_ns;
         if !self.attached.contains_key(&ep.header.level_attachment) {
@@ -327,26 +398,29 @@ impl Recorder {
         ep.header.episode = index;
         ep.header.start_time_ns = t0;
         let mut seq = self.sequence;
-        let mut put = |w: &mut mcap::Writer<_>, channel_id: u16, t: u64, data: &[u8]| -> Result<(), RecordError> {
+        let mut put = |w: &mut McapWriter, channel_id: u16, t: u64, data: &[u8]| -> Result<(), RecordError> {
             seq = seq.wrapping_add(1);
             w.write_to_known_channel(&mcap::records::MessageHeader { channel_id, sequence: seq, log_time: t, publish_time: t }, data).map_err(mcap_err)
         };
-        put(w, self.ch.episode, t0, &serde_json::to_vec(&ep.header).unwrap_or_default())?;
+        put(w, ch.episode, t0, &serde_json::to_vec(&ep.header).unwrap_or_default())?;
         let mut buf = Vec::new();
         schemas::encode_into(&schemas::scene_update(&ep.header, t0), &mut buf);
-        put(w, self.ch.scene, t0, &buf)?;
+        put(w, ch.scene, t0, &buf)?;
         let mut viewer = schemas::ViewerMessages::new(&ep.header, ep.header.config.frame_channels());
         let mut last_t = t0;
         for s in &mut ep.steps {
             let t = t0 + s.frames * NS_PER_FRAME;
             last_t = t;
-            put(w, self.ch.step, t, &ep.json[s.step.clone()])?;
-            put(w, self.ch.state, t, &ep.json[s.state.clone()])?;
+            put(w, ch.step, t, &ep.json[s.step.clone()])?;
+            put(w, ch.state, t, &ep.json[s.state.clone()])?;
             schemas::encode_into(viewer.tf(t, &ep.poses[s.poses.clone()]), &mut buf);
-            put(w, self.ch.tf, t, &buf)?;
+            put(w, ch.tf, t, &buf)?;
             schemas::encode_into(viewer.obs(t, std::mem::take(&mut s.frame)), &mut buf);
-            put(w, self.ch.obs, t, &buf)?;
+            put(w, ch.obs, t, &buf)?;
         }
+        // The episode's last chunk is closed and everything handed to the file now: a kill
+        // from here on loses nothing of it.
+        w.flush().map_err(mcap_err)?;
         self.sequence = seq;
         // The next episode starts after this one's last frame and the next reset's no-ops.
         self.time_ns = last_t + (ep.header.config.noops as u64 + 1) * NS_PER_FRAME;
@@ -355,14 +429,15 @@ impl Recorder {
     }
 
     /// Writes the summary and index and closes the file. Episodes still waiting for an
-    /// earlier one are written in order first.
+    /// earlier one are written in order first. A deferred recorder that got no episode
+    /// creates no file (one already at its path is left as it was).
     pub fn finish(&mut self) -> Result<(), RecordError> {
         let pending = std::mem::take(&mut self.pending);
         for (_, ep) in pending {
             self.write_encoded(ep)?;
         }
-        if let Some(mut w) = self.writer.take() {
-            w.finish().map_err(|e| RecordError::Mcap { path: self.path.clone(), message: e.to_string() })?;
+        if let Some((mut w, _)) = self.writer.take() {
+            w.finish().map_err(|e| mcap_error(&self.path, e))?;
             let mut inner = w.into_inner();
             use std::io::Write;
             inner.flush().map_err(|error| RecordError::Io { path: self.path.clone(), error })?;

@@ -32,6 +32,12 @@ pub struct Recording {
     pub attachments: BTreeMap<String, String>,
     /// The file ended early (no summary): what is here is every complete chunk.
     pub truncated: bool,
+    /// How it ended early, for a message (`None` for a complete file).
+    pub cut: Option<String>,
+    /// How its messages are laid out wrong (a header numbered out of order or twice, steps
+    /// under another episode's header or under none): empty for a file BGE wrote. What is
+    /// there still reads; `bge verify` refuses it.
+    pub problems: Vec<String>,
 }
 
 /// `/bge/obs` as the first format wrote it: `foxglove.RawImage` in JSON, data in base64.
@@ -55,7 +61,9 @@ impl Recording {
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
         }
-        check_attachment_records(bytes).map_err(fmt)?;
+        let file_len = bytes.len();
+        let (end, unfinished) = scan_records(bytes).map_err(fmt)?;
+        let bytes = &bytes[..end];
         // A file that stops mid-record was cut off (a killed recorder): what precedes the
         // cut is read. Any other error is corruption and fails the read, which is what
         // the chunk CRCs are for: a flipped byte must not pass for an early end.
@@ -77,12 +85,18 @@ impl Recording {
         // checks each chunk's CRC.
         let mut acc = Accumulator::default();
         truncated |= each_streamed_message(path, bytes, |topic, encoding, data| acc.add(path, topic, encoding, data))?;
-        let Accumulator { headers, mut steps, mut states, mut frames, .. } = acc;
+        truncated |= unfinished.is_some();
+        let cut = match unfinished {
+            Some(u) => Some(u.describe(file_len)),
+            None if truncated => Some(format!("the file ends early (at byte {file_len}, with no summary or footer): every complete chunk before it is read")),
+            None => None,
+        };
+        acc.orphans();
+        let Accumulator { headers, mut steps, mut states, mut frames, problems, .. } = acc;
         if headers.is_empty() {
-            return Err(fmt(if truncated {
-                "the file ends before its first complete chunk: no episode to read".into()
-            } else {
-                "no /bge/episode messages: not a BGE recording".into()
+            return Err(fmt(match &cut {
+                Some(cut) => format!("no episode to read: {cut}, and no episode header precedes it"),
+                None => "no /bge/episode messages: not a BGE recording".into(),
             }));
         }
         let mut episodes = Vec::new();
@@ -92,7 +106,7 @@ impl Recording {
             let fr = frames.remove(&i).unwrap_or_default();
             episodes.push(EpisodeRecord::assemble(header, st, sa, fr, truncated));
         }
-        Ok(Recording { path: path.to_owned(), episodes, attachments, truncated })
+        Ok(Recording { path: path.to_owned(), episodes, attachments, truncated, cut, problems })
     }
 
     /// Episode `k`, or an error naming the range.
@@ -105,23 +119,60 @@ impl Recording {
 }
 
 /// The largest record (or decompressed chunk) a recording may hold, bytes: BGE writes
-/// 1 MiB chunks, and a length field past this is damage, refused before anything is
+/// 1 MiB chunks (a chunk closes once past 1 MiB, so it holds at most that and one
+/// message) and attaches levels of at most 16 MiB; a length field past this is damage, refused before anything is
 /// allocated for it (a flipped length once asked for 7 EB).
-const MAX_RECORD_BYTES: usize = 256 << 20;
+const MAX_RECORD_BYTES: usize = 32 << 20;
 
-/// Walks the file's top-level records and checks each attachment record's layout before
-/// the mcap crate parses it: mcap 0.26 slices an attachment's body without checking that
-/// its header fits (a fuzzed name length made it panic, "slice index starts at 824 but
-/// ends at 820"). A record that runs past the end is left to the reader (a truncation).
-fn check_attachment_records(bytes: &[u8]) -> Result<(), String> {
+/// Where a file that stops early stops, as [`scan_records`] found it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Unfinished {
+    /// A chunk its recorder started and never finished (killed, or stopped by a full
+    /// disk): its length is still the writer's placeholder. What follows is lost.
+    Chunk { at: usize },
+}
+
+/// Walks the file's top-level records before the mcap crate parses them, and returns how
+/// many leading bytes to read. It checks each attachment record's layout (mcap 0.26 slices
+/// an attachment's body without checking that its header fits: a fuzzed name length made
+/// it panic, "slice index starts at 824 but ends at 820"), and it finds a chunk that was
+/// never finished: the mcap writer streams a chunk after a header whose length is
+/// `u64::MAX`, and writes the real one only when the chunk is done, so a killed recorder's
+/// file ends with such a chunk; the file is read up to it. A record that runs past the end
+/// is left to the reader (a truncation).
+fn scan_records(bytes: &[u8]) -> Result<(usize, Option<Unfinished>), String> {
     const ATTACHMENT: u8 = 0x09;
+    const CHUNK: u8 = 0x06;
     const FOOTER: u8 = 0x02;
     let u32_at = |b: &[u8], at: usize| b.get(at..at + 4).map(|s| u32::from_le_bytes(s.try_into().unwrap_or([0; 4])) as usize);
     let u64_at = |b: &[u8], at: usize| b.get(at..at + 8).map(|s| u64::from_le_bytes(s.try_into().unwrap_or([0; 8])));
     let mut at = mcap::MAGIC.len();
-    while let (Some(&op), Some(len)) = (bytes.get(at), u64_at(bytes, at + 1)) {
+    while let Some(&op) = bytes.get(at) {
+        let Some(len) = u64_at(bytes, at + 1) else {
+            // The file stops inside a record's opcode and length. A chunk's placeholder
+            // length is all ones: as far as it goes, it is the start of an unfinished chunk.
+            let rest = &bytes[at + 1..];
+            if op == CHUNK && rest.iter().all(|&b| b == 0xff) {
+                return Ok((at, Some(Unfinished::Chunk { at })));
+            }
+            return Ok((bytes.len(), None));
+        };
+        if op == CHUNK && len == u64::MAX {
+            return Ok((at, Some(Unfinished::Chunk { at })));
+        }
         let start = at + 9;
-        let Some(end) = usize::try_from(len).ok().and_then(|l| start.checked_add(l)).filter(|&e| e <= bytes.len()) else { return Ok(()) };
+        // A chunk being finished: its length is written, but its header's sizes are still
+        // the placeholder's (the writer rewrites the header in place once the data is out;
+        // a kill between the two writes leaves this). No finished chunk has them.
+        if op == CHUNK {
+            let uncompressed = u64_at(bytes, start + 16);
+            let name_len = u32_at(bytes, start + 28);
+            let compressed = name_len.and_then(|n| u64_at(bytes, start + 32 + n));
+            if uncompressed == Some(u64::MAX) || compressed == Some(u64::MAX) {
+                return Ok((at, Some(Unfinished::Chunk { at })));
+            }
+        }
+        let Some(end) = usize::try_from(len).ok().and_then(|l| start.checked_add(l)).filter(|&e| e <= bytes.len()) else { return Ok((bytes.len(), None)) };
         if op == ATTACHMENT {
             let body = &bytes[start..end];
             let fits = (|| {
@@ -138,11 +189,22 @@ fn check_attachment_records(bytes: &[u8]) -> Result<(), String> {
             }
         }
         if op == FOOTER {
-            return Ok(());
+            return Ok((bytes.len(), None));
         }
         at = end;
     }
-    Ok(())
+    Ok((bytes.len(), None))
+}
+
+impl Unfinished {
+    /// What the reader says about it.
+    fn describe(self, file_len: usize) -> String {
+        match self {
+            Unfinished::Chunk { at } => format!(
+                "the file ends inside a chunk its recorder never finished (at byte {at} of {file_len}; a recorder killed or stopped by a full disk): what precedes it is read, its messages are lost"
+            ),
+        }
+    }
 }
 
 /// Every message of the file in order, through the sans-io reader with each chunk's CRC
@@ -185,7 +247,16 @@ fn is_cut_off(e: &mcap::McapError) -> bool {
     }
 }
 
-/// Decoded messages, gathered by episode.
+/// The largest `bge.Step` message, bytes (BGE writes about 300).
+const MAX_STEP_MESSAGE: usize = 64 << 10;
+/// The largest `bge.Episode` or `bge.State` message, bytes (a few KB with the most bodies
+/// a level can hold).
+const MAX_JSON_MESSAGE: usize = 4 << 20;
+/// The largest `/bge/obs` message, bytes: an 84 × 84 frame of at most 3 channels (the
+/// schema's `size² × channels`) and the image's few fields.
+const MAX_OBS_MESSAGE: usize = crate::observe::OBS_SIZE * crate::observe::OBS_SIZE * 3 + 4096;
+
+/// Decoded messages, gathered by episode, and what is wrong with how they are laid out.
 #[derive(Default)]
 struct Accumulator {
     headers: BTreeMap<u64, EpisodeMsg>,
@@ -194,24 +265,65 @@ struct Accumulator {
     frames: BTreeMap<u64, Vec<Vec<u8>>>,
     /// Observations carry no episode number: they belong to the last header seen.
     current_obs_episode: u64,
+    /// The header seen last, if any: every step and state message belongs to it.
+    current: Option<u64>,
+    /// Headers seen so far.
+    header_count: u64,
+    /// The first few layout problems (a header numbered out of order or twice, a step whose
+    /// episode is not the header before it): the file still reads (`bge render` draws what
+    /// is there), and `bge verify` refuses it.
+    problems: Vec<String>,
 }
 
 impl Accumulator {
+    fn problem(&mut self, p: String) {
+        if self.problems.len() < 8 {
+            self.problems.push(p);
+        }
+    }
+
     fn add(&mut self, path: &Path, topic: &str, encoding: &str, data: &[u8]) -> Result<(), RecordError> {
         let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
         let bad = |what: &str, e: serde_json::Error| fmt(format!("a {what} message does not decode: {e}"));
+        // Each message's size is bounded by what its schema can hold, before it is decoded.
+        let limit = match topic {
+            "/bge/step" => MAX_STEP_MESSAGE,
+            "/bge/episode" | "/bge/state" => MAX_JSON_MESSAGE,
+            "/bge/obs" if encoding == "json" => MAX_OBS_MESSAGE * 4 / 3 + 4096,
+            "/bge/obs" => MAX_OBS_MESSAGE,
+            _ => usize::MAX,
+        };
+        if data.len() > limit {
+            return Err(fmt(format!("corrupt: a {topic} message of {} bytes, more than such a message can hold ({limit})", data.len())));
+        }
         match topic {
             "/bge/episode" => {
                 let h: EpisodeMsg = serde_json::from_slice(data).map_err(|e| bad("bge.Episode", e))?;
+                let n = self.header_count;
+                self.header_count += 1;
+                if self.headers.contains_key(&h.episode) {
+                    self.problem(format!("episode header {n} is numbered {}, as an earlier header is: an episode is claimed twice", h.episode));
+                } else if h.episode != n {
+                    self.problem(format!("episode header {n} is numbered {}: headers are numbered 0, 1, 2… in file order", h.episode));
+                }
                 self.current_obs_episode = h.episode;
-                self.headers.insert(h.episode, h);
+                self.current = Some(h.episode);
+                self.headers.entry(h.episode).or_insert(h);
             }
             "/bge/step" => {
                 let s: StepMsg = serde_json::from_slice(data).map_err(|e| bad("bge.Step", e))?;
+                if self.current != Some(s.episode) {
+                    let after = self.current.map_or("before any episode header".to_owned(), |c| format!("after the header of episode {c}"));
+                    self.problem(format!("a bge.Step of episode {} (step {}) comes {after}: every step belongs to the header before it", s.episode, s.record.step));
+                }
                 self.steps.entry(s.episode).or_default().push(s);
             }
             "/bge/state" => {
                 let s: StateMsg = serde_json::from_slice(data).map_err(|e| bad("bge.State", e))?;
+                if self.current != Some(s.episode) {
+                    let after = self.current.map_or("before any episode header".to_owned(), |c| format!("after the header of episode {c}"));
+                    self.problem(format!("a bge.State of episode {} (step {}) comes {after}: every state belongs to the header before it", s.episode, s.step));
+                }
                 self.states.entry(s.episode).or_default().push(s);
             }
             "/bge/obs" => {
@@ -229,23 +341,36 @@ impl Accumulator {
                     }
                     other => return Err(fmt(format!("/bge/obs has message encoding {other:?}; BGE writes protobuf (and JSON before 0.2)"))),
                 };
+                if self.current.is_none() {
+                    self.problem("an observation frame comes before any episode header".into());
+                }
                 self.frames.entry(self.current_obs_episode).or_default().push(bytes);
             }
             _ => {}
         }
         Ok(())
     }
+
+    /// Step and state messages of an episode without a header (its header deleted: they
+    /// would be skipped unseen).
+    fn orphans(&mut self) {
+        let orphan = self.steps.keys().chain(self.states.keys()).find(|k| !self.headers.contains_key(k)).copied();
+        if let Some(k) = orphan {
+            self.problem(format!("steps of episode {k} are recorded, but no header of episode {k}"));
+        }
+    }
 }
 
 impl EpisodeRecord {
     fn assemble(header: EpisodeMsg, steps: Vec<StepMsg>, states: Vec<StateMsg>, frames: Vec<Vec<u8>>, cut_off: bool) -> EpisodeRecord {
-        // An episode cut off by truncation keeps the steps that have their state; in a
-        // complete file a mismatch stays, for `bge verify` to report.
-        let (mut steps, mut states) = (steps, states);
+        // An episode cut off by truncation keeps the steps that have their state and their
+        // observation frame; in a complete file a mismatch stays, for `bge verify` to report.
+        let (mut steps, mut states, mut frames) = (steps, states, frames);
         if cut_off {
-            let n = steps.len().min(states.len());
+            let n = steps.len().min(states.len()).min(frames.len());
             steps.truncate(n);
             states.truncate(n);
+            frames.truncate(n);
         }
         EpisodeRecord { header, steps, states, frames }
     }
@@ -282,6 +407,8 @@ pub struct IndexedRecording {
     pub attachments: BTreeMap<String, String>,
     /// The file ended early (no summary).
     pub truncated: bool,
+    /// How it ended early, for a message (`None` for a complete file).
+    pub cut: Option<String>,
     source: Source,
 }
 
@@ -298,9 +425,9 @@ impl IndexedRecording {
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
         }
-        check_attachment_records(&bytes).map_err(fmt)?;
+        let (_, unfinished) = scan_records(&bytes).map_err(fmt)?;
         let summary = match mcap::Summary::read(&bytes) {
-            Ok(Some(s)) if !s.chunk_indexes.is_empty() => s,
+            Ok(Some(s)) if !s.chunk_indexes.is_empty() && unfinished.is_none() => s,
             _ => {
                 let rec = Recording::from_bytes(path, &bytes)?;
                 return Ok(IndexedRecording {
@@ -308,6 +435,7 @@ impl IndexedRecording {
                     episodes: rec.episodes.iter().map(|e| e.header.clone()).collect(),
                     attachments: rec.attachments.clone(),
                     truncated: rec.truncated,
+                    cut: rec.cut.clone(),
                     source: Source::Whole(rec),
                 });
             }
@@ -330,6 +458,7 @@ impl IndexedRecording {
             episodes: acc.headers.into_values().collect(),
             attachments,
             truncated: false,
+            cut: None,
             source: Source::Indexed { bytes, summary: Box::new(summary) },
         })
     }

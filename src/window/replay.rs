@@ -95,8 +95,8 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<ExitCode> {
     if a.episode >= rec.episodes.len() {
         anyhow::bail!("{}: no episode {}: the recording has {} (0..{})", a.file.display(), a.episode, rec.episodes.len(), rec.episodes.len());
     }
-    if rec.truncated {
-        eprintln!("warning: {}: the file ends early (no summary); showing every complete chunk", a.file.display());
+    if let Some(cut) = rec.cut.as_deref().filter(|_| rec.truncated) {
+        eprintln!("warning: {}: {cut}; showing every complete chunk", a.file.display());
     }
     let script = a.script.as_deref().map(Script::load).transpose()?;
     let replay = Replay::new(rec, a.episode, a.step)?;

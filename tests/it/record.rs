@@ -176,7 +176,11 @@ fn verify_fails_on_what_it_cannot_check_and_on_damage() {
     // is re-simulated as far as it goes; an earlier one so marked is not accepted.
     let mut eps = full.clone();
     eps[2].steps.truncate(20);
+    // What a recorder that stopped writes: the header's counts are the steps it has.
     eps[2].header.outcome = None;
+    eps[2].header.left_world = None;
+    eps[2].header.steps = 19;
+    eps[2].header.episode_return = eps[2].steps[19].step.record.episode_return;
     let (code, out) = run("stopped.mcap", &eps);
     assert_eq!(code, Some(0), "{out}");
     assert!(out.contains("identical: 2 episodes") && out.contains("episode 2 was stopped by its recorder after step 19"), "{out}");
