@@ -163,7 +163,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("--seconds must be a number in (0, 3600], found {}", a.seconds);
     }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    println!("{}: random actions, {}-channel observations, resets included", level.name, level.config.obs_channels());
+    println!("{}: random actions, {}-channel observations, resets included", crate::util::printable(&level.name), level.config.obs_channels());
     let one = random_steps(&level, a.seconds, 1, true)?;
     println!("  1 thread : {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
     let total: anyhow::Result<u64> = std::thread::scope(|s| {

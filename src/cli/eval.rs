@@ -66,6 +66,16 @@ pub struct EvalArgs {
 static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    // No output may overwrite an input or another output (checked before anything is read
+    // or written, so a refused run changes no file).
+    let mut inputs: Vec<(&str, &std::path::Path)> = vec![("the level", a.level.as_path())];
+    inputs.extend(a.policy.iter().filter(|p| !matches!(p.as_str(), "random" | "expert")).map(|p| ("the policy", std::path::Path::new(p))));
+    let outputs: Vec<(&str, &std::path::Path)> =
+        [("--json", &a.json), ("--csv", &a.csv), ("--record", &a.record)].into_iter().filter_map(|(w, p)| Some((w, p.as_deref()?))).collect();
+    crate::util::check_distinct_outputs(&inputs, &outputs).map_err(anyhow::Error::msg)?;
+    for p in [&a.json, &a.csv].into_iter().flatten() {
+        crate::util::check_output(p).with_context(|| format!("cannot write {}", p.display()))?;
+    }
     let level = super::load_level(&a.level, &a.set)?;
     let selection = Selection::from_flags(a.sample, a.epsilon).map_err(anyhow::Error::msg)?;
     let specs = PolicySpec::agents(&a.policy, selection, a.no_baseline);
@@ -73,7 +83,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let mut opts = EvalOptions { episodes: a.episodes, seed: a.seed, jobs, batch: 1, curriculum_final: !a.curriculum_start, record_offset: 0, first: 0 };
     let recorder = match &a.record {
         Some(p) => {
-            let r = crate::record::Recorder::create(p)?;
+            // Created with the first episode: a run that fails before it leaves an
+            // existing file as it was.
+            let r = crate::record::Recorder::create_deferred(p)?;
             // The handler is process-global: installed once, here in the binary's code path.
             ctrlc::set_handler(|| STOP.store(true, std::sync::atomic::Ordering::SeqCst))
                 .map_err(|e| anyhow::anyhow!("cannot install the Ctrl-C handler: {e}"))?;
@@ -94,7 +106,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     for spec in &specs {
         let (l, warnings) = spec.resolve(&level.config, (!a.any_level).then_some(level.name.as_str())).with_context(|| format!("evaluating {}", spec.label()))?;
         for w in warnings {
-            bar.suspend(|| eprintln!("warning: {w}"));
+            bar.suspend(|| eprintln!("warning: {}", crate::util::printable(&w)));
         }
         loaded.push(l);
     }
@@ -114,7 +126,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     if let Some(r) = recorder {
         let mut r = r.into_inner().unwrap_or_else(|p| p.into_inner());
         r.finish()?;
-        eprintln!("recorded {} episodes to {}{}", r.episodes(), r.path().display(), if interrupted { " (interrupted)" } else { "" });
+        let note = if interrupted { " (interrupted)" } else { "" };
+        if r.created() {
+            eprintln!("recorded {} episodes to {}{note}", r.episodes(), r.path().display());
+        } else {
+            eprintln!("recorded no episode: {} was not written{note}", r.path().display());
+        }
     }
     let stage = crate::eval::report::curriculum_stage(&level, !a.curriculum_start);
     let report = Report {

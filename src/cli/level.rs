@@ -28,13 +28,13 @@ pub fn run(cmd: LevelCommand) -> anyhow::Result<ExitCode> {
             for f in &files {
                 match crate::level::Level::load(f) {
                     Ok(l) => {
-                        println!("{}: ok ({})", f.display(), l.name);
+                        println!("{}: ok ({})", f.display(), crate::util::printable(&l.name));
                         for (a, b) in l.layout_overlaps() {
                             println!("{}: warning: the layout's {a} and {b} overlap", f.display());
                         }
                     }
                     Err(e) => {
-                        eprintln!("{e}");
+                        eprintln!("{}", crate::util::printable(&e.to_string()));
                         bad += 1;
                     }
                 }

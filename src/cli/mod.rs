@@ -74,9 +74,11 @@ pub fn main() -> ExitCode {
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e}");
+            // Messages quote what files hold (a level's name, a model's metadata): control
+            // characters are escaped so that none reaches the terminal raw.
+            eprintln!("error: {}", crate::util::printable(&e.to_string()));
             for cause in e.chain().skip(1) {
-                eprintln!("  caused by: {cause}");
+                eprintln!("  caused by: {}", crate::util::printable(&cause.to_string()));
             }
             ExitCode::from(1)
         }

@@ -47,24 +47,29 @@ struct RefOutput {
 pub fn run(cmd: ModelCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         ModelCommand::Info { model, level } => {
-            let p = OnnxPolicy::load(&model, Selection::Greedy)?;
-            println!("{}", model.display());
+            let mut p = OnnxPolicy::load(&model, Selection::Greedy)?;
+            // Names and values come from the file: escaped before they reach the terminal.
+            let show = crate::util::printable;
+            println!("{}", show(&model.display().to_string()));
             println!("  backend: {}", crate::policy::onnx::backend()?.name);
             println!("  sha256: {}", p.sha256);
-            println!("  input: `{}` [batch, {}, 84, 84]", p.input_name(), p.channels());
-            println!("  outputs: {} (acting on `{:?}`)", p.output_names().join(", "), p.output_kind());
+            println!("  input: `{}` [batch, {}, 84, 84]", show(p.input_name()), p.channels());
+            println!("  outputs: {} (acting on `{:?}`)", show(&p.output_names().join(", ")), p.output_kind());
             if p.meta.all.is_empty() {
                 println!("  metadata: none");
             }
             for (k, v) in &p.meta.all {
-                println!("  {k} = {v}");
+                println!("  {} = {}", show(k), show(v));
             }
             if let Some(l) = level {
                 let lvl = crate::level::Level::load(&l)?;
                 for w in p.check(&lvl.config, Some(&lvl.name))? {
-                    eprintln!("warning: {w}");
+                    eprintln!("warning: {}", show(&w));
                 }
-                println!("  fits {}", l.display());
+                // The declared shapes are the file's word: one run on a blank observation
+                // checks what the model really outputs.
+                p.probe()?;
+                println!("  fits {}", show(&l.display().to_string()));
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -66,7 +66,11 @@ impl Report {
     pub fn header(&self) -> String {
         format!(
             "{} ({}): {} episodes per agent, seed {}, curriculum stage: {}\n\n",
-            self.level, self.level_file, self.episodes, self.seed, self.curriculum_stage
+            crate::util::printable(&self.level),
+            crate::util::printable(&self.level_file),
+            self.episodes,
+            self.seed,
+            self.curriculum_stage
         )
     }
 

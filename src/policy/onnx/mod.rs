@@ -97,6 +97,16 @@ pub enum PolicyError {
         /// The level's side.
         level: String,
     },
+    /// The model's `bge.*` metadata is ambiguous or names what BGE does not know.
+    #[error("{path}: metadata `{key}`: {problem}")]
+    Metadata {
+        /// The model.
+        path: PathBuf,
+        /// The key (escaped for printing).
+        key: String,
+        /// What is wrong.
+        problem: String,
+    },
     /// The model produced something outside the contract at run time.
     #[error("{path}: output `{name}`: {problem}")]
     BadOutput {
@@ -264,6 +274,23 @@ impl OnnxPolicy {
                 format!("{want} ({} frames × {} channel{})", config.agent_history_len, config.frame_channels(), if config.grayscale { "" } else { "s" }),
             ));
         }
+        // The recognised output's declared shape: BGE's action space is 0..=3 on every level.
+        if let Some(o) = self.session.outputs().iter().find(|o| o.name() == self.output.name())
+            && let ValueType::Tensor { shape, .. } = o.dtype()
+        {
+            let fits = match self.output {
+                OutputKind::Logits | OutputKind::QValues => shape.len() == 2 && (shape[1] == 4 || shape[1] < 0),
+                OutputKind::Actions => shape.len() == 1,
+            };
+            if !fits {
+                let want = if self.output == OutputKind::Actions { "[batch]" } else { "[batch, 4]" };
+                return Err(mismatch(
+                    &format!("output `{}` shape", self.output.name()),
+                    format!("declared {}", describe(o.dtype())),
+                    format!("{want}: the level has 4 actions (0..=3)"),
+                ));
+            }
+        }
         let mut warnings = Vec::new();
         if let Some(o) = &self.meta.obs {
             if o.history_len != config.agent_history_len {
@@ -298,9 +325,17 @@ impl OnnxPolicy {
         if let (Some(l), Some(want)) = (&self.meta.level, level_name)
             && l != want
         {
-            return Err(mismatch("bge.level (pass --any-level to evaluate it on another level)", l.clone(), want.to_owned()));
+            return Err(mismatch("bge.level (pass --any-level to evaluate it on another level)", crate::util::printable(l).into_owned(), crate::util::printable(want).into_owned()));
         }
         Ok(warnings)
+    }
+
+    /// Runs the model once on a blank observation and checks its recognised output against
+    /// the contract (shape, finite values, actions in range): what the first step of an
+    /// evaluation would find, found before it (`bge model info --level`).
+    pub fn probe(&mut self) -> Result<(), PolicyError> {
+        let blank = vec![0u8; self.channels * 84 * 84];
+        self.infer(&[&blank]).map(|_| ())
     }
 
     /// Runs the model on a batch and returns the named outputs (float32, or int64 converted
