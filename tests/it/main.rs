@@ -4,6 +4,7 @@ mod cli;
 mod determinism;
 mod expert;
 mod golden;
+mod harden;
 mod levels;
 mod onnx;
 mod record;
