@@ -147,6 +147,7 @@ class GripperEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """``seed`` draws the episode's layout; without one, the first reset draws a seed
         from the OS's entropy and later ones continue that episode stream."""
+        self._check_open()
         _check_options(options)
         super().reset(seed=seed)
         if seed is None and not self._seeded:
@@ -155,21 +156,35 @@ class GripperEnv(gym.Env):
         obs, info = self._env.reset(seed)
         return self._obs(obs), info
 
+    def _check_open(self):
+        if self._env is None:
+            raise RuntimeError("the environment is closed: make a new one")
+
+    def close(self):
+        """Frees the native environment; ``reset`` and ``step`` raise after it (a second
+        ``close`` does nothing)."""
+        self._env = None
+        super().close()
+
     def step(self, action):
+        self._check_open()
         obs, reward, terminated, truncated, info = self._env.step(action)
         return self._obs(obs), reward, terminated, truncated, info
 
     def expert_action(self) -> int:
         """The privileged expert's action (0..3) for the current state."""
+        self._check_open()
         return self._env.expert_action()
 
     def render(self):
+        self._check_open()
         if self.render_mode == "rgb_array":
             return self._env.render()
         return None
 
     def body_states(self):
         """Every body's ``(name, (x, y, angle), (vx, vy, w))``, from the physics engine."""
+        self._check_open()
         return self._env.body_states()
 
 
@@ -224,6 +239,7 @@ class VectorEnv(gym.vector.VectorEnv):
         """``seed``: one int (environment i gets seed + i) or one per environment. Without
         one, the first reset draws a distinct seed per environment from the OS's entropy;
         later ones continue each environment's episode stream."""
+        self._check_open()
         _check_options(options)
         if seed is None and not self._seeded:
             seed = [_entropy_seed() for _ in range(self.num_envs)]
@@ -231,23 +247,37 @@ class VectorEnv(gym.vector.VectorEnv):
         self._native.reset(seed)
         return self._observation(), self._infos()
 
+    def _check_open(self):
+        if self._native is None:
+            raise RuntimeError("the vector environment is closed: make a new one")
+
     def step(self, actions):
-        self._native.step(np.asarray(actions).reshape(-1))
+        self._check_open()
+        a = np.asarray(actions)
+        # One action per environment, as the action space says: a (2, 2) array for 4
+        # environments is a mistake, not a layout to flatten.
+        if a.shape != (self.num_envs,):
+            raise ValueError(f"expected actions of shape ({self.num_envs},), one per environment, found shape {a.shape}")
+        self._native.step(a)
         return (self._observation(), self._rewards.astype(np.float64), self._out(self._terminated),
                 self._out(self._truncated), self._infos())
 
     def expert_actions(self) -> np.ndarray:
         """The privileged expert's action for every environment's current state (int64
         ``[num_envs]``): the labels of DAgger, whoever drives."""
+        self._check_open()
         return self._native.expert_actions().copy()
 
     def render(self):
+        self._check_open()
         if self.render_mode == "rgb_array":
             return tuple(self._native.render(i) for i in range(self.num_envs))
         return None
 
     def close_extras(self, **kwargs):
-        pass
+        """Frees the native environments; ``reset`` and ``step`` raise after it."""
+        self._native = None
+        self._obs = self._rewards = self._terminated = self._truncated = None
 
 
 gym.register(id="BGE-v0", entry_point="bge:GripperEnv", vector_entry_point="bge:VectorEnv",

@@ -1,0 +1,77 @@
+"""Issue 34 on the Python side: a killed recorder's file reads in `bge.Recording`, a closed
+environment refuses to step, a vector env takes exactly one action per environment, and a
+seed so near 2^64 that environment i's seed + i would wrap is refused."""
+
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+import bge
+from conftest import ROOT, bge_bin
+
+
+def test_a_killed_recorders_file_reads(tmp_path):
+    path = tmp_path / "killed.mcap"
+    child = subprocess.Popen([bge_bin(), "eval", "levels/exp3.ron", "--episodes", "1000000", "--no-baseline",
+                              "--jobs", "2", "--record", str(path)], cwd=ROOT,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.time()
+        while not path.exists() or path.stat().st_size < 1_500_000:
+            assert time.time() - t0 < 120, "the recording never grew"
+            time.sleep(0.005)
+    finally:
+        os.kill(child.pid, signal.SIGKILL)  # this child only, by its pid
+        child.wait()
+    rec = bge.Recording(str(path))
+    assert rec.truncated and rec.cut and "ends" in rec.cut
+    assert len(rec) >= 1
+    for k in range(len(rec)):
+        frames, actions, outcome, policy = rec.episode(k)
+        assert frames.shape[0] >= 1 and frames.shape[1:] in ((1, 84, 84), (3, 84, 84))
+        assert policy == "random"
+        if k + 1 < len(rec):
+            assert outcome is not None and len(actions) == frames.shape[0] - 1
+
+
+def test_a_closed_env_refuses_to_be_used():
+    env = bge.GripperEnv("exp3")
+    env.reset(seed=1)
+    env.step(0)
+    env.close()
+    for call in (lambda: env.step(0), lambda: env.reset(seed=2), env.expert_action, env.body_states):
+        with pytest.raises(RuntimeError, match="closed"):
+            call()
+    env.close()  # a second close does nothing
+    vec = bge.VectorEnv(2, "exp3")
+    vec.reset(seed=3)
+    vec.close()
+    assert vec.closed
+    for call in (lambda: vec.step(np.zeros(2, dtype=np.int64)), lambda: vec.reset(seed=3), vec.expert_actions):
+        with pytest.raises(RuntimeError, match="closed"):
+            call()
+
+
+def test_a_vector_env_takes_one_action_per_environment():
+    vec = bge.VectorEnv(4, "exp3")
+    vec.reset(seed=5)
+    for bad in (np.zeros((2, 2), dtype=np.int64), np.zeros(3, dtype=np.int64), np.zeros((4, 1), dtype=np.int64), 0):
+        with pytest.raises(ValueError, match=r"shape \(4,\)"):
+            vec.step(bad)
+    vec.step(np.zeros(4, dtype=np.int64))
+    vec.step([0, 1, 2, 3])
+    vec.close()
+
+
+def test_a_seed_that_would_wrap_is_refused():
+    vec = bge.VectorEnv(4, "exp3")
+    top = 2**64 - 1
+    with pytest.raises(ValueError, match="2\\^64"):
+        vec.reset(seed=top - 2)
+    vec.reset(seed=top - 3)  # environment 3 gets 2^64 - 1 exactly
+    vec.reset(seed=[top, top - 1, 0, 1])  # one seed each: nothing is added
+    vec.close()
