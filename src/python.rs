@@ -541,7 +541,9 @@ impl PyRecording {
     #[new]
     fn new(path: &str) -> PyResult<Self> {
         let p = std::path::Path::new(path);
-        if !p.is_file() {
+        // Only a missing path is "not found": a FIFO or a directory is refused by the reader,
+        // which names what it is, without blocking.
+        if std::fs::symlink_metadata(p).is_err() {
             return Err(PyFileNotFoundError::new_err(format!("{path}: no such recording")));
         }
         let rec = crate::record::read::IndexedRecording::open(p).map_err(|e| PyValueError::new_err(e.to_string()))?;

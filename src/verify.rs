@@ -122,10 +122,8 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
         if h.start_time_ns != start_ns {
             return Ok(Err(format!("episode {k}: the header's start time is {} ns; the episodes before it end at {start_ns} ns", h.start_time_ns)));
         }
-        if let Some(p) = policy.as_deref() {
-            if let Err(e) = p.matches(h) {
-                return Ok(Err(e));
-            }
+        if let Some(Err(e)) = policy.as_deref().map(|p| p.matches(h)) {
+            return Ok(Err(e));
         }
         // The level: the attachment the header names, named by its own text's hash, of the
         // header's level and with the header's config.

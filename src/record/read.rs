@@ -269,6 +269,9 @@ struct Accumulator {
     current: Option<u64>,
     /// Headers seen so far.
     header_count: u64,
+    /// How many step, state and observation messages the current episode may have: its
+    /// header's `max_timesteps` + 1 (the reset's step 0), 0 before any header.
+    cap: usize,
     /// The first few layout problems (a header numbered out of order or twice, a step whose
     /// episode is not the header before it): the file still reads (`bge render` draws what
     /// is there), and `bge verify` refuses it.
@@ -308,6 +311,7 @@ impl Accumulator {
                 }
                 self.current_obs_episode = h.episode;
                 self.current = Some(h.episode);
+                self.cap = h.config.max_timesteps as usize + 1;
                 self.headers.entry(h.episode).or_insert(h);
             }
             "/bge/step" => {
@@ -316,7 +320,14 @@ impl Accumulator {
                     let after = self.current.map_or("before any episode header".to_owned(), |c| format!("after the header of episode {c}"));
                     self.problem(format!("a bge.Step of episode {} (step {}) comes {after}: every step belongs to the header before it", s.episode, s.record.step));
                 }
-                self.steps.entry(s.episode).or_default().push(s);
+                let (cap, e) = (self.cap, s.episode);
+                if self.steps.get(&e).map_or(0, Vec::len) >= cap {
+                    // Not kept (what a file can make the reader hold stays bounded); verify
+                    // refuses the file.
+                    self.problem(format!("episode {e} has more bge.Step messages than its header's max_timesteps allows ({cap} with the reset's)"));
+                    return Ok(());
+                }
+                self.steps.entry(e).or_default().push(s);
             }
             "/bge/state" => {
                 let s: StateMsg = serde_json::from_slice(data).map_err(|e| bad("bge.State", e))?;
@@ -324,7 +335,14 @@ impl Accumulator {
                     let after = self.current.map_or("before any episode header".to_owned(), |c| format!("after the header of episode {c}"));
                     self.problem(format!("a bge.State of episode {} (step {}) comes {after}: every state belongs to the header before it", s.episode, s.step));
                 }
-                self.states.entry(s.episode).or_default().push(s);
+                let (cap, e) = (self.cap, s.episode);
+                if self.states.get(&e).map_or(0, Vec::len) >= cap {
+                    // Not kept (what a file can make the reader hold stays bounded); verify
+                    // refuses the file.
+                    self.problem(format!("episode {e} has more bge.State messages than its header's max_timesteps allows ({cap} with the reset's)"));
+                    return Ok(());
+                }
+                self.states.entry(e).or_default().push(s);
             }
             "/bge/obs" => {
                 let bytes = match encoding {
@@ -344,7 +362,19 @@ impl Accumulator {
                 if self.current.is_none() {
                     self.problem("an observation frame comes before any episode header".into());
                 }
-                self.frames.entry(self.current_obs_episode).or_default().push(bytes);
+                let (cap, e) = (self.cap, self.current_obs_episode);
+                let want = self.headers.get(&e).map(|h| crate::observe::OBS_SIZE * crate::observe::OBS_SIZE * h.config.frame_channels());
+                if want.is_some_and(|w| w != bytes.len()) {
+                    let n = self.frames.get(&e).map_or(0, |f| f.len());
+                    self.problem(format!("episode {e}: observation frame {n} has {} bytes; its config makes {} (84 × 84 × channels)", bytes.len(), want.unwrap_or(0)));
+                }
+                if self.frames.get(&e).map_or(0, Vec::len) >= cap {
+                    // Not kept (what a file can make the reader hold stays bounded); verify
+                    // refuses the file.
+                    self.problem(format!("episode {e} has more observation frames than its header's max_timesteps allows ({cap} with the reset's)"));
+                    return Ok(());
+                }
+                self.frames.entry(e).or_default().push(bytes);
             }
             _ => {}
         }
@@ -475,7 +505,7 @@ impl IndexedRecording {
             Source::Indexed { bytes, summary } => {
                 let t0 = header.start_time_ns;
                 let t1 = self.episodes.get(k + 1).map_or(u64::MAX, |h| h.start_time_ns);
-                let mut acc = Accumulator { current_obs_episode: header.episode, ..Default::default() };
+                let mut acc = Accumulator { current_obs_episode: header.episode, current: Some(header.episode), cap: header.config.max_timesteps as usize + 1, ..Default::default() };
                 let overlaps = |c: &mcap::records::ChunkIndex| c.message_start_time < t1 && c.message_end_time >= t0;
                 each_message(&self.path, bytes, summary, overlaps, |m| {
                     if (t0..t1).contains(&m.log_time) && m.channel.topic != "/bge/episode" {

@@ -694,7 +694,8 @@ fn verify_refuses_every_forgery_of_a_good_recording() {
     case("palette", &mut header(|v| v["palette"]["background"][0] = (v["palette"]["background"][0].as_u64().unwrap() ^ 1).into()), &mut keep, None, "the header's palette");
     case("start time", &mut header(|v| v["start_time_ns"] = (v["start_time_ns"].as_u64().unwrap() + 20_000_000).into()), &mut keep, None, "start time");
     case("level name", &mut header(|v| v["level"] = "exp1".into()), &mut keep, None, "the header's level is \"exp1\"");
-    case("config", &mut header(|v| v["config"]["max_timesteps"] = 119.into()), &mut keep, None, "the header's config differs from its level attachment's");
+    case("config", &mut header(|v| v["config"]["seed"] = (v["config"]["seed"].as_u64().unwrap() + 1).into()), &mut keep, None, "the header's config differs from its level attachment's");
+    case("max_timesteps below the steps", &mut header(|v| v["config"]["max_timesteps"] = 10.into()), &mut keep, None, "episode 1 has more bge.Step messages than its header's max_timesteps allows (11 with the reset's)");
     case("seed", &mut header(|v| v["seed"] = (v["seed"].as_u64().unwrap() ^ 1).into()), &mut keep, None, "episode 1: step 0");
     // The level attachment: swapped for another level under the same name, or the
     // attachment's config changed and renamed to match its text.
@@ -762,4 +763,42 @@ fn verify_checks_a_models_sha256_and_actions() {
     assert!(texts(&o).0.contains("the policy chooses"), "{}", texts(&o).0);
     let o = bge(&["verify", s(&sampled), "--policy", model, "--sample"]);
     assert!(o.status.success(), "{}", texts(&o).0);
+}
+
+#[test]
+fn a_message_larger_than_its_schema_allows_is_refused_before_decoding() {
+    // One observation of 16 MB (an 84 × 84 frame is at most 21 KB): refused by its size,
+    // before it is decoded or kept, by verify and render alike; a frame of the wrong size
+    // for its config is a difference verify names.
+    let dir = crate::scratch("harden-sizes");
+    let good = dir.join("good.mcap");
+    let o = bge(&["eval", "levels/exp3.ron", "--episodes", "2", "--no-baseline", "--set", "max_timesteps=40", "--record", s(&good)]);
+    assert!(o.status.success(), "{}", texts(&o).1);
+    let with_frame = |name: &str, px: usize| {
+        let path = dir.join(name);
+        let mut first = true;
+        forge(&good, &path, |t, d| {
+            if t != "/bge/obs" || !std::mem::take(&mut first) {
+                return Some(d.to_vec());
+            }
+            use prost::Message;
+            let mut img = foxglove::messages::RawImage::decode(d).unwrap();
+            img.data = vec![7u8; px].into();
+            Some(img.encode_to_vec())
+        }, keep_attachments);
+        path
+    };
+    let huge = with_frame("huge.mcap", 16 << 20);
+    assert!(std::fs::metadata(&huge).unwrap().len() < 1 << 20, "zstd makes it small");
+    for args in [vec!["verify", s(&huge)], vec!["render", s(&huge), "--out", s(&dir.join("h.gif"))]] {
+        let o = bge(&args);
+        let (out, err) = texts(&o);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {out}{err}");
+        assert!(err.contains("huge.mcap") && err.contains("more than such a message can hold"), "{args:?}: {err}");
+    }
+    let rgb = with_frame("rgb.mcap", 84 * 84 * 3);
+    let o = bge(&["verify", s(&rgb)]);
+    let out = texts(&o).0;
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("episode 0: observation frame 0 has 21168 bytes; its config makes 7056"), "{out}");
 }

@@ -75,3 +75,12 @@ def test_a_seed_that_would_wrap_is_refused():
     vec.reset(seed=top - 3)  # environment 3 gets 2^64 - 1 exactly
     vec.reset(seed=[top, top - 1, 0, 1])  # one seed each: nothing is added
     vec.close()
+
+
+def test_a_fifo_is_refused_by_recording_without_hanging(tmp_path):
+    fifo = tmp_path / "pipe.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match="FIFO"):
+        bge.Recording(str(fifo))
+    with pytest.raises(FileNotFoundError):
+        bge.Recording(str(tmp_path / "missing.mcap"))
