@@ -48,9 +48,52 @@ pub struct BenchArgs {
     /// with and without pixels (the `bge` binary's counting allocator).
     #[arg(long)]
     pub allocs: bool,
+    /// Also time the raster alone: the level's observation frame (its view and channels)
+    /// drawn from the scenes of random-action episodes, by this thread's CPU time; and the
+    /// 800 × 800 full frame.
+    #[arg(long)]
+    pub raster: bool,
     /// Config overrides, `key=value`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+}
+
+/// This thread's CPU time, from Linux's scheduler statistics (`/proc/thread-self/schedstat`,
+/// nanoseconds on the CPU); elsewhere, or if it cannot be read, the wall clock.
+fn thread_cpu_time() -> Duration {
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    let on_cpu = std::fs::read_to_string("/proc/thread-self/schedstat").ok().and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok());
+    on_cpu.map(Duration::from_nanos).unwrap_or_else(|| START.get_or_init(Instant::now).elapsed())
+}
+
+/// The scenes of random-action episodes of a level (after every step), `n` of them.
+fn scenes(level: &crate::level::Level, n: usize) -> anyhow::Result<Vec<crate::observe::Scene>> {
+    let mut env = Env::new(level.clone())?;
+    env.set_pixels(false);
+    let mut rng = action_rng(5);
+    let mut out = Vec::with_capacity(n);
+    let mut episode = 0;
+    env.reset(Some(5))?;
+    while out.len() < n {
+        if env.needs_reset() {
+            episode += 1;
+            env.reset(Some(5 + episode))?;
+        }
+        env.step(rng.random_range(0..4))?;
+        out.extend(env.scene());
+    }
+    Ok(out)
+}
+
+/// Mean CPU time per frame drawing every scene `rounds` times with `draw`.
+fn per_frame(scenes: &[crate::observe::Scene], rounds: usize, mut draw: impl FnMut(&crate::observe::Scene)) -> Duration {
+    let t = thread_cpu_time();
+    for _ in 0..rounds {
+        for s in scenes {
+            draw(s);
+        }
+    }
+    (thread_cpu_time() - t) / (rounds * scenes.len()).max(1) as u32
 }
 
 /// What [`alloc_counts`] measured over the counted steps and the resets among them.
@@ -194,6 +237,23 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
                 us(c.reset_time, c.resets)
             );
         }
+    }
+    if a.raster {
+        let c = &level.config;
+        let scenes = scenes(&level, 4096)?;
+        let mut out = vec![0u8; crate::observe::OBS_SIZE * crate::observe::OBS_SIZE * if c.grayscale { 1 } else { 3 }];
+        // Warm-up, then the measurement.
+        per_frame(&scenes, 1, |s| crate::observe::observe(s, c.transpose, c.grayscale, &mut out));
+        let obs = per_frame(&scenes, 50, |s| crate::observe::observe(s, c.transpose, c.grayscale, &mut out));
+        let full = per_frame(&scenes[..256], 2, |s| drop(std::hint::black_box(crate::observe::full_frame(s))));
+        println!(
+            "  raster (CPU time, {} scenes of random episodes): 84 × 84 {} {} frame {:.2} µs; 800 × 800 RGB full frame {:.1} µs",
+            scenes.len(),
+            if c.transpose { "agent-centric" } else { "fixed" },
+            if c.grayscale { "gray" } else { "RGB" },
+            obs.as_secs_f64() * 1e6,
+            full.as_secs_f64() * 1e6
+        );
     }
     if a.expert {
         let one = random_steps(&level, a.seconds, 1, false)?;

@@ -32,12 +32,8 @@ pub struct ObsArgs {
 /// Encodes an RGB or gray image as PNG bytes, upscaled by nearest neighbour.
 pub fn png_bytes(w: usize, h: usize, channels: usize, data: &[u8], scale: u32) -> anyhow::Result<Vec<u8>> {
     let s = scale.max(1) as usize;
-    let mut pm = tiny_skia::Pixmap::new((w * s) as u32, (h * s) as u32).context("image size")?;
     let rgb = crate::observe::upscale_rgb(w, h, channels, data, scale);
-    for (dst, src) in pm.data_mut().chunks_exact_mut(4).zip(rgb.chunks_exact(3)) {
-        dst.copy_from_slice(&[src[0], src[1], src[2], 255]);
-    }
-    pm.encode_png().context("encoding PNG")
+    crate::observe::png_rgb(w * s, h * s, &rgb).context("encoding PNG")
 }
 
 fn write(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {

@@ -1,11 +1,10 @@
-//! Observation capture (SPEC §4): the scene rasterised without anti-aliasing (tiny-skia's
-//! pixels, by the span filler of [`spans`]) straight into the 84 × 84 frame (agent-centric or fixed), gray or RGB,
+//! Observation capture (SPEC §4): the scene rasterised without anti-aliasing by BGE's span
+//! filler ([`raster`]) straight into the 84 × 84 frame (agent-centric or fixed), gray or RGB,
 //! stacked channel-first; plus the full 800 × 800 RGB frame on request.
 
 pub mod raster;
-pub mod spans;
 
-pub use raster::{Canvas, Scene, SceneBox, View, render_rgb, render_with};
+pub use raster::{Frame, Layout, Scene, SceneBox, Shape, View, render_rgb, render_with, shapes};
 
 use crate::sim::{Clutter, EpisodeParams, GoalObject, Gripper, HalfExtents, ResetEnd, SimConfig, SimSystems, StepEnd, Target};
 use crate::sim::control::pose;
@@ -104,41 +103,43 @@ pub fn frame_image(obs: &[u8], frame: usize, channels: usize) -> Vec<u8> {
     }
 }
 
-/// The rasteriser's reusable state (the disc's mask and path).
-#[derive(Resource, Default)]
-pub struct Renderer {
-    disc: spans::DiscMask,
+/// Renders the observation frame of `scene` into `out` (`channels × 84 × 84`, planar),
+/// straight into its planes.
+pub fn observe(scene: &Scene, transpose: bool, grayscale: bool, out: &mut [u8]) {
+    let view = if transpose { View::agent(scene.gripper) } else { View::Fixed };
+    if grayscale {
+        // Every shape is a solid, unblended fill, so drawing each in its gray level
+        // gives the pixels `gray` would make of the coloured frame, bit for bit.
+        let mut frame = Frame { data: out, side: OBS_SIZE, layout: Layout::Planar(1) };
+        render_with(&mut frame, scene, view, &scene.palette.map(|c| [gray(c); 3]));
+    } else {
+        render_rgb(&mut Frame { data: out, side: OBS_SIZE, layout: Layout::Planar(3) }, scene, view);
+    }
 }
 
-impl Renderer {
-    /// Renders the observation frame of `scene` into `out` (`channels × 84 × 84`, planar),
-    /// straight into its planes by the span filler ([`spans`]).
-    pub fn observe(&mut self, scene: &Scene, transpose: bool, grayscale: bool, out: &mut [u8]) {
-        let view = if transpose { View::agent(scene.gripper) } else { View::Fixed };
-        let planes = if grayscale { 1 } else { 3 };
-        let mut canvas = spans::SpanCanvas { planes: spans::Planes { data: out, size: OBS_SIZE, planes }, disc: &mut self.disc };
-        if grayscale {
-            // Every shape is a solid, unblended fill, so drawing each in its gray level
-            // gives the pixels `gray` would make of the coloured frame, bit for bit.
-            render_with(&mut canvas, scene, view, &scene.palette.map(|c| [gray(c); 3]));
-        } else {
-            render_rgb(&mut canvas, scene, view);
-        }
-    }
+/// A square RGB frame of `side` px of a scene, row-major (`[side, side, 3]`).
+pub fn rgb_frame(scene: &Scene, view: View, side: usize) -> Vec<u8> {
+    let mut data = vec![0; Frame::len(side, Layout::Rgb)];
+    render_rgb(&mut Frame { data: &mut data, side, layout: Layout::Rgb }, scene, view);
+    data
 }
 
 /// The full 800 × 800 RGB frame of a scene in the fixed world view (Gymnasium's `rgb_array`),
 /// `[800, 800, 3]` row-major.
 pub fn full_frame(scene: &Scene) -> Vec<u8> {
-    let size = crate::WORLD_SIZE as u32;
-    let Some(mut pm) = tiny_skia::Pixmap::new(size, size) else { return Vec::new() };
-    render_rgb(&mut pm, scene, View::Fixed);
-    pixmap_rgb(&pm)
+    rgb_frame(scene, View::Fixed, crate::WORLD_SIZE as usize)
 }
 
-/// A pixmap's pixels as RGB, row-major (the alpha dropped: every frame is opaque).
-pub fn pixmap_rgb(pm: &tiny_skia::Pixmap) -> Vec<u8> {
-    pm.data().chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect()
+/// A `w × h` RGB image (row-major triples) as PNG bytes.
+pub fn png_rgb(w: usize, h: usize, rgb: &[u8]) -> Result<Vec<u8>, png::EncodingError> {
+    let mut out = Vec::new();
+    let mut enc = png::Encoder::new(&mut out, w as u32, h as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut writer = enc.write_header()?;
+    writer.write_image_data(rgb)?;
+    writer.finish()?;
+    Ok(out)
 }
 
 /// A `w × h` gray (`channels` 1) or RGB (3) image as RGB, each pixel repeated into a
@@ -200,7 +201,6 @@ fn fill_scene(
 pub fn capture_observation<const RESET: bool>(
     config: Res<SimConfig>,
     params: Res<EpisodeParams>,
-    mut renderer: ResMut<Renderer>,
     mut stack: ResMut<ObsStack>,
     gripper: Single<&Transform, With<Gripper>>,
     goal: Single<&Transform, With<GoalObject>>,
@@ -214,13 +214,12 @@ pub fn capture_observation<const RESET: bool>(
     let (scratch, scene) = &mut *kept;
     fill_scene(&gripper, &goal, *target, &clutter, &params, scratch, scene);
     let stack = &mut *stack;
-    renderer.observe(scene, config.env.transpose, config.env.grayscale, stack.next_slot());
+    observe(scene, config.env.transpose, config.env.grayscale, stack.next_slot());
     if RESET { stack.fill() } else { stack.push() }
 }
 
 /// Registers the observation systems.
 pub fn plugin(app: &mut App) {
-    app.init_resource::<Renderer>();
     app.add_systems(StepEnd, capture_observation::<false>.in_set(SimSystems::Observe));
     app.add_systems(ResetEnd, capture_observation::<true>.in_set(SimSystems::Observe));
 }
@@ -233,56 +232,6 @@ mod tests {
         let p = crate::sim::Palette::default();
         let levels = [gray(p.background), gray(p.target), gray(p.goal), gray(p.clutter), gray(p.gripper), gray(p.border)];
         assert_eq!(levels, [255, 226, 117, 29, 76, 0]);
-    }
-
-    /// The frame as tiny-skia draws it on an RGBA pixmap, planar (what `observe` made before
-    /// the span filler).
-    fn skia_observation(scene: &Scene, transpose: bool, grayscale: bool) -> Vec<u8> {
-        let view = if transpose { View::agent(scene.gripper) } else { View::Fixed };
-        let mut pm = tiny_skia::Pixmap::new(OBS_SIZE as u32, OBS_SIZE as u32).unwrap();
-        render_rgb(&mut pm, scene, view);
-        let px: Vec<[u8; 3]> = pm.data().chunks_exact(4).map(|p| [p[0], p[1], p[2]]).collect();
-        if grayscale {
-            px.iter().map(|&c| gray(c)).collect()
-        } else {
-            (0..3).flat_map(|k| px.iter().map(move |c| c[k])).collect()
-        }
-    }
-
-    #[test]
-    fn random_scenes_render_bit_for_bit_as_tiny_skia_draws_them() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        let mut renderer = Renderer::default();
-        let pose = |r: &mut rand_chacha::ChaCha8Rng| [r.random_range(-150.0..950.0), r.random_range(-150.0..950.0), r.random_range(-7.0..7.0)];
-        for case in 0..4000 {
-            let mut palette = crate::sim::Palette::default();
-            if case % 3 == 1 {
-                let mut colours = [[0u8; 3]; 7];
-                colours.iter_mut().for_each(|c| *c = [rng.random(), rng.random(), rng.random()]);
-                let [background, target, goal, clutter, gripper, border, out_of_world] = colours;
-                palette = crate::sim::Palette { background, target, goal, clutter, gripper, border, out_of_world };
-            }
-            let clutter = (0..rng.random_range(0..12))
-                .map(|_| SceneBox { pose: pose(&mut rng), half: [rng.random_range(7.5..40.0), rng.random_range(7.5..40.0)] })
-                .collect();
-            let target = pose(&mut rng);
-            let scene = Scene {
-                gripper: pose(&mut rng),
-                goal: SceneBox { pose: pose(&mut rng), half: [crate::sim::GOAL_HALF; 2] },
-                target: [target[0], target[1]],
-                target_radius: if case % 5 == 0 { rng.random_range(1.0..300.0) } else { 30.0 },
-                clutter,
-                palette,
-            };
-            for (transpose, grayscale) in [(true, true), (false, true), (true, false), (false, false)] {
-                let want = skia_observation(&scene, transpose, grayscale);
-                let mut got = vec![7u8; want.len()];
-                renderer.observe(&scene, transpose, grayscale, &mut got);
-                let diff = want.iter().zip(&got).filter(|(a, b)| a != b).count();
-                assert!(diff == 0, "case {case} (transpose {transpose}, gray {grayscale}): {diff} pixels differ in {scene:?}");
-            }
-        }
     }
 
     #[test]

@@ -431,12 +431,8 @@ pub fn save_png(image: &Image, path: &Path) -> Result<(), String> {
     if data.len() < (w * h * 4) as usize {
         return Err(format!("{}: the screenshot holds {} bytes for {w}×{h} pixels", path.display(), data.len()));
     }
-    let mut pm = tiny_skia::Pixmap::new(w, h).ok_or_else(|| format!("{}: empty screenshot", path.display()))?;
-    for (dst, src) in pm.data_mut().chunks_exact_mut(4).zip(data.chunks_exact(4)) {
-        let (r, g, b) = if bgra { (src[2], src[1], src[0]) } else { (src[0], src[1], src[2]) };
-        dst.copy_from_slice(&[r, g, b, 255]);
-    }
-    let png = pm.encode_png().map_err(|e| format!("{}: {e}", path.display()))?;
+    let rgb: Vec<u8> = data[..(w * h * 4) as usize].chunks_exact(4).flat_map(|p| if bgra { [p[2], p[1], p[0]] } else { [p[0], p[1], p[2]] }).collect();
+    let png = crate::observe::png_rgb(w as usize, h as usize, &rgb).map_err(|e| format!("{}: {e}", path.display()))?;
     crate::util::write_atomic(path, &png).map_err(|e| format!("{}: {e}", path.display()))
 }
 

@@ -71,11 +71,11 @@ fn obs_writes_what_the_agent_sees() {
     let dir = crate::scratch("cli-obs");
     let o = bge(&["obs", "levels/exp3.ron", "--seed", "1", "--out", dir.to_str().unwrap(), "--steps", "3", "--scale", "1"]);
     assert!(o.status.success(), "{}", text(&o).1);
-    let full = tiny_skia::Pixmap::load_png(dir.join("full.png")).unwrap();
-    assert_eq!((full.width(), full.height()), (800, 800));
+    let full = crate::load_png(&dir.join("full.png")).unwrap();
+    assert_eq!((full.0, full.1), (800, 800));
     for k in 0..4 {
-        let f = tiny_skia::Pixmap::load_png(dir.join(format!("obs_{k}.png"))).unwrap();
-        assert_eq!((f.width(), f.height()), (84, 84));
+        let f = crate::load_png(&dir.join(format!("obs_{k}.png"))).unwrap();
+        assert_eq!((f.0, f.1), (84, 84));
     }
 }
 

@@ -37,8 +37,8 @@ and paste the printed hash here. If it is not meant to, you have found a regress
 #[test]
 fn determinism_hash_over_800_seeded_steps() {
     for (level, expected) in [
-        ("levels/exp3.ron", "acb640393605ee069c9ff56112b98c8e0b8aa82e7858731cc6c0222b3ab996a0"),
-        ("levels/exp4.ron", "aa020447b7b88ba265a1cc134648c210d56a9f0d1d36ba5fabc85c137de727c0"),
+        ("levels/exp3.ron", "ba1595417a4779680f366d9d7039765840db9e5abc01bf0207d22034d1e788af"),
+        ("levels/exp4.ron", "b5b465365209d7553b87f293ec1a0fd80872660d07d2c455ffc56996bde7cf34"),
     ] {
         let got = trace_hash(level, &[], 7, 800);
         println!("{level}: {got}");

@@ -3,18 +3,13 @@
 
 use crate::{env_for, repo};
 
-fn decode(path: &std::path::Path) -> Option<(u32, u32, Vec<u8>)> {
-    let pm = tiny_skia::Pixmap::load_png(path).ok()?;
-    Some((pm.width(), pm.height(), pm.data().to_vec()))
+fn decode(path: &std::path::Path) -> Option<(usize, usize, Vec<u8>)> {
+    crate::load_png(path).ok()
 }
 
 fn encode(w: u32, h: u32, channels: usize, data: &[u8]) -> Vec<u8> {
-    let mut pm = tiny_skia::Pixmap::new(w, h).unwrap();
-    for (i, px) in pm.data_mut().chunks_exact_mut(4).enumerate() {
-        let rgb = if channels == 1 { [data[i]; 3] } else { [data[3 * i], data[3 * i + 1], data[3 * i + 2]] };
-        px.copy_from_slice(&[rgb[0], rgb[1], rgb[2], 255]);
-    }
-    pm.encode_png().unwrap()
+    let rgb: Vec<u8> = if channels == 1 { data.iter().flat_map(|&g| [g; 3]).collect() } else { data.to_vec() };
+    bge::observe::png_rgb(w as usize, h as usize, &rgb).unwrap()
 }
 
 fn check(name: &str, w: u32, h: u32, channels: usize, data: &[u8]) {
@@ -30,7 +25,7 @@ fn check(name: &str, w: u32, h: u32, channels: usize, data: &[u8]) {
     let got = decode(&tmp).unwrap();
     let diff = want.2.iter().zip(&got.2).filter(|(a, b)| a != b).count();
     assert!(
-        want.0 == got.0 && want.1 == got.1 && diff == 0,
+        want.0 == got.0 && want.1 == got.1 && want.2.len() == got.2.len() && diff == 0,
         "{name}: {diff} bytes differ from {}; the new image is {}. If the change is meant, BGE_BLESS=1 rewrites the goldens.",
         path.display(),
         tmp.display()

@@ -250,11 +250,56 @@ fn render_writes_a_gif_and_a_png_sequence() {
     let pngs = dir.join("frames");
     let o = bge(&["render", path.to_str().unwrap(), "--view", "agent", "--out", pngs.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let f = tiny_skia::Pixmap::load_png(pngs.join("frame_0000.png")).unwrap();
-    assert_eq!((f.width(), f.height()), (336, 336));
+    let f = crate::load_png(&pngs.join("frame_0000.png")).unwrap();
+    assert_eq!((f.0, f.1), (336, 336));
     let o = bge(&["render", path.to_str().unwrap(), "--episode", "9", "--out", gif.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no episode 9"));
+}
+
+/// Every frame of a GIF, composed as a viewer shows it (each frame's rectangle drawn over
+/// the one before: BGE writes only what changed), as RGB.
+fn gif_frames(path: &std::path::Path) -> Vec<Vec<u8>> {
+    let mut opts = gif::DecodeOptions::new();
+    opts.set_color_output(gif::ColorOutput::Indexed);
+    let mut dec = opts.read_info(std::fs::File::open(path).unwrap()).unwrap();
+    let (w, h) = (dec.width() as usize, dec.height() as usize);
+    let palette = dec.global_palette().unwrap().to_vec();
+    let mut canvas = vec![0u8; w * h * 3];
+    let mut out = Vec::new();
+    while let Some(f) = dec.read_next_frame().unwrap() {
+        let (l, t, fw) = (f.left as usize, f.top as usize, f.width as usize);
+        for (i, &ix) in f.buffer.iter().enumerate() {
+            let (x, y) = (l + i % fw, t + i / fw);
+            canvas[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&palette[3 * ix as usize..3 * ix as usize + 3]);
+        }
+        out.push(canvas.clone());
+    }
+    out
+}
+
+#[test]
+fn a_gif_shows_every_frame_the_png_sequence_shows() {
+    let dir = crate::scratch("record-gif-frames");
+    let path = dir.join("r.mcap");
+    write(&path, &record_episodes("levels/exp3.ron", 1, 40));
+    for (view, extra) in [("full", vec!["--side", "200"]), ("agent", vec!["--scale", "2"])] {
+        let gif = dir.join(format!("{view}.gif"));
+        let pngs = dir.join(view);
+        for out in [&gif, &pngs] {
+            let mut args = vec!["render", path.to_str().unwrap(), "--view", view, "--out", out.to_str().unwrap()];
+            args.extend(&extra);
+            let o = bge(&args);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        }
+        let frames = gif_frames(&gif);
+        assert!(frames.len() > 10, "{view}: {} frames", frames.len());
+        for (k, f) in frames.iter().enumerate() {
+            let (w, h, png) = crate::load_png(&pngs.join(format!("frame_{k:04}.png"))).unwrap();
+            assert_eq!((w, h), (if view == "full" { 200 } else { 168 }, if view == "full" { 200 } else { 168 }));
+            assert!(f == &png, "{view}: GIF frame {k} differs from its PNG");
+        }
+    }
 }
 
 #[test]

@@ -43,9 +43,9 @@ struct Shot {
 
 impl Shot {
     fn load(path: &Path) -> Shot {
-        let pm = tiny_skia::Pixmap::load_png(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        let px = pm.pixels().iter().map(|p| [p.red(), p.green(), p.blue()]).collect();
-        Shot { w: pm.width() as usize, h: pm.height() as usize, px }
+        let (w, h, rgb) = crate::load_png(path).unwrap_or_else(|e| panic!("{e}"));
+        let px = rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        Shot { w, h, px }
     }
 
     fn at(&self, x: usize, y: usize) -> [u8; 3] {
