@@ -29,6 +29,9 @@ pub struct Checked {
     pub stopped: bool,
     /// Actions checked against the policy (`bge verify --policy`).
     pub actions: usize,
+    /// Episodes whose observation frames were not compared: drawn by another raster than
+    /// this build's, or with no raster stamp (recorded before stamps).
+    pub frames_unchecked: usize,
 }
 
 /// The policy a recording claims to be driven by, for [`resimulate_with`]: every recorded
@@ -154,6 +157,11 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
         // The header the recorder would write for the re-simulated episode.
         let mut again = EpisodeRecorder::new(&env, &h.policy, h.policy_sha256.clone());
         again.after_reset(&mut env, Some(seed));
+        // The frames are compared when this build's raster drew them (the stamps agree).
+        let same_raster = h.raster.as_deref() == Some(crate::record::episode::raster_fingerprint());
+        if !same_raster {
+            checked.frames_unchecked += 1;
+        }
         let mut rng = crate::eval::action_rng(seed);
         let mut memory = Memory::default();
         let mut actions = Vec::with_capacity(1);
@@ -201,7 +209,7 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
                     )));
                 }
             }
-            if ep.frames[i] != env.newest_frame() {
+            if same_raster && ep.frames[i] != env.newest_frame() {
                 return Ok(Err(format!("episode {k}: step {i}: the observation frame differs from the re-simulated one")));
             }
         }

@@ -8,6 +8,35 @@ use crate::env::Env;
 use crate::sim::{BodyId, Clutter, CurriculumState, EpisodeParams, GoalObject, Gripper, HalfExtents, StepRecord, Target};
 use bevy::prelude::*;
 
+/// A fingerprint of the observation raster this build draws with: the first 16 hex digits
+/// of the sha256 of the frames of a short fixed run (the default config after a seeded
+/// reset and 8 steps, gray and RGB), computed once per process. Stamped on every recorded
+/// header: a recording's frames can be compared bit for bit with a re-simulation's only
+/// when both were drawn by the same raster (its pixels changed on 2026-12-22, and may
+/// again), so `bge verify` compares them when the stamps agree and says when they do not.
+pub fn raster_fingerprint() -> &'static str {
+    static FINGERPRINT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    FINGERPRINT.get_or_init(|| {
+        let mut frames = Vec::new();
+        for grayscale in [true, false] {
+            let mut config = crate::config::EnvConfig::default();
+            config.grayscale = grayscale;
+            let Ok(mut env) = Env::new(crate::level::Level::from_config("raster", config)) else { continue };
+            if env.reset(Some(7)).is_err() {
+                continue;
+            }
+            frames.extend_from_slice(env.observation());
+            for a in [0, 1, 2, 3, 0, 0, 2, 1] {
+                if env.needs_reset() || env.step(a).is_err() {
+                    break;
+                }
+                frames.extend_from_slice(env.observation());
+            }
+        }
+        crate::util::sha256_hex(&frames)[..16].to_owned()
+    })
+}
+
 /// Buffers one environment's running episode for an MCAP [`super::Recorder`].
 pub struct EpisodeRecorder {
     policy: String,
@@ -76,6 +105,7 @@ impl EpisodeRecorder {
             palette,
             bodies: infos,
             target,
+            raster: Some(raster_fingerprint().to_owned()),
         };
         let step = RecordedStep { step: StepMsg { episode: 0, record }, state: StateMsg { episode: 0, step: 0, bodies }, frame: env.newest_frame() };
         self.current = Some(RecordedEpisode { header, steps: vec![step], level_ron: self.level_ron.clone() });

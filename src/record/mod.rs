@@ -110,6 +110,10 @@ pub struct EpisodeMsg {
     pub bodies: Vec<BodyInfo>,
     /// Target centre and radius.
     pub target: [f32; 3],
+    /// Which observation raster drew the episode's frames ([`episode::raster_fingerprint`]):
+    /// `bge verify` compares the frames with its own only when its raster is this one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub raster: Option<String>,
 }
 
 /// `bge.Step`: a step's record and its episode's index in the recording (the JSON is

@@ -73,6 +73,7 @@ fn sample_episode() -> EpisodeMsg {
         palette: Palette::default(),
         bodies: vec![BodyInfo { name: crate::sim::BodyId::Gripper, half: [0.5, 0.5] }],
         target: [0.5; 3],
+        raster: Some(String::new()),
     }
 }
 

@@ -733,6 +733,15 @@ fn verify_refuses_every_forgery_of_a_good_recording() {
     case("policy name", &mut header(|v| v["policy"] = "expert".into()), &mut keep, Some("random"), "the header says the policy is expert; --policy is random");
     case("actions not the policy's", &mut json_edit("/bge/episode", None, |v| v["policy"] = "expert".into()), &mut keep, Some("expert"), "the policy chooses");
     case("policy sha256", &mut header(|v| v["policy_sha256"] = "00".repeat(32).into()), &mut keep, Some("random"), "the header says the policy is random (sha256 0000");
+    // Frames drawn by another raster (or a header without the stamp, as before stamps) are
+    // not compared, and verify says so rather than calling them checked.
+    let unstamped = dir.join("unstamped.mcap");
+    forge(&good, &unstamped, json_edit("/bge/episode", Some(1), |v| {
+        v.as_object_mut().unwrap().remove("raster");
+    }), keep_attachments);
+    let (out, err) = texts(&bge(&["verify", s(&unstamped)]));
+    assert!(out.contains("identical: 3 episodes") && out.contains("the observation frames of 1 of the episodes were not compared"), "{out}{err}");
+    assert!(!texts(&bge(&["verify", s(&good)])).0.contains("not compared"));
 }
 
 #[test]
