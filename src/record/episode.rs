@@ -19,8 +19,7 @@ pub fn raster_fingerprint() -> &'static str {
     FINGERPRINT.get_or_init(|| {
         let mut frames = Vec::new();
         for grayscale in [true, false] {
-            let mut config = crate::config::EnvConfig::default();
-            config.grayscale = grayscale;
+            let config = crate::config::EnvConfig { grayscale, ..Default::default() };
             let Ok(mut env) = Env::new(crate::level::Level::from_config("raster", config)) else { continue };
             if env.reset(Some(7)).is_err() {
                 continue;
