@@ -21,7 +21,12 @@
 //!
 //! The physics it plays against: under `momentum` the gripper never stops once moved and
 //! keeps spinning once turned; a knocked goal leaves the mouth at about 4/3 of the gripper's
-//! speed and slides v²/(2µg), 300 to 400 px.
+//! speed and slides v²/(2µg), 300 to 400 px. Under `direct` it stops after every step and
+//! turns in place about its centroid, so states repeat exactly: there [`decide`] checks each
+//! turn one pose ahead (a turn that the next pose would undo is a dither, and it drives
+//! instead), the loop memory is longer ([`LOOP_MEMORY_DIRECT`]), and a rollout replaces the
+//! reactive choice only on an outcome (`OVERRIDE_MARGIN_DIRECT`). Under `momentum` the
+//! decisions are those of the controller as it was written for it.
 
 use super::{Member, Policy, PolicyError};
 use crate::config::{EnvConfig, GripperControl};
@@ -83,8 +88,14 @@ pub struct Expert {
     episode: Option<(Option<u64>, u32)>,
 }
 
-/// The states the loop memory holds (a cycle longer than this is not recognised).
+/// The states the loop memory holds under `momentum` (a cycle longer than this is not
+/// recognised).
 pub const LOOP_MEMORY: usize = 24;
+/// The states it holds under `direct`, where the gripper stops after every step, so a
+/// detour that comes back repeats exactly and the cycles are longer: on exp3 under
+/// `direct` truncated episodes cycled through 31 states, the gripper going round the goal
+/// and back while every rollout of [`HORIZON`] steps fell short of the push.
+pub const LOOP_MEMORY_DIRECT: usize = 96;
 /// How much further the rollouts look ahead from a state the episode returned to.
 pub const LOOP_HORIZON_FACTOR: usize = 3;
 
@@ -139,7 +150,8 @@ impl Expert {
         let horizon = self.horizon;
         let Some(scratch) = self.scratch_for(env) else { return base };
         let action = choose(scratch, env.friction_coeff(), &s, base, &tabu, horizon);
-        if self.visited.len() == LOOP_MEMORY {
+        let memory = if c.gripper_control == GripperControl::Direct { LOOP_MEMORY_DIRECT } else { LOOP_MEMORY };
+        while self.visited.len() >= memory {
             self.visited.pop_front();
         }
         self.visited.push_back((key, action));
@@ -187,6 +199,7 @@ impl Expert {
 /// further ahead.
 fn choose(scratch: &mut Env, friction: f32, s: &Snapshot, base: Action, tabu: &[Action], horizon: usize) -> Action {
     let looping = !tabu.is_empty();
+    let margin = if scratch.config().gripper_control == GripperControl::Direct { OVERRIDE_MARGIN_DIRECT } else { OVERRIDE_MARGIN };
     let horizon = if looping { horizon * LOOP_HORIZON_FACTOR } else { horizon };
     let allowed = |a: Action| !looping || !tabu.contains(&a) || tabu.len() >= Action::ALL.len();
     let base_score = rollout(scratch, s, friction, base, 1, horizon);
@@ -195,7 +208,7 @@ fn choose(scratch: &mut Env, friction: f32, s: &Snapshot, base: Action, tabu: &[
     }
     // Another first action replaces the reactive one only when its rollout is clearly
     // better: near-equal scores would make the choice dither from step to step.
-    let mut best = if allowed(base) { (base_score + if looping { 0.0 } else { OVERRIDE_MARGIN }, base) } else { (f32::NEG_INFINITY, base) };
+    let mut best = if allowed(base) { (base_score + if looping { 0.0 } else { margin }, base) } else { (f32::NEG_INFINITY, base) };
     for first in Action::ALL {
         if !allowed(first) {
             continue;
@@ -217,6 +230,14 @@ const SUCCESS_SCORE: f32 = 100_000.0;
 /// How much better (in px of the goal's resting distance to the target) another first
 /// action's rollout must end for it to replace the reactive choice.
 const OVERRIDE_MARGIN: f32 = 40.0;
+/// The margin under `direct`: only an outcome (a success where the reactive plan's rollout
+/// has none, or no failure where it fails) replaces the reactive choice. There the
+/// reactive controller stops and turns in place, so it rarely needs a detour that a
+/// truncated rollout would score better, and overriding it on resting distances sent
+/// exp3's episodes round the goal and back in cycles of 30 to 100 states until they were
+/// truncated: of 100 exp3 episodes (`--seed 777`) under `direct`, 0.92 won with the 40 px
+/// margin (0.79 with the 24-state memory too), 0.99 with this one.
+const OVERRIDE_MARGIN_DIRECT: f32 = 1000.0;
 /// Weight of the gripper's distance to the goal in a rollout's score (getting to the goal
 /// is progress too).
 const GRIPPER_WEIGHT: f32 = 0.3;
@@ -300,7 +321,69 @@ enum Mode {
 }
 
 /// The expert's decision for a snapshot under a config.
+///
+/// Under `direct` a turn pivots in place, on the U's centroid behind the mouth, so the mouth
+/// moves a few px, and every choice that depends on the mouth's position (the shot line's
+/// lateral offset, the clearance round an obstacle, the tangent past it) can flip with it:
+/// the plan at the turned pose turns back, the plan there turns again, and the episode
+/// runs out turning left and right in place (exp1 and exp2 under `direct`: every episode
+/// truncated). So a turn is checked one step ahead: when the plan at the pose it leads to
+/// is the opposite turn, the gripper drives on its heading instead (the safety filter
+/// permitting), which moves the mouth out of the dither. Under `momentum` the gripper
+/// cannot turn in place and the decision is [`plan`]'s.
 pub fn decide(c: &EnvConfig, s: &Snapshot) -> Action {
+    let first = plan(c, s);
+    if c.gripper_control != GripperControl::Direct || !matches!(first.action, Action::TurnLeft | Action::TurnRight) {
+        return first.action;
+    }
+    let back = plan(c, &turned_in_place(c, s, first.action)).action;
+    if back != opposite_turn(first.action) {
+        return first.action;
+    }
+    let th = s.gripper.angle;
+    let drive = if first.mode != Mode::Round || wrap(first.aim - th).abs() <= wrap(first.aim - th - PI).abs() { Action::Forward } else { Action::Backward };
+    match safety(c, s, drive, first.mode) {
+        None => drive,
+        Some(_) => first.action,
+    }
+}
+
+fn opposite_turn(a: Action) -> Action {
+    match a {
+        Action::TurnLeft => Action::TurnRight,
+        Action::TurnRight => Action::TurnLeft,
+        other => other,
+    }
+}
+
+/// How far the U's centroid, the point a turn pivots on, lies behind the mouth's centre, px
+/// (the palm's 800 px² centred 25 px behind, the fingers' 800 px² centred on it).
+const PIVOT_BEHIND: f32 = 12.5;
+
+/// The snapshot after one `direct` turning step: the heading one lattice step round, the
+/// mouth carried round the centroid, the gripper still; the other bodies as they are.
+fn turned_in_place(c: &EnvConfig, s: &Snapshot, turn: Action) -> Snapshot {
+    let mut t = s.clone();
+    let g = &mut t.gripper;
+    let sign = if turn == Action::TurnLeft { 1.0 } else { -1.0 };
+    let pivot = g.pos - dir(g.angle) * PIVOT_BEHIND;
+    g.angle = wrap(g.angle + sign * turn_per_step(c));
+    g.pos = pivot + dir(g.angle) * PIVOT_BEHIND;
+    g.vel = Vec2::ZERO;
+    g.spin = sign * c.agent_ang_speed;
+    t
+}
+
+/// One reactive decision: the mode, the direction it aims at and the action.
+struct Plan {
+    mode: Mode,
+    aim: f32,
+    action: Action,
+}
+
+/// The reactive controller's decision for a snapshot, without [`decide`]'s look at the
+/// next pose.
+fn plan(c: &EnvConfig, s: &Snapshot) -> Plan {
     let g = &s.gripper;
     let p = g.pos;
     let th = g.angle;
@@ -356,7 +439,7 @@ pub fn decide(c: &EnvConfig, s: &Snapshot) -> Action {
     if let Some(a) = safety(c, s, action, mode) {
         action = a;
     }
-    action
+    Plan { mode, aim, action }
 }
 
 /// How far the gripper reaches from its mouth's centre (its palm corners), px: anything
@@ -478,6 +561,10 @@ fn avoid_obstacles(s: &Snapshot, p: Vec2, aim: f32, mode: Mode) -> f32 {
     base + side * ((r / dist).clamp(-1.0, 1.0).asin() + 0.05)
 }
 
+/// Under `direct`, a heading this fraction of a lattice step beyond the half-step tolerance
+/// still drives (the hysteresis that keeps a turn's pivot from making the aim dither).
+const DIRECT_SLACK: f32 = 0.15;
+
 /// The action that best realises travel in direction `aim`.
 fn steer(c: &EnvConfig, vel: Vec2, spin: f32, th: f32, aim: f32, forward_only: bool) -> Action {
     let delta = turn_per_step(c);
@@ -506,7 +593,11 @@ fn steer(c: &EnvConfig, vel: Vec2, spin: f32, th: f32, aim: f32, forward_only: b
         return drive;
     }
     if c.gripper_control == GripperControl::Direct {
-        return turn_towards;
+        // A turn pivots on the centroid behind the mouth and so moves the mouth a few px,
+        // which moves the aim too: an aim near the middle between two lattice headings is
+        // then just beyond the tolerance of each, and turning left and right alternate
+        // forever. Within a little more than half a lattice step, drive.
+        return if err.abs() <= tol + DIRECT_SLACK * delta { drive } else { turn_towards };
     }
     // Momentum: a drive now sets the velocity along the heading; worth it when that is
     // better than the current velocity and the spin carries the heading on towards the aim.

@@ -34,6 +34,40 @@ fn expert_solves_hand_made_levels() {
 }
 
 #[test]
+fn expert_solves_the_static_levels_and_random_layouts_under_direct_control() {
+    // Under `direct` a turn pivots in place and moves the mouth. Before the one-step look
+    // at the turned pose, the reactive controller turned left and right in place until
+    // exp1's and exp2's episode was truncated, and the expert went round the goal and back
+    // in a 32-step cycle; with that look but the momentum loop memory and override margin,
+    // 2 of these 16 exp3 episodes (`bge eval --seed 777`'s first 16) still cycled until
+    // truncation (8 of the first 30).
+    for level in ["levels/exp1.ron", "levels/exp2.ron"] {
+        let mut env = env_for(level, &["gripper_control=direct"]);
+        let (outcome, steps) = run_expert(&mut env, 0);
+        assert_eq!(outcome, Outcome::Success, "{level} under direct: {outcome:?} after {steps} steps");
+        let mut reactive = bge::policy::Expert::new();
+        reactive.horizon = 0;
+        env.reset(Some(0)).unwrap();
+        let outcome = loop {
+            let r = env.step(reactive.action(&env).index() as i64).unwrap();
+            if r.record.terminated || r.record.truncated {
+                break env.episode().outcome.unwrap();
+            }
+        };
+        assert_eq!(outcome, Outcome::Success, "{level} under direct, the reactive controller alone");
+    }
+    let mut env = env_for("levels/exp3.ron", &["gripper_control=direct"]);
+    let mut lost = Vec::new();
+    for i in 0..16u64 {
+        let (outcome, steps) = run_expert(&mut env, bge::util::episode_seed(777, i));
+        if outcome != Outcome::Success {
+            lost.push((i, outcome, steps));
+        }
+    }
+    assert!(lost.len() <= 1, "exp3 under direct, episodes not solved: {lost:?}");
+}
+
+#[test]
 fn expert_solves_seeded_random_layouts() {
     // exp3's task (random layouts, 3 clutter) under momentum: a regression floor over fixed
     // seeds, not a benchmark (the note gives the 200-episode rates of `bge eval --policy
