@@ -477,8 +477,62 @@ def act_student(algo, model, obs: np.ndarray, bf16: bool) -> np.ndarray:
 
 # --------------------------------------------------------------------------- collection
 
+class PerturbedStarts:
+    """Layout randomisation around one layout: a share of the episodes starts from the
+    level's own layout (its fixed one, or the one its seed draws) with the goal and the
+    target each moved up to `px` px in a random direction (`VectorEnv.restore`), instead of
+    the layout the environment drew. Each round draws its moves from its own seed, so a
+    replayed round (`--resume`) restarts the same episodes from the same layouts."""
+
+    GOAL, TARGET = 8, 16  # the goal's and the target's x in a snapshot row (bge.sb3 layout)
+
+    def __init__(self, bge, level: Path, overrides: dict, fraction: float, px: float, seed: int):
+        base = bge.NativeVectorEnv(1, str(level), dict(overrides, randomise=False), "final", 1, "next_step")
+        base.reset(seed)
+        self.row = np.asarray(base.snapshots()[0], np.float32).copy()
+        self.fraction, self.px = fraction, px
+        self.rng = np.random.default_rng(seed)
+
+    def for_round(self, seed: int) -> "PerturbedStarts":
+        self.rng = np.random.default_rng([seed, 0x9e3779b9])
+        return self
+
+    def row_moved(self) -> np.ndarray:
+        row = self.row.copy()
+        g, tg = self.GOAL, self.TARGET
+        others = [(row[0:2], 57.0)]  # the gripper's bounding circle (its 50 px reach, rounded up)
+        o = 2 * 8 + 4
+        while o + 9 <= len(row):
+            if row[o] > 0:
+                others.append((row[o + 1:o + 3], float(np.hypot(row[o + 7], row[o + 8]))))
+            o += 9
+        for _ in range(20):
+            moves = []
+            for _k in range(2):
+                r, a = self.px * np.sqrt(self.rng.random()), self.rng.random() * 2 * np.pi
+                moves.append(np.array([r * np.cos(a), r * np.sin(a)], np.float32))
+            goal, target = row[g:g + 2] + moves[0], row[tg:tg + 2] + moves[1]
+            inside = 40 <= goal.min() and goal.max() <= 760 and 30 <= target.min() and target.max() <= 770
+            apart = all(np.hypot(*(goal - c)) > 28.3 + rad + 5 for c, rad in others)
+            if inside and apart:
+                row[g:g + 2], row[tg:tg + 2] = goal, target
+                break
+        return row
+
+    def apply(self, vec, envs) -> int:
+        """Restarts each of `envs` (just reset) from a moved layout with probability
+        `fraction`; returns how many."""
+        k = 0
+        for i in envs:
+            if self.rng.random() < self.fraction:
+                vec.restore(int(i), self.row_moved())
+                k += 1
+        return k
+
+
 def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: float, beta: float, bf16: bool,
-            rng, seed: int, channels: int, teacher, replay: np.ndarray | None = None) -> dict:
+            rng, seed: int, channels: int, teacher, replay: np.ndarray | None = None,
+            starts: PerturbedStarts | None = None) -> dict:
     """Steps the vector env `steps` env-steps; every live state becomes a sample labelled
     by `teacher`. `drive`: "expert" (the teacher) or "student" (the teacher w.p. beta).
     The executed actions are returned (`actions`, uint8 [steps // n, n]); given back as
@@ -491,6 +545,8 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
     executed = np.zeros((n_steps, n), np.uint8)
     obs, _rew, term, trunc, _ = vec.buffers()
     vec.reset(seed)
+    if starts is not None:
+        starts.for_round(seed).apply(vec, range(n))
     hist = data.history
     new = data.add_frames(obs[:, -channels:])
     stacks = np.repeat(new[:, None], hist, axis=1)
@@ -520,6 +576,8 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
             actions[flip] = rng.integers(0, 4, int(flip.sum()))
         executed[k] = actions
         vec.step(actions)
+        if starts is not None and pending.any():
+            starts.apply(vec, np.flatnonzero(pending))
         new = data.add_frames(obs[:, -channels:])
         # An env that ended last step was reset by this one: its stack restarts.
         stacks = np.where(pending[:, None], np.repeat(new[:, None], hist, axis=1),
@@ -610,6 +668,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--threads", type=int, default=None, help="env threads (default: all cores)")
     ap.add_argument("--max-frames", type=int, default=None, help="frame store size (default: what the plan needs)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="SPEC §7 overrides")
+    ap.add_argument("--perturb-starts", type=float, default=0.0, metavar="FRACTION",
+                    help="this share of the episodes starts from the level's own layout (randomise=false: its "
+                         "fixed one or the one its seed draws) with the goal and the target moved (layout "
+                         "randomisation round one layout; with --set randomise=true the rest are random layouts)")
+    ap.add_argument("--perturb-px", type=float, default=40.0, help="how far --perturb-starts moves each, at most, px")
     return ap
 
 
@@ -715,7 +778,7 @@ def write_resume(out: Path, a, level: Path, level_sha256: str, round_actions: li
 
 
 def replay_rounds(a, state: dict, out: Path, level: Path, level_sha256: str, vec, data: FrameData, model, teacher,
-                  channels: int, bf16: bool, rng):
+                  channels: int, bf16: bool, rng, starts: "PerturbedStarts | None" = None):
     """Rebuilds the data of the run's finished rounds by replaying their recorded actions
     (labelled again by the teacher), checks each round against its record, and loads the
     last round's student (network and optimizer) and the rng state. Returns the rounds'
@@ -733,7 +796,7 @@ def replay_rounds(a, state: dict, out: Path, level: Path, level_sha256: str, vec
     for r, (row, acts) in enumerate(zip(rows, actions)):
         steps, seed = round_plan(a, r)
         c = collect(vec, data, steps, "replay", model, a.algo, 0.0, 0.0, bf16, rng, seed, channels, teacher,
-                    replay=acts)
+                    replay=acts, starts=starts)
         if (c["episodes"], data.n) != (row["collect_episodes"], row["samples"]) or \
                 round(c["success_rate"], 3) != row["collect_success"]:
             raise DistillError(f"--resume: round {r} replays to {c['episodes']} episodes, {data.n} samples, success "
@@ -799,6 +862,14 @@ def run(a, resume_state: dict | None = None) -> int:
         teacher = RolloutTeacher(teacher, level, overrides, a.curriculum, a.teacher_rollouts, a.rollout_margin,
                                  a.rollout_reward_scale, a.n_envs, a.threads)
     log(f"teacher: {teacher.name}")
+    starts = None
+    if a.perturb_starts > 0:
+        if not 0 < a.perturb_starts <= 1 or a.perturb_px < 0:
+            raise DistillError(f"--perturb-starts must lie in (0, 1] and --perturb-px be at least 0, found "
+                               f"{a.perturb_starts} and {a.perturb_px}")
+        starts = PerturbedStarts(bge, level, overrides, a.perturb_starts, a.perturb_px, int(cfg["seed"]))
+        log(f"{a.perturb_starts:.0%} of the episodes start from the level's own layout with the goal and the target "
+            f"moved up to {a.perturb_px:g} px")
     model, _env = make_student(a.algo, level, overrides, a.lr, a.seed)
     if a.init_from is not None and not a.resume:
         init_student(model, a.algo, a.init_from)
@@ -811,7 +882,7 @@ def run(a, resume_state: dict | None = None) -> int:
     first = 0
     if a.resume:
         rows, round_actions, wall_before = replay_rounds(a, resume_state, out, level, level_sha256, vec, data, model,
-                                                         teacher, channels, bf16, rng)
+                                                         teacher, channels, bf16, rng, starts)
         t_start -= wall_before
         first = len(rows)
         if first > a.rounds:
@@ -821,10 +892,11 @@ def run(a, resume_state: dict | None = None) -> int:
         start = data.n
         steps, seed = round_plan(a, r)
         if r == 0:
-            c = collect(vec, data, steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, seed, channels, teacher)
+            c = collect(vec, data, steps, "expert", model, a.algo, a.noise, 1.0, bf16, rng, seed, channels, teacher,
+                        starts=starts)
         else:
             c = collect(vec, data, steps, "student", model, a.algo, a.noise * 0.5, a.beta ** r, bf16, rng, seed,
-                        channels, teacher)
+                        channels, teacher, starts=starts)
         relabelled = None
         if a.teacher_reload and isinstance(teacher, StateTeacher) and teacher.reload_if_changed():
             relabelled = teacher.relabel(data)
