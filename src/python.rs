@@ -597,6 +597,13 @@ impl PyRecording {
     }
 }
 
+/// The test seed of `bge suite` (`levels/suite.json`): no training, tuning or
+/// model-selection loop may evaluate on it.
+#[pyfunction]
+fn suite_test_seed() -> PyResult<u64> {
+    crate::cli::suite::suite().map(|d| d.test_seed).map_err(|e| PyValueError::new_err(format!("{e:#}")))
+}
+
 /// The seed of episode `i` of a run seeded with `run_seed`, as `bge eval` uses it.
 #[pyfunction]
 fn episode_seed(run_seed: u64, i: u64) -> u64 {
@@ -783,6 +790,7 @@ fn eval_report(level_text: &str, level_file: &str, seed: u64, episodes: usize, a
 #[pymodule]
 fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
+    m.add_function(wrap_pyfunction!(suite_test_seed, m)?)?;
     m.add_function(wrap_pyfunction!(metrics, m)?)?;
     m.add_function(wrap_pyfunction!(eval_agents, m)?)?;
     m.add_function(wrap_pyfunction!(eval_check, m)?)?;

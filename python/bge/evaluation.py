@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._bge import NativeEnv, episode_seed, metrics
+from ._bge import NativeEnv, episode_seed, metrics, suite_test_seed
 
 
 def evaluate_seeded(act, level: str, episodes: int, seed: int = 0, *, overrides: dict | None = None,
@@ -25,6 +25,9 @@ def evaluate_seeded(act, level: str, episodes: int, seed: int = 0, *, overrides:
         raise ValueError(f"obs_type must be 'pixels' or 'state', found {obs_type!r}")
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, found {episodes}")
+    if seed == suite_test_seed():
+        raise ValueError(f"seed {seed} is `bge suite`'s test seed (levels/suite.json): a tool that trains, "
+                         "tunes or selects models must not evaluate on it; run `bge suite` for held-out results")
     level = resolve_level(level)
     envs = [NativeEnv(level, overrides, "final") for _ in range(max(1, min(batch, episodes)))]
 

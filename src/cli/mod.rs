@@ -9,6 +9,7 @@ mod model;
 mod obs;
 mod record;
 mod soak;
+pub mod suite;
 pub mod window;
 
 use clap::{Parser, Subcommand};
@@ -28,6 +29,9 @@ pub struct Cli {
 pub enum Command {
     /// Evaluate policies over seeded episodes and print the SPEC §9 table.
     Eval(eval::EvalArgs),
+    /// The benchmark protocol: policies on the published experiments and BGE's harder
+    /// cases, on the protocol's test seed, with intervals and the published results.
+    Suite(suite::SuiteArgs),
     /// Write what the agent sees after a reset (and N steps) as PNGs.
     Obs(obs::ObsArgs),
     /// Level files: validate them.
@@ -89,6 +93,7 @@ pub fn main() -> ExitCode {
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Eval(a) => eval::run(a),
+        Command::Suite(a) => suite::run(a),
         Command::Obs(a) => obs::run(a),
         Command::Level { command } => level::run(command),
         Command::Bench(a) => bench::run(a),

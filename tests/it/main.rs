@@ -10,6 +10,7 @@ mod onnx;
 mod raster;
 mod record;
 mod scenarios;
+mod suite;
 #[cfg(feature = "window")]
 mod window;
 

@@ -2,6 +2,7 @@
 plays: an ONNX model run in Python by onnxruntime gives the engine's own table, number for
 number."""
 import json
+import os
 
 import numpy as np
 import pytest
@@ -57,3 +58,15 @@ def test_state_observations_and_bad_arguments():
         evaluate_seeded(act, "exp1", 0)
     with pytest.raises(ValueError, match="returned 0 actions"):
         evaluate_seeded(lambda o: np.zeros(0, np.int64), "exp1", 1)
+
+
+def test_the_suite_test_seed_is_refused_by_the_tools_evaluation_loop():
+    # `bge suite`'s test seed comes from levels/suite.json through the binding (one source),
+    # and the tools' one seeded loop refuses it.
+    from bge._bge import suite_test_seed
+    from bge.evaluation import evaluate_seeded
+
+    with open(os.path.join(os.path.dirname(__file__), "..", "..", "levels", "suite.json")) as f:
+        assert suite_test_seed() == json.load(f)["test_seed"]
+    with pytest.raises(ValueError, match="test seed"):
+        evaluate_seeded(lambda o: np.zeros(len(o), np.int64), "exp1", 1, suite_test_seed())
