@@ -351,7 +351,7 @@ fn a_fifo_as_any_input_is_refused_without_hanging() {
     std::os::unix::fs::symlink(&fifo, &link).unwrap();
     let f = s(&fifo);
     let out = dir.join("out");
-    let cases: Vec<Vec<&str>> = vec![
+    let mut cases: Vec<Vec<&str>> = vec![
         vec!["level", "check", f],
         vec!["verify", f],
         vec!["model", "info", f],
@@ -361,8 +361,10 @@ fn a_fifo_as_any_input_is_refused_without_hanging() {
         vec!["eval", f, "--episodes", "1"],
         vec!["eval", "levels/exp3.ron", "--policy", s(&link), "--episodes", "1"],
         vec!["obs", f, "--out", s(&out)],
-        vec!["replay", f],
     ];
+    if cfg!(feature = "window") {
+        cases.push(vec!["replay", f]); // a build without the window says so instead
+    }
     for args in cases {
         let child = Command::new(env!("CARGO_BIN_EXE_bge")).args(&args).current_dir(repo("")).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
         let o = wait_or_kill(child, 30, &format!("{args:?}"));
