@@ -185,9 +185,8 @@ impl<'a> Indexed<'a> {
                 for k in 0..ep.frames.len() {
                     for p in recorded(ep, k)?.0.chunks_exact(3) {
                         let c = [p[0], p[1], p[2]];
-                        if !lookup.contains_key(&c) {
-                            let i = add(&mut palette, c)?;
-                            lookup.insert(c, i);
+                        if let std::collections::hash_map::Entry::Vacant(slot) = lookup.entry(c) {
+                            slot.insert(add(&mut palette, c)?);
                         }
                     }
                 }

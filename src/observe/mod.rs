@@ -206,20 +206,35 @@ pub fn capture_observation<const RESET: bool>(
     goal: Single<&Transform, With<GoalObject>>,
     target: Single<(&Transform, &Target)>,
     clutter: Query<(&Transform, &HalfExtents, &Clutter)>,
-    mut kept: Local<(Vec<(usize, SceneBox)>, Scene)>,
+    mut kept: ResMut<SceneBuffer>,
 ) {
     if !stack.pixels {
         return;
     }
-    let (scratch, scene) = &mut *kept;
+    let SceneBuffer { scratch, scene } = &mut *kept;
     fill_scene(&gripper, &goal, *target, &clutter, &params, scratch, scene);
     let stack = &mut *stack;
     observe(scene, config.env.transpose, config.env.grayscale, stack.next_slot());
     if RESET { stack.fill() } else { stack.push() }
 }
 
+/// The scene of the frame being drawn, and the buffer that sorts its clutter: kept from
+/// frame to frame so that capturing an observation allocates nothing.
+#[derive(Resource, Default)]
+pub struct SceneBuffer {
+    scratch: Vec<(usize, SceneBox)>,
+    scene: Scene,
+}
+
 /// Registers the observation systems.
+///
+/// Note: in bevy 0.19 a resource is an entity, so registering one here shifts the ids of the
+/// entities spawned after it, and rapier's body order follows those ids: until spawning is
+/// canonical (a clean physics world in a fixed order at every reset), adding or removing a
+/// resource in any plugin changes the physics' rounding. This one stands where the
+/// rasteriser's state stood before, so episodes are the ones recorded with it.
 pub fn plugin(app: &mut App) {
+    app.init_resource::<SceneBuffer>();
     app.add_systems(StepEnd, capture_observation::<false>.in_set(SimSystems::Observe));
     app.add_systems(ResetEnd, capture_observation::<true>.in_set(SimSystems::Observe));
 }

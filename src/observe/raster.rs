@@ -341,6 +341,8 @@ impl Axis {
 
     /// The columns of a row (`dy` its sample's offset from the centre) where the condition
     /// holds: one interval, since the expression is monotone in the column.
+    // The negated comparisons are the rule's own: a NaN is never within the bounds.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     #[inline(always)]
     fn span(&self, dy: f64, n: i64) -> Option<(i64, i64)> {
         let (px, a0, h) = (self.px, self.a[0], self.h);

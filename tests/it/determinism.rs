@@ -37,8 +37,8 @@ and paste the printed hash here. If it is not meant to, you have found a regress
 #[test]
 fn determinism_hash_over_800_seeded_steps() {
     for (level, expected) in [
-        ("levels/exp3.ron", "ba1595417a4779680f366d9d7039765840db9e5abc01bf0207d22034d1e788af"),
-        ("levels/exp4.ron", "b5b465365209d7553b87f293ec1a0fd80872660d07d2c455ffc56996bde7cf34"),
+        ("levels/exp3.ron", "beb2c08e81d13980e59d41fe21be3b57eaa9e1c79d0eb2c3e93f97330c77edfb"),
+        ("levels/exp4.ron", "c601b91aa1a6d928ea04f0a4359743996cd34545450d9a281280810976917155"),
     ] {
         let got = trace_hash(level, &[], 7, 800);
         println!("{level}: {got}");
