@@ -24,6 +24,22 @@ pub const MAX_LEVEL_BYTES: u64 = 16 << 20;
 pub const MAX_MODEL_BYTES: u64 = 512 << 20;
 /// A recording or another data file read whole, bytes.
 pub const MAX_DATA_BYTES: u64 = 8 << 30;
+/// What a recording's messages may decode to, as a multiple of the file's own size: zstd
+/// lets a few hundred KB of crafted chunks decode to gigabytes (a decompression bomb), so
+/// the reader counts what it keeps and refuses a file past this. BGE's own recordings decode
+/// to about 19× their size (measured in `tests/it/harden.rs` on exp2's one repeated layout,
+/// the most repetitive there is, and on exp3's random ones); the reader's count is at most
+/// twice the decoded bytes, so the bound leaves a margin of more than 6×. A file under 1 MB
+/// can then make a reader hold at most 256 MB.
+pub const MAX_DECODED_RATIO: u64 = 256;
+/// The decoded bytes every recording may hold, however small the file (so that a tiny
+/// file's few episodes are never refused by the ratio alone).
+pub const MIN_DECODED_BYTES: u64 = 32 << 20;
+
+/// The decoded bytes a recording of `file_len` bytes may hold.
+pub fn decoded_budget(file_len: u64) -> u64 {
+    file_len.saturating_mul(MAX_DECODED_RATIO).max(MIN_DECODED_BYTES)
+}
 
 /// A clap value parser for a count in `1..=max`.
 pub fn count(max: u64) -> clap::builder::RangedU64ValueParser<usize> {

@@ -83,7 +83,7 @@ impl Recording {
         }
         // Messages (in chunks) through the message stream, which decompresses them and
         // checks each chunk's CRC.
-        let mut acc = Accumulator::default();
+        let mut acc = Accumulator::new(file_len);
         truncated |= each_streamed_message(path, bytes, |topic, encoding, data| acc.add(path, topic, encoding, data))?;
         truncated |= unfinished.is_some();
         let cut = match unfinished {
@@ -276,9 +276,37 @@ struct Accumulator {
     /// episode is not the header before it): the file still reads (`bge render` draws what
     /// is there), and `bge verify` refuses it.
     problems: Vec<String>,
+    /// What the kept messages hold in memory, bytes, and how much they may
+    /// ([`crate::limits::decoded_budget`] of the file's size).
+    held: u64,
+    budget: u64,
+    file_len: u64,
 }
 
 impl Accumulator {
+    /// An empty accumulator for a file of `file_len` bytes.
+    fn new(file_len: usize) -> Accumulator {
+        Accumulator { budget: crate::limits::decoded_budget(file_len as u64), file_len: file_len as u64, ..Default::default() }
+    }
+
+    /// Counts `bytes` more kept in memory; past the budget the file is refused.
+    fn hold(&mut self, path: &Path, bytes: usize) -> Result<(), RecordError> {
+        self.held = self.held.saturating_add(bytes as u64);
+        if self.held > self.budget {
+            return Err(RecordError::Format {
+                path: path.to_owned(),
+                message: format!(
+                    "its messages decode to more than {} MB, the most a file of {} KB may hold ({}× its size, at least {} MB): refused as a decompression bomb (BGE's own recordings decode to about 19× their size)",
+                    self.budget >> 20,
+                    self.file_len.div_ceil(1024),
+                    crate::limits::MAX_DECODED_RATIO,
+                    crate::limits::MIN_DECODED_BYTES >> 20
+                ),
+            });
+        }
+        Ok(())
+    }
+
     fn problem(&mut self, p: String) {
         if self.problems.len() < 8 {
             self.problems.push(p);
@@ -312,7 +340,10 @@ impl Accumulator {
                 self.current_obs_episode = h.episode;
                 self.current = Some(h.episode);
                 self.cap = h.config.max_timesteps as usize + 1;
-                self.headers.entry(h.episode).or_insert(h);
+                if !self.headers.contains_key(&h.episode) {
+                    self.hold(path, data.len() + std::mem::size_of::<EpisodeMsg>())?;
+                    self.headers.insert(h.episode, h);
+                }
             }
             "/bge/step" => {
                 let s: StepMsg = serde_json::from_slice(data).map_err(|e| bad("bge.Step", e))?;
@@ -327,6 +358,7 @@ impl Accumulator {
                     self.problem(format!("episode {e} has more bge.Step messages than its header's max_timesteps allows ({cap} with the reset's)"));
                     return Ok(());
                 }
+                self.hold(path, std::mem::size_of::<StepMsg>())?;
                 self.steps.entry(e).or_default().push(s);
             }
             "/bge/state" => {
@@ -342,6 +374,9 @@ impl Accumulator {
                     self.problem(format!("episode {e} has more bge.State messages than its header's max_timesteps allows ({cap} with the reset's)"));
                     return Ok(());
                 }
+                // The bodies' poses and names: about the JSON's size, and never more than
+                // twice it.
+                self.hold(path, std::mem::size_of::<StateMsg>() + 2 * data.len())?;
                 self.states.entry(e).or_default().push(s);
             }
             "/bge/obs" => {
@@ -374,6 +409,7 @@ impl Accumulator {
                     self.problem(format!("episode {e} has more observation frames than its header's max_timesteps allows ({cap} with the reset's)"));
                     return Ok(());
                 }
+                self.hold(path, bytes.len() + std::mem::size_of::<Vec<u8>>())?;
                 self.frames.entry(e).or_default().push(bytes);
             }
             _ => {}
@@ -439,6 +475,10 @@ pub struct IndexedRecording {
     pub truncated: bool,
     /// How it ended early, for a message (`None` for a complete file).
     pub cut: Option<String>,
+    /// How its messages are laid out wrong, as far as opening it shows (headers numbered
+    /// out of order or twice; for a file read whole, steps under another episode's header
+    /// too): empty for a file BGE wrote. It still reads; `bge verify` refuses it.
+    pub problems: Vec<String>,
     source: Source,
 }
 
@@ -466,13 +506,14 @@ impl IndexedRecording {
                     attachments: rec.attachments.clone(),
                     truncated: rec.truncated,
                     cut: rec.cut.clone(),
+                    problems: rec.problems.clone(),
                     source: Source::Whole(rec),
                 });
             }
         };
         // One checked pass over every chunk (CRCs, record lengths) before any is read
         // through the index, which trusts them; it also gathers the episode headers.
-        let mut acc = Accumulator::default();
+        let mut acc = Accumulator::new(bytes.len());
         each_streamed_message(path, &bytes, |topic, encoding, data| if topic == "/bge/episode" { acc.add(path, topic, encoding, data) } else { Ok(()) })?;
         if acc.headers.is_empty() {
             return Err(fmt("no /bge/episode messages: not a BGE recording".into()));
@@ -489,23 +530,30 @@ impl IndexedRecording {
             attachments,
             truncated: false,
             cut: None,
+            problems: acc.problems,
             source: Source::Indexed { bytes, summary: Box::new(summary) },
         })
     }
 
     /// Episode `k` in full: steps, states and observation frames.
     pub fn load(&self, k: usize) -> Result<EpisodeRecord, RecordError> {
+        self.load_checked(k).map(|(ep, _)| ep)
+    }
+
+    /// Episode `k` and how its messages are laid out wrong (steps of another episode in its
+    /// time range, more messages than its header allows), for a reader to warn of.
+    pub fn load_checked(&self, k: usize) -> Result<(EpisodeRecord, Vec<String>), RecordError> {
         let fmt = |message: String| RecordError::Format { path: self.path.clone(), message };
         let header = self
             .episodes
             .get(k)
             .ok_or_else(|| fmt(format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len())))?;
         match &self.source {
-            Source::Whole(rec) => rec.episode(k).cloned(),
+            Source::Whole(rec) => rec.episode(k).map(|ep| (ep.clone(), Vec::new())),
             Source::Indexed { bytes, summary } => {
                 let t0 = header.start_time_ns;
                 let t1 = self.episodes.get(k + 1).map_or(u64::MAX, |h| h.start_time_ns);
-                let mut acc = Accumulator { current_obs_episode: header.episode, current: Some(header.episode), cap: header.config.max_timesteps as usize + 1, ..Default::default() };
+                let mut acc = Accumulator { current_obs_episode: header.episode, current: Some(header.episode), cap: header.config.max_timesteps as usize + 1, ..Accumulator::new(bytes.len()) };
                 let overlaps = |c: &mcap::records::ChunkIndex| c.message_start_time < t1 && c.message_end_time >= t0;
                 each_message(&self.path, bytes, summary, overlaps, |m| {
                     if (t0..t1).contains(&m.log_time) && m.channel.topic != "/bge/episode" {
@@ -514,13 +562,14 @@ impl IndexedRecording {
                     Ok(())
                 })?;
                 let i = header.episode;
-                Ok(EpisodeRecord::assemble(
+                let ep = EpisodeRecord::assemble(
                     header.clone(),
                     acc.steps.remove(&i).unwrap_or_default(),
                     acc.states.remove(&i).unwrap_or_default(),
                     acc.frames.remove(&i).unwrap_or_default(),
                     false,
-                ))
+                );
+                Ok((ep, acc.problems))
             }
         }
     }

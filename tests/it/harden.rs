@@ -813,3 +813,125 @@ fn a_message_larger_than_its_schema_allows_is_refused_before_decoding() {
     assert_eq!(o.status.code(), Some(1), "{out}");
     assert!(out.contains("episode 0: observation frame 0 has 21168 bytes; its config makes 7056"), "{out}");
 }
+
+/// Runs `bge ARGS` and returns its output and its peak resident memory, bytes (its own
+/// `wait4` rusage: this child's alone, whatever else the tests run beside it). std has no
+/// safe way to read a child's rusage, hence the two unsafe calls.
+#[allow(unsafe_code)]
+fn bge_peak_rss(args: &[&str]) -> (Output, u64) {
+    use std::io::Read;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bge")).args(args).current_dir(repo("")).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("run bge");
+    // Drained on threads, so a full pipe never blocks the child.
+    let (mut so, mut se) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+    let out = std::thread::spawn(move || {
+        let mut v = Vec::new();
+        so.read_to_end(&mut v).unwrap();
+        v
+    });
+    let err = std::thread::spawn(move || {
+        let mut v = Vec::new();
+        se.read_to_end(&mut v).unwrap();
+        v
+    });
+    let mut status = 0i32;
+    // SAFETY: a zeroed rusage is a valid value; wait4 waits for this child's pid only.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut usage) };
+    assert_eq!(pid, child.id() as libc::pid_t, "wait4");
+    let status = std::os::unix::process::ExitStatusExt::from_raw(status);
+    let output = Output { status, stdout: out.join().unwrap(), stderr: err.join().unwrap() };
+    (output, usage.ru_maxrss as u64 * 1024)
+}
+
+/// A good recording of `level` with `extra` more copies of a message of `topic` written
+/// after its first (same channel and time): a file that zstd keeps small whose messages
+/// decode to far more.
+fn bomb(good: &Path, to: &Path, topic: &str, extra: usize, edit_header: impl Fn(&mut serde_json::Value)) {
+    let bytes = std::fs::read(good).unwrap();
+    // Big chunks and no message indexes (16 bytes per message, uncompressed): the smallest
+    // file the writer makes of these messages.
+    let opts = mcap::WriteOptions::new().compression(Some(mcap::Compression::Zstd)).chunk_size(Some(24 << 20)).emit_message_indexes(false);
+    let mut w = opts.create(std::io::BufWriter::new(std::fs::File::create(to).unwrap())).unwrap();
+    for rec in mcap::read::LinearReader::new(&bytes).unwrap() {
+        if let mcap::records::Record::Attachment { header, data, .. } = rec.unwrap() {
+            let a = mcap::Attachment { log_time: header.log_time, create_time: header.create_time, name: header.name.clone(), media_type: header.media_type.clone(), data };
+            w.attach(&a).unwrap();
+        }
+    }
+    let mut done = false;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let mut data = m.data.to_vec();
+        if m.channel.topic == "/bge/episode" {
+            let mut v: serde_json::Value = serde_json::from_slice(&data).unwrap();
+            edit_header(&mut v);
+            data = serde_json::to_vec(&v).unwrap();
+        }
+        let copies = if m.channel.topic == topic && !std::mem::replace(&mut done, true) { 1 + extra } else { 1 };
+        for i in 0..copies {
+            if copies > 1 && topic == "/bge/episode" {
+                // Each copy numbered as the next episode, so that the reader keeps it.
+                let mut v: serde_json::Value = serde_json::from_slice(&data).unwrap();
+                v["episode"] = i.into();
+                data = serde_json::to_vec(&v).unwrap();
+            }
+            w.write(&mcap::Message { channel: m.channel.clone(), sequence: m.sequence, log_time: m.log_time, publish_time: m.publish_time, data: std::borrow::Cow::Borrowed(&data) }).unwrap();
+        }
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn a_small_file_cannot_make_a_reader_hold_more_than_its_bound() {
+    // Issue 34: no input under 1 MB makes a command use more than 512 MB. Every message is
+    // within its schema's size here; there are only too many of them: 150,000 copies of
+    // one observation frame (1 GB decoded) under a header that allows a million steps,
+    // and 300,000 copies of a header numbered 0, 1, 2… (about 600 MB).
+    let dir = crate::scratch("harden-bomb");
+    let good = dir.join("good.mcap");
+    let o = bge(&["eval", "levels/exp3.ron", "--episodes", "2", "--no-baseline", "--set", "max_timesteps=40", "--record", s(&good)]);
+    assert!(o.status.success(), "{}", texts(&o).1);
+    let frames = dir.join("frames.mcap");
+    bomb(&good, &frames, "/bge/obs", 150_000, |v| v["config"]["max_timesteps"] = 1_000_000.into());
+    let headers = dir.join("headers.mcap");
+    bomb(&good, &headers, "/bge/episode", 300_000, |_| {});
+    for f in [&frames, &headers] {
+        let len = std::fs::metadata(f).unwrap().len();
+        assert!(len < 1 << 20, "{}: {len} bytes", f.display());
+        for args in [vec!["verify", s(f)], vec!["render", s(f), "--out", s(&dir.join("b.gif"))], vec!["replay", s(f)]] {
+            let (o, peak) = bge_peak_rss(&args);
+            let (out, err) = texts(&o);
+            assert_eq!(o.status.code(), Some(1), "{args:?}: {out}{err}");
+            assert!(peak < 512 << 20, "{args:?}: peak resident memory {} MB", peak >> 20);
+            if args[0] != "replay" || err.contains("decompression bomb") {
+                assert!(err.contains(s(f)) && err.contains("decompression bomb"), "{args:?}: {err}");
+            }
+        }
+    }
+    // A Python reader of the same files (bge.Recording) is the same reader.
+    assert!(bge::record::read::IndexedRecording::open(&frames).is_ok(), "the headers alone are small");
+    let ix = bge::record::read::IndexedRecording::open(&frames).unwrap();
+    assert!(ix.load(0).unwrap_err().to_string().contains("decompression bomb"));
+}
+
+#[test]
+fn a_recording_bge_writes_decodes_to_well_under_the_readers_bound() {
+    // The bound's margin, measured on the most repetitive recording there is: exp2's one
+    // fixed layout, the expert's same 48-step episode every time, and exp3's random
+    // layouts. The reader counts a state's JSON twice, so its estimate is at most twice
+    // the chunks' decoded size.
+    let dir = crate::scratch("harden-ratio");
+    for (level, policy) in [("levels/exp2.ron", "expert"), ("levels/exp3.ron", "random")] {
+        let path = dir.join("r.mcap");
+        let o = bge(&["eval", level, "--policy", policy, "--episodes", "40", "--no-baseline", "--record", s(&path)]);
+        assert!(o.status.success(), "{}", texts(&o).1);
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let decoded: u64 = summary.chunk_indexes.iter().map(|c| c.uncompressed_size).sum();
+        let ratio = decoded as f64 / bytes.len() as f64;
+        eprintln!("{level} {policy}: {} bytes decode to {decoded} ({ratio:.1}×)", bytes.len());
+        // The reader's count is at most twice the decoded bytes; a margin of 3× beyond.
+        assert!(2.0 * ratio * 3.0 < bge::limits::MAX_DECODED_RATIO as f64, "{level}: {ratio:.1}× leaves too little margin under {}×", bge::limits::MAX_DECODED_RATIO);
+        Recording::open(&path).unwrap();
+    }
+}
