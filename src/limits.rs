@@ -41,7 +41,47 @@ pub fn decoded_budget(file_len: u64) -> u64 {
     file_len.saturating_mul(MAX_DECODED_RATIO).max(MIN_DECODED_BYTES)
 }
 
+/// What one environment of a vector env holds, bytes: its ECS world with the physics, the
+/// frame stack and its share of the observation buffers. Measured on default.ron (10
+/// clutter items, the most of any shipped level) by `bge bench levels/default.ron --vector 1024`.
+pub const ENV_BYTES: u64 = 1_300_000;
+/// Past this many bytes, asking for a vector env warns of the memory it will take.
+pub const ENV_MEMORY_WARNING: u64 = 1 << 30;
+
+/// The memory the kernel says is available (`MemAvailable` of /proc/meminfo), bytes.
+pub fn memory_available() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Whether `n` environments fit in memory: `Err` (with the numbers) when they need more
+/// than is available, a warning when they need more than [`ENV_MEMORY_WARNING`].
+pub fn check_env_memory(n: u64) -> Result<Option<String>, String> {
+    let need = n.saturating_mul(ENV_BYTES);
+    let gb = |b: u64| b as f64 / 1e9;
+    if let Some(avail) = memory_available().filter(|&a| need > a) {
+        return Err(format!("{n} environments need about {:.1} GB ({:.1} MB each), and {:.1} GB of memory is available", gb(need), ENV_BYTES as f64 / 1e6, gb(avail)));
+    }
+    Ok((need > ENV_MEMORY_WARNING).then(|| format!("{n} environments will take about {:.1} GB of memory ({:.1} MB each)", gb(need), ENV_BYTES as f64 / 1e6)))
+}
+
 /// A clap value parser for a count in `1..=max`.
 pub fn count(max: u64) -> clap::builder::RangedU64ValueParser<usize> {
     clap::builder::RangedU64ValueParser::<usize>::new().range(1..=max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn env_memory_warns_past_a_gigabyte_and_refuses_past_what_is_available() {
+        assert_eq!(check_env_memory(16), Ok(None));
+        let w = check_env_memory(4096).unwrap().expect("4,096 environments take more than 1 GiB");
+        assert!(w.contains("4096 environments will take about 5.3 GB"), "{w}");
+        let e = check_env_memory(u64::MAX / ENV_BYTES).unwrap_err();
+        assert!(e.contains("GB of memory is available"), "{e}");
+    }
 }

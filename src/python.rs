@@ -274,6 +274,18 @@ impl NativeVectorEnv {
             other => return Err(PyValueError::new_err(format!("autoreset must be \"next_step\" or \"same_step\", found {other:?}"))),
         };
         let lvl = level_with(level, overrides)?;
+        // Before anything is allocated (and after the count's own bound, which VectorEnv::new
+        // names): more than the machine has is an error, a lot a warning.
+        if num_envs as u64 <= crate::limits::MAX_VECTOR_ENVS {
+            match crate::limits::check_env_memory(num_envs as u64) {
+                Err(e) => return Err(pyo3::exceptions::PyMemoryError::new_err(e)),
+                Ok(Some(w)) => {
+                    let msg = std::ffi::CString::new(w).unwrap_or_default();
+                    PyErr::warn(py, py.get_type::<pyo3::exceptions::PyUserWarning>().as_any(), &msg, 1)?;
+                }
+                Ok(None) => {}
+            }
+        }
         let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).min(num_envs);
         let c = lvl.config.obs_channels();
         let vec = VectorEnv::new(&lvl, num_envs, threads, mode, curriculum_mode(curriculum)?).map_err(to_py_err)?;
@@ -539,7 +551,7 @@ struct PyRecording {
 #[pymethods]
 impl PyRecording {
     #[new]
-    fn new(path: &str) -> PyResult<Self> {
+    fn new(py: Python<'_>, path: &str) -> PyResult<Self> {
         let p = std::path::Path::new(path);
         // Only a missing path is "not found": a FIFO or a directory is refused by the reader,
         // which names what it is, without blocking.
@@ -547,7 +559,16 @@ impl PyRecording {
             return Err(PyFileNotFoundError::new_err(format!("{path}: no such recording")));
         }
         let rec = crate::record::read::IndexedRecording::open(p).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        warn_layout(py, &rec.path, &rec.problems)?;
         Ok(PyRecording { rec })
+    }
+
+    /// How the file's messages are laid out wrong, as far as opening it shows (headers
+    /// numbered out of order or twice): empty for a file BGE wrote. Each is also a
+    /// `UserWarning` when the file is opened; `bge verify` refuses such a file.
+    #[getter]
+    fn problems(&self) -> Vec<String> {
+        self.rec.problems.clone()
     }
 
     fn __len__(&self) -> usize {
@@ -574,7 +595,8 @@ impl PyRecording {
         if k >= self.rec.episodes.len() {
             return Err(PyValueError::new_err(format!("{}: no episode {k} (it has {})", self.rec.path.display(), self.rec.episodes.len())));
         }
-        let ep = self.rec.load(k).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let (ep, problems) = self.rec.load_checked(k).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        warn_layout(py, &self.rec.path, &problems)?;
         let c = ep.header.config.frame_channels();
         let n = crate::observe::OBS_SIZE * crate::observe::OBS_SIZE;
         let t = ep.frames.len();
@@ -595,6 +617,16 @@ impl PyRecording {
         let frames = PyArray1::from_vec(py, planar).reshape([t, c, crate::observe::OBS_SIZE, crate::observe::OBS_SIZE])?;
         Ok((frames, PyArray1::from_vec(py, actions), outcome, ep.header.policy.clone()))
     }
+}
+
+/// A `UserWarning` per layout problem of a recording (it still reads; `bge verify`
+/// refuses it).
+fn warn_layout(py: Python<'_>, path: &std::path::Path, problems: &[String]) -> PyResult<()> {
+    for p in problems {
+        let msg = std::ffi::CString::new(format!("{}: {p} (bge verify refuses this file)", path.display()).replace('\0', "?")).unwrap_or_default();
+        PyErr::warn(py, py.get_type::<pyo3::exceptions::PyUserWarning>().as_any(), &msg, 1)?;
+    }
+    Ok(())
 }
 
 /// The test seed of `bge suite` (`levels/suite.json`): no training, tuning or

@@ -267,12 +267,21 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
         );
     }
     if let Some(n) = a.vector {
+        if let Some(w) = crate::limits::check_env_memory(n as u64).map_err(anyhow::Error::msg)? {
+            eprintln!("warning: {w}");
+        }
         for threads in [1, jobs] {
+            let rss0 = resident_bytes();
             let mut v = crate::vector::VectorEnv::new(&level, n, threads, crate::vector::Autoreset::SameStep, crate::env::CurriculumMode::Progress)?;
             let len = v.obs_len() * n;
             let (mut obs, mut fin) = (vec![0u8; len], vec![0u8; len]);
             let (mut r, mut te, mut tr) = (vec![0f32; n], vec![false; n], vec![false; n]);
             v.reset(&(0..n as u64).map(Some).collect::<Vec<_>>(), &mut obs)?;
+            if let (Some(a0), Some(a1), 1) = (rss0, resident_bytes(), threads) {
+                // What the binding's limits::ENV_BYTES estimates, measured: the resident
+                // memory the envs and their buffers added, after their first reset.
+                println!("  vector of {n}: {:.2} MB resident per environment after reset (limits::ENV_BYTES estimates {:.2})", a1.saturating_sub(a0) as f64 / n as f64 / 1e6, crate::limits::ENV_BYTES as f64 / 1e6);
+            }
             let mut rng = action_rng(3);
             let mut acts = vec![0i64; n];
             let deadline = Instant::now() + Duration::from_secs_f64(a.seconds);
@@ -375,4 +384,11 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// This process's resident memory (`VmRSS` of /proc/self/status), bytes.
+fn resident_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: u64 = text.lines().find(|l| l.starts_with("VmRSS:"))?.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
 }

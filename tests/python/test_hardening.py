@@ -84,3 +84,61 @@ def test_a_fifo_is_refused_by_recording_without_hanging(tmp_path):
         bge.Recording(str(fifo))
     with pytest.raises(FileNotFoundError):
         bge.Recording(str(tmp_path / "missing.mcap"))
+
+
+def _renumbered(src, dst, number):
+    """`src` rewritten with the Python mcap writer, each episode header's number replaced by
+    `number(i)` (i: the header's place in the file), everything else kept."""
+    import json
+
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        reader = make_reader(f)
+        w = Writer(out)
+        w.start()
+        schemas, channels = {}, {}
+        headers = 0
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                          schemas[schema.id], channel.metadata)
+            data = message.data
+            if channel.topic == "/bge/episode":
+                h = json.loads(data)
+                h["episode"] = number(headers)
+                headers += 1
+                data = json.dumps(h).encode()
+            w.add_message(channels[channel.id], message.log_time, data, message.publish_time)
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        w.finish()
+
+
+def test_a_recording_laid_out_wrong_warns_in_recording(tmp_path):
+    good = tmp_path / "good.mcap"
+    r = subprocess.run([bge_bin(), "eval", "levels/exp3.ron", "--episodes", "3", "--no-baseline",
+                        "--set", "max_timesteps=20", "--record", str(good)], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert bge.Recording(str(good)).problems == []
+    bad = tmp_path / "zeros.mcap"
+    _renumbered(good, bad, lambda i: 0)  # every header numbered 0: later episodes would be dropped
+    with pytest.warns(UserWarning, match="numbered 0.*bge verify refuses"):
+        rec = bge.Recording(str(bad))
+    assert rec.problems and str(bad) not in rec.problems[0] and "claimed twice" in rec.problems[0]
+    v = subprocess.run([bge_bin(), "verify", str(bad)], cwd=ROOT, capture_output=True, text=True)
+    assert v.returncode == 1 and "claimed twice" in v.stdout + v.stderr
+
+
+def test_a_vector_env_of_many_environments_warns_of_its_memory():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a small one warns of nothing
+        bge.VectorEnv(4, "exp1").close()
+    with pytest.warns(UserWarning, match=r"1024 environments will take about 1\.3 GB of memory"):
+        v = bge.VectorEnv(1024, "exp1")
+    v.close()
