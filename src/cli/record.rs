@@ -269,6 +269,9 @@ pub fn run_render(a: RenderArgs) -> anyhow::Result<ExitCode> {
     if let Some(cut) = &rec.cut {
         eprintln!("warning: {}: {cut}", a.file.display());
     }
+    for p in &rec.problems {
+        eprintln!("warning: {}: {} (bge verify refuses this file)", a.file.display(), crate::util::printable(p));
+    }
     let ep = rec.episode(a.episode)?;
     let n = frame_count(ep, a.view);
     if n == 0 {

@@ -41,7 +41,8 @@ pub struct Replay {
 impl Replay {
     fn new(rec: IndexedRecording, episode: usize, step: usize) -> anyhow::Result<Replay> {
         let t = Instant::now();
-        let data = rec.load(episode)?;
+        let (data, problems) = rec.load_checked(episode)?;
+        warn_layout(&rec.path, &problems);
         let load_ms = t.elapsed().as_secs_f64() * 1e3;
         let mut r = Replay { rec, episode, data, step: 0, playing: false, speed: 3, accum: 0.0, load_ms, error: None, obs_tex: None, stack_tex: Vec::new(), rewards: Vec::new(), returns: Vec::new() };
         r.series();
@@ -63,8 +64,9 @@ impl Replay {
             return;
         }
         let t = Instant::now();
-        match self.rec.load(k) {
-            Ok(d) => {
+        match self.rec.load_checked(k) {
+            Ok((d, problems)) => {
+                warn_layout(&self.rec.path, &problems);
                 self.data = d;
                 self.episode = k;
                 self.step = 0;
@@ -87,6 +89,14 @@ impl Replay {
     }
 }
 
+/// Warns of how a recording's messages are laid out wrong: it still replays, and `bge
+/// verify` refuses it.
+fn warn_layout(path: &std::path::Path, problems: &[String]) {
+    for p in problems {
+        eprintln!("warning: {}: {} (bge verify refuses this file)", path.display(), crate::util::printable(p));
+    }
+}
+
 /// Opens the replay window.
 pub fn run(a: ReplayArgs) -> anyhow::Result<ExitCode> {
     let t = Instant::now();
@@ -98,6 +108,7 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<ExitCode> {
     if let Some(cut) = rec.cut.as_deref().filter(|_| rec.truncated) {
         eprintln!("warning: {}: {cut}; showing every complete chunk", a.file.display());
     }
+    warn_layout(&a.file, &rec.problems);
     let script = a.script.as_deref().map(Script::load).transpose()?;
     let replay = Replay::new(rec, a.episode, a.step)?;
     super::check_display()?;
