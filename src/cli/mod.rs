@@ -10,6 +10,7 @@ mod obs;
 mod record;
 mod soak;
 pub mod suite;
+mod suite_charts;
 pub mod window;
 
 use clap::{Parser, Subcommand};

@@ -2,9 +2,11 @@
 //! play the published experiments and BGE's own harder cases (`levels/suite.json`) on the
 //! protocol's test seed, with 95% intervals, beside the published success rates.
 
-use crate::eval::EvalOptions;
+use crate::body::BodyId;
 use crate::eval::report::AgentReport;
-use crate::policy::{PolicySpec, Selection};
+use crate::eval::{EpisodeResult, EvalOptions};
+use crate::policy::{LoadedPolicy, PolicySpec, Selection};
+use crate::sim::Outcome;
 use anyhow::Context;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -86,7 +88,8 @@ pub struct SuiteArgs {
     /// Write the results as JSON (every cell's metrics, interval and episodes).
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
-    /// Write a report folder: report.md (the tables) and report.json.
+    /// Write a report folder: report.md (the tables), report.json and the charts
+    /// (success.svg, lengths.svg, outcomes.svg).
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
 }
@@ -101,6 +104,61 @@ pub fn wilson(k: usize, n: usize) -> (f64, f64) {
     let centre = (p + z2 / (2.0 * n)) / (1.0 + z2 / n);
     let half = z / (1.0 + z2 / n) * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt();
     ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// How an episode ended, finer than [`Outcome`]: a failure says which body left the world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// The goal reached the target.
+    Success,
+    /// The goal object left the world.
+    GoalOut,
+    /// A clutter item left the world.
+    ClutterOut,
+    /// The gripper left the world.
+    GripperOut,
+    /// A failure whose result does not say which body left (never from the evaluator: a
+    /// failure is a body leaving; kept so that results read from JSON are counted honestly).
+    OtherFailure,
+    /// `max_timesteps` passed.
+    Truncation,
+}
+
+impl Ending {
+    /// Every kind, in the order of the tables and charts.
+    pub const ALL: [Ending; 6] = [Ending::Success, Ending::GoalOut, Ending::ClutterOut, Ending::GripperOut, Ending::OtherFailure, Ending::Truncation];
+
+    /// The kind of one episode's end.
+    pub fn of(r: &EpisodeResult) -> Ending {
+        match (r.outcome, r.left_world) {
+            (Outcome::Success, _) => Ending::Success,
+            (Outcome::Truncated, _) => Ending::Truncation,
+            (Outcome::Failure, Some(BodyId::Goal)) => Ending::GoalOut,
+            (Outcome::Failure, Some(BodyId::Clutter(_))) => Ending::ClutterOut,
+            (Outcome::Failure, Some(BodyId::Gripper)) => Ending::GripperOut,
+            (Outcome::Failure, Some(BodyId::Target) | None) => Ending::OtherFailure,
+        }
+    }
+
+    /// Its name in tables and legends.
+    pub fn name(self) -> &'static str {
+        match self {
+            Ending::Success => "success",
+            Ending::GoalOut => "goal out",
+            Ending::ClutterOut => "clutter out",
+            Ending::GripperOut => "gripper out",
+            Ending::OtherFailure => "other failure",
+            Ending::Truncation => "truncation",
+        }
+    }
+
+    /// The share of `episodes` that ended this way.
+    pub fn share(self, episodes: &[EpisodeResult]) -> f64 {
+        if episodes.is_empty() {
+            return 0.0;
+        }
+        episodes.iter().filter(|r| Ending::of(r) == self).count() as f64 / episodes.len() as f64
+    }
 }
 
 /// One cell: an agent on an experiment.
@@ -155,6 +213,188 @@ pub struct SuiteReport {
     pub rows: Vec<Row>,
 }
 
+/// A cell before it is played: the policy fits the experiment's level (checked against
+/// its config, as `bge eval --any-level` checks it), or it does not, and why.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum PlannedCell {
+    /// To be played: the policy as given (`random`, `expert` or a model path), and what
+    /// the report names it by (the model's path and the sha256 of the bytes checked).
+    Play {
+        /// The policy as given.
+        policy: String,
+        /// `random`, `expert` or the model's path.
+        identity: String,
+        /// The model file's sha256.
+        sha256: Option<String>,
+    },
+    /// Not played.
+    DoesNotFit {
+        /// Why.
+        reason: String,
+    },
+}
+
+/// A row before it is played.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PlannedRow {
+    /// The experiment's name.
+    pub name: String,
+    /// What it tests.
+    pub what: String,
+    /// The level file as the protocol names it (`exp2.ron`).
+    pub level: String,
+    /// The path it was read from (`levels/exp2.ron`).
+    pub level_file: String,
+    /// The overrides.
+    pub set: Vec<String>,
+    /// Published success rates.
+    pub published: Vec<Published>,
+    /// One cell per agent.
+    pub cells: Vec<PlannedCell>,
+}
+
+/// What a suite run will play: the experiments selected, the agents, and which cells fit.
+/// `bge suite` plays it on this machine's cores; `python -m bge.ray suite` gets it (as
+/// JSON, through the binding), plays its cells on a cluster, and hands it back with the
+/// results to [`SuitePlan::report`]: one table code for both.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SuitePlan {
+    /// Whether this is the protocol (false for `--quick` or `--only`).
+    pub protocol: bool,
+    /// The test seed.
+    pub seed: u64,
+    /// Episodes per cell.
+    pub episodes: usize,
+    /// The agents' column names.
+    pub agents: Vec<String>,
+    /// Where the published numbers come from.
+    pub published_source: String,
+    /// The rows.
+    pub rows: Vec<PlannedRow>,
+}
+
+/// A plan with what playing it needs: each row's level text and parsed level (overrides
+/// applied), and each fitting cell's resolved policy.
+pub struct Planned {
+    /// The plan.
+    pub plan: SuitePlan,
+    /// The agents, in column order.
+    pub specs: Vec<PolicySpec>,
+    /// Each row's level file text, as read.
+    pub level_texts: Vec<String>,
+    /// Each row's level.
+    pub levels: Vec<crate::level::Level>,
+    /// Per row, per agent: the resolved policy of a cell that fits.
+    pub policies: Vec<Vec<Option<LoadedPolicy>>>,
+}
+
+/// Plans a run: selects the experiments (`only`: names, case ignored; empty: all), reads
+/// and checks every level under `levels_dir`, and checks every policy against every level
+/// before any episode runs. A policy whose contract does not fit a level is a
+/// `does_not_fit` cell; a level that cannot be read is an error.
+pub fn plan(def: &SuiteDef, policies: &[String], quick: bool, only: &[String], levels_dir: &std::path::Path) -> anyhow::Result<Planned> {
+    let experiments: Vec<&Experiment> = def.experiments.iter().filter(|e| only.is_empty() || only.iter().any(|o| e.name.eq_ignore_ascii_case(o))).collect();
+    if experiments.is_empty() {
+        anyhow::bail!("--only {only:?} matches no experiment of the suite (its experiments: {})", def.experiments.iter().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", "));
+    }
+    let specs = PolicySpec::agents(policies, Selection::Greedy, false);
+    let agents: Vec<String> = specs.iter().map(|s| s.label()).collect();
+    let (mut rows, mut level_texts, mut levels, mut loaded) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for e in &experiments {
+        let path = levels_dir.join(&e.level);
+        let text = crate::util::read_text_bounded(&path, crate::limits::MAX_LEVEL_BYTES)
+            .map_err(|error| crate::level::LevelError::Io { path: path.clone(), error })
+            .with_context(|| format!("experiment {}", e.name))?;
+        let level = crate::level::Level::parse(&text, &path).and_then(|l| l.with_sets(&path, &e.set)).with_context(|| format!("experiment {}", e.name))?;
+        let (mut cells, mut row_policies) = (Vec::with_capacity(specs.len()), Vec::with_capacity(specs.len()));
+        for spec in &specs {
+            let text = match spec {
+                PolicySpec::Onnx { path, .. } => path.display().to_string(),
+                other => other.label(),
+            };
+            // The contract is checked against this level's config; the model's own level
+            // name is not required to match (a policy runs wherever its contract fits).
+            match spec.resolve(&level.config, None) {
+                Ok((l, _warnings)) => {
+                    let (identity, sha256) = l.identity();
+                    cells.push(PlannedCell::Play { policy: text, identity, sha256 });
+                    row_policies.push(Some(l));
+                }
+                Err(err) => {
+                    cells.push(PlannedCell::DoesNotFit { reason: err.to_string() });
+                    row_policies.push(None);
+                }
+            }
+        }
+        rows.push(PlannedRow {
+            name: e.name.clone(),
+            what: e.what.clone(),
+            level: e.level.clone(),
+            level_file: path.display().to_string(),
+            set: e.set.clone(),
+            published: e.published.clone(),
+            cells,
+        });
+        level_texts.push(text);
+        levels.push(level);
+        loaded.push(row_policies);
+    }
+    let plan = SuitePlan {
+        protocol: !quick && only.is_empty(),
+        seed: def.test_seed,
+        episodes: if quick { def.quick_episodes } else { def.episodes },
+        agents,
+        published_source: def.published_source.clone(),
+        rows,
+    };
+    Ok(Planned { plan, specs, level_texts, levels, policies: loaded })
+}
+
+impl SuitePlan {
+    /// The report of the plan's cells played: `results[row][agent]` holds a played cell's
+    /// episodes (any order; every index `0..episodes` once) and None for a cell that does
+    /// not fit. Results that do not match the plan are an error saying where.
+    pub fn report(&self, results: Vec<Vec<Option<Vec<EpisodeResult>>>>) -> anyhow::Result<SuiteReport> {
+        if results.len() != self.rows.len() {
+            anyhow::bail!("results for {} experiments, the plan has {}", results.len(), self.rows.len());
+        }
+        let mut rows = Vec::with_capacity(self.rows.len());
+        for (r, got) in self.rows.iter().zip(results) {
+            if got.len() != r.cells.len() {
+                anyhow::bail!("{}: results for {} agents, the plan has {}", r.name, got.len(), r.cells.len());
+            }
+            let mut cells = Vec::with_capacity(got.len());
+            for ((planned, eps), agent) in r.cells.iter().zip(got).zip(&self.agents) {
+                cells.push(match (planned, eps) {
+                    (PlannedCell::Play { identity, sha256, .. }, Some(eps)) => {
+                        let report = AgentReport::new(agent.clone(), identity.clone(), sha256.clone(), eps);
+                        if report.episodes.len() != self.episodes || report.episodes.iter().enumerate().any(|(i, e)| e.index != i) {
+                            anyhow::bail!("{agent} on {}: the results are not episodes 0..{} once each ({} results)", r.name, self.episodes, report.episodes.len());
+                        }
+                        let wins = report.episodes.iter().filter(|e| e.outcome == Outcome::Success).count();
+                        let interval = wilson(wins, report.episodes.len());
+                        Cell::Played { report, interval }
+                    }
+                    (PlannedCell::DoesNotFit { reason }, None) => Cell::DoesNotFit { reason: reason.clone() },
+                    (PlannedCell::Play { .. }, None) => anyhow::bail!("{agent} on {}: no results for a cell that fits", r.name),
+                    (PlannedCell::DoesNotFit { .. }, Some(_)) => anyhow::bail!("{agent} on {}: results for a cell that does not fit", r.name),
+                });
+            }
+            let level = if r.set.is_empty() { r.level.clone() } else { format!("{} --set {}", r.level, r.set.join(" --set ")) };
+            rows.push(Row { name: r.name.clone(), what: r.what.clone(), level, set: r.set.clone(), published: r.published.clone(), cells });
+        }
+        Ok(SuiteReport {
+            protocol: self.protocol,
+            seed: self.seed,
+            episodes: self.episodes,
+            agents: self.agents.clone(),
+            published_source: self.published_source.clone(),
+            rows,
+        })
+    }
+}
+
 impl SuiteReport {
     /// The line above the table.
     pub fn header(&self) -> String {
@@ -202,26 +442,74 @@ impl SuiteReport {
         s
     }
 
-    /// The outcome mix per cell (success / failure / truncation) and mean length.
+    /// What `bge suite` prints: the header, the table and the notes.
+    pub fn text(&self) -> String {
+        let notes = self.notes();
+        let mut s = self.header() + &self.table();
+        if !notes.is_empty() {
+            s += &format!("\n{notes}");
+        }
+        s
+    }
+
+    /// The kinds of ending the report's cells have (success and truncation always; a
+    /// failure kind where some episode ended that way).
+    pub fn endings(&self) -> Vec<Ending> {
+        let played: Vec<&AgentReport> = self.rows.iter().flat_map(|r| &r.cells).filter_map(|c| if let Cell::Played { report, .. } = c { Some(report) } else { None }).collect();
+        Ending::ALL
+            .into_iter()
+            .filter(|k| matches!(k, Ending::Success | Ending::Truncation | Ending::GoalOut | Ending::ClutterOut | Ending::GripperOut) || played.iter().any(|r| k.share(&r.episodes) > 0.0))
+            .collect()
+    }
+
+    /// The outcome mix per cell (success, which body left, truncation) and mean length.
     pub fn outcomes(&self) -> String {
-        let mut s = String::from("| experiment | agent | success | failure | truncation | mean length |\n|---|---|---|---|---|---|\n");
+        let kinds = self.endings();
+        let mut s = String::from("| experiment | agent |");
+        for k in &kinds {
+            s += &format!(" {} |", k.name());
+        }
+        s += " mean length |\n|---|---|";
+        s += &"---|".repeat(kinds.len() + 1);
+        s += "\n";
         for r in &self.rows {
             for (a, c) in self.agents.iter().zip(&r.cells) {
                 if let Cell::Played { report, .. } = c {
-                    let m = &report.metrics;
-                    s += &format!(
-                        "| {} | {} | {:.3} | {:.3} | {:.3} | {:.1} |\n",
-                        r.name,
-                        crate::util::printable(a),
-                        m.success_rate,
-                        m.failure_rate,
-                        m.truncation_rate,
-                        m.mean_length
-                    );
+                    s += &format!("| {} | {} |", r.name, crate::util::printable(a));
+                    for k in &kinds {
+                        s += &format!(" {:.3} |", k.share(&report.episodes));
+                    }
+                    s += &format!(" {:.1} |\n", report.metrics.mean_length);
                 }
             }
         }
         s
+    }
+
+    /// The `--json` report.
+    pub fn to_json(&self) -> serde_json::Result<String> {
+        serde_json::to_string_pretty(self)
+    }
+
+    /// Writes the `--report` folder: report.md (the tables and the charts), report.json
+    /// and the charts (success.svg, lengths.svg, outcomes.svg).
+    pub fn write_dir(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let mut md = format!("# bge suite\n\n{}", self.text());
+        md += &format!("\nPublished: {}.\n\n", self.published_source);
+        md += "![Success rate per experiment and agent, with its 95% interval](success.svg)\n\n## Experiments\n\n| experiment | level | what |\n|---|---|---|\n";
+        for r in &self.rows {
+            md += &format!("| {} | `{}` | {} |\n", r.name, r.level, r.what);
+        }
+        md += &format!("\n## Outcomes\n\n{}\n![How the episodes ended, per experiment and agent](outcomes.svg)\n\n", self.outcomes());
+        md += "## Episode lengths\n\n![Episode-length distributions per experiment and agent](lengths.svg)\n";
+        let mut files = vec![("report.md", md), ("report.json", self.to_json()?)];
+        files.extend(super::suite_charts::charts(self)?);
+        for (name, text) in files {
+            let p = dir.join(name);
+            crate::util::write_atomic(&p, text.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
+        }
+        Ok(())
     }
 }
 
@@ -234,78 +522,39 @@ pub fn run(a: SuiteArgs) -> anyhow::Result<ExitCode> {
     if let Some(p) = &a.json {
         crate::util::check_output(p).with_context(|| format!("cannot write {}", p.display()))?;
     }
-    let experiments: Vec<&Experiment> = def.experiments.iter().filter(|e| a.only.is_empty() || a.only.iter().any(|o| e.name.eq_ignore_ascii_case(o))).collect();
-    if experiments.is_empty() {
-        anyhow::bail!("--only {:?} matches no experiment of the suite (its experiments: {})", a.only, def.experiments.iter().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", "));
-    }
-    let episodes = if a.quick { def.quick_episodes } else { def.episodes };
-    let specs = PolicySpec::agents(&a.policy, Selection::Greedy, false);
-    let agents: Vec<String> = specs.iter().map(|s| s.label()).collect();
+    // Every level read and every policy checked before any episode runs.
+    let planned = plan(&def, &a.policy, a.quick, &a.only, &a.levels)?;
+    let plan = &planned.plan;
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    // Every level read and checked before any episode runs.
-    let mut levels = Vec::with_capacity(experiments.len());
-    for e in &experiments {
-        let path = a.levels.join(&e.level);
-        levels.push(super::load_level(&path, &e.set).with_context(|| format!("experiment {}", e.name))?);
-    }
-    let bar = ProgressBar::new((episodes * specs.len() * experiments.len()) as u64);
+    let bar = ProgressBar::new((plan.episodes * plan.agents.len() * plan.rows.len()) as u64);
     bar.set_style(
         ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} episodes ({per_sec}, eta {eta})")
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    let mut rows = Vec::with_capacity(experiments.len());
-    for (e, level) in experiments.iter().zip(&levels) {
-        let mut cells = Vec::with_capacity(specs.len());
-        for spec in &specs {
-            // The contract is checked against this level's config; the model's own level
-            // name is not required to match (a policy runs wherever its contract fits).
-            let loaded = match spec.resolve(&level.config, None) {
-                Ok((l, _warnings)) => l,
-                Err(err) => {
-                    bar.inc(episodes as u64);
-                    cells.push(Cell::DoesNotFit { reason: err.to_string() });
-                    continue;
-                }
+    let mut results = Vec::with_capacity(plan.rows.len());
+    for ((row, level), policies) in plan.rows.iter().zip(&planned.levels).zip(&planned.policies) {
+        let mut got = Vec::with_capacity(policies.len());
+        for ((agent, spec), loaded) in plan.agents.iter().zip(&planned.specs).zip(policies) {
+            let Some(loaded) = loaded else {
+                bar.inc(plan.episodes as u64);
+                got.push(None);
+                continue;
             };
-            bar.set_message(format!("{} on {}", spec.label(), e.name));
-            let opts = EvalOptions { episodes, seed: def.test_seed, jobs, batch: spec.default_batch(), curriculum_final: true, record_offset: 0, first: 0 };
-            let results = crate::eval::evaluate(level, &loaded, &opts, &|_r| bar.inc(1)).with_context(|| format!("{} on {}", spec.label(), e.name))?;
-            let (policy, sha256) = loaded.identity();
-            let report = AgentReport::new(spec.label(), policy, sha256, results);
-            let wins = report.episodes.iter().filter(|r| r.outcome == crate::sim::Outcome::Success).count();
-            let interval = wilson(wins, report.episodes.len());
-            cells.push(Cell::Played { report, interval });
+            bar.set_message(format!("{agent} on {}", row.name));
+            let opts = EvalOptions { episodes: plan.episodes, seed: plan.seed, jobs, batch: spec.default_batch(), curriculum_final: true, record_offset: 0, first: 0 };
+            got.push(Some(crate::eval::evaluate(level, loaded, &opts, &|_r| bar.inc(1)).with_context(|| format!("{agent} on {}", row.name))?));
         }
-        let level_text = if e.set.is_empty() { e.level.clone() } else { format!("{} --set {}", e.level, e.set.join(" --set ")) };
-        rows.push(Row { name: e.name.clone(), what: e.what.clone(), level: level_text, set: e.set.clone(), published: e.published.clone(), cells });
+        results.push(got);
     }
     bar.finish_and_clear();
-    let report = SuiteReport { protocol: !a.quick && a.only.is_empty(), seed: def.test_seed, episodes, agents, published_source: def.published_source.clone(), rows };
-    print!("{}{}", report.header(), report.table());
-    let notes = report.notes();
-    if !notes.is_empty() {
-        print!("\n{notes}");
-    }
-    let json = serde_json::to_string_pretty(&report)?;
+    let report = plan.report(results)?;
+    print!("{}", report.text());
     if let Some(p) = &a.json {
-        crate::util::write_atomic(p, json.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
+        crate::util::write_atomic(p, report.to_json()?.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
     }
     if let Some(dir) = &a.report {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let mut md = format!("# bge suite\n\n{}{}", report.header(), report.table());
-        if !notes.is_empty() {
-            md += &format!("\n{notes}");
-        }
-        md += &format!("\nPublished: {}.\n\n## Experiments\n\n| experiment | level | what |\n|---|---|---|\n", report.published_source);
-        for r in &report.rows {
-            md += &format!("| {} | `{}` | {} |\n", r.name, r.level, r.what);
-        }
-        md += &format!("\n## Outcomes\n\n{}", report.outcomes());
-        for (name, bytes) in [("report.md", md.as_bytes()), ("report.json", json.as_bytes())] {
-            let p = dir.join(name);
-            crate::util::write_atomic(&p, bytes).with_context(|| format!("writing {}", p.display()))?;
-        }
+        report.write_dir(dir)?;
     }
     Ok(ExitCode::SUCCESS)
 }

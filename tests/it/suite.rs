@@ -94,3 +94,122 @@ fn the_test_seed_is_no_seed_the_tools_use() {
     }
     assert!(seen > 10, "{seen} seed literals found");
 }
+
+/// The elements `<TAG …>` of an SVG text, each as its attributes and the text up to its
+/// closing tag (trimmed; empty for a self-closing element).
+fn svg_elements(svg: &str, tag: &str) -> Vec<(std::collections::HashMap<String, String>, String)> {
+    let open = format!("<{tag} ");
+    let mut out = Vec::new();
+    let mut rest = svg;
+    while let Some(i) = rest.find(&open) {
+        rest = &rest[i + open.len()..];
+        let end = rest.find('>').unwrap();
+        let (head, self_closing) = (&rest[..end], rest[..end].ends_with('/'));
+        let mut attrs = std::collections::HashMap::new();
+        for part in head.split("\" ") {
+            if let Some((k, v)) = part.trim().split_once("=\"") {
+                attrs.insert(k.to_string(), v.trim_end_matches(['"', '/']).trim_end_matches('"').to_string());
+            }
+        }
+        let body = if self_closing { String::new() } else { rest[end + 1..rest.find(&format!("</{tag}>")).unwrap()].trim().to_string() };
+        out.push((attrs, body));
+        rest = &rest[end..];
+    }
+    out
+}
+
+fn num(a: &std::collections::HashMap<String, String>, k: &str) -> f64 {
+    a[k].parse().unwrap_or_else(|_| panic!("{k}={}", a[k]))
+}
+
+#[test]
+fn the_report_draws_every_cell_in_its_charts() {
+    let dir = crate::scratch("suite-charts");
+    let report = dir.join("report");
+    // A policy that does not fit (RGB on gray levels), one that wins Exp II and loses Exp III,
+    // the expert and random.
+    let o = bge(&[
+        "suite", "--policy", "tests/fixtures/ppo_rgb.onnx", "--policy", "models/exp2_distilled.onnx", "--quick", "--only", "Exp II", "--only", "Exp III", "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = json(&report.join("report.json"));
+    let agents: Vec<String> = r["agents"].as_array().unwrap().iter().map(|a| a.as_str().unwrap().to_string()).collect();
+    let rows = r["rows"].as_array().unwrap();
+    let cells = |k: usize| rows.iter().map(move |row| &row["cells"][k]);
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    for chart in ["success.svg", "outcomes.svg", "lengths.svg"] {
+        assert!(md.contains(&format!("]({chart})")), "report.md shows {chart}");
+    }
+
+    // success.svg: the legend names each agent's colour; one bar per played cell of that
+    // colour, as wide as its success rate on the x axis (0.0 … 1.0 labels); a "does not fit"
+    // note per cell that was not played.
+    let svg = std::fs::read_to_string(report.join("success.svg")).unwrap();
+    let texts = svg_elements(&svg, "text");
+    let x_of = |label: &str| texts.iter().filter(|(_, t)| t == label).map(|(a, _)| num(a, "x")).next_back().unwrap_or_else(|| panic!("no x label {label}"));
+    let (x0, x1) = (x_of("0.0"), x_of("1.0"));
+    assert!(x1 - x0 > 300.0, "{x0} {x1}");
+    let rects = svg_elements(&svg, "rect");
+    let legend: Vec<String> = rects.iter().filter(|(a, _)| a["y"] == "56").map(|(a, _)| a["fill"].clone()).collect();
+    assert_eq!(legend.len(), agents.len() + 1, "a swatch per agent and the published tick: {legend:?}");
+    for (k, agent) in agents.iter().enumerate() {
+        let bars: Vec<f64> = rects.iter().filter(|(a, _)| a["fill"] == legend[k] && a["y"] != "56").map(|(a, _)| num(a, "width")).collect();
+        let rates: Vec<f64> = cells(k).filter(|c| c["status"] == "played").map(|c| c["report"]["metrics"]["success_rate"].as_f64().unwrap()).collect();
+        assert_eq!(bars.len(), rates.len(), "{agent}: one bar per played cell");
+        for (w, rate) in bars.iter().zip(&rates) {
+            assert!((w - rate * (x1 - x0)).abs() <= 1.0, "{agent}: a bar {w} px wide for a rate of {rate}");
+        }
+    }
+    assert!(cells(0).all(|c| c["status"] == "does_not_fit"), "ppo_rgb fits no gray level");
+    assert!(cells(1).any(|c| c["report"]["metrics"]["success_rate"] == 1.0) && cells(1).any(|c| c["report"]["metrics"]["success_rate"] == 0.0));
+    assert_eq!(texts.iter().filter(|(_, t)| t == "does not fit").count(), rows.len(), "one note per cell not played");
+    // The published rates: a tick each (Exp II: PPO 1.00; Exp III: DQN 0.22 and PPO 0.00).
+    assert_eq!(texts.iter().filter(|(_, t)| t.starts_with("published ")).count(), 3);
+
+    // outcomes.svg: for each kind of ending, a segment in every played cell where it
+    // happened, its width the share of that cell's episodes.
+    let svg = std::fs::read_to_string(report.join("outcomes.svg")).unwrap();
+    let texts = svg_elements(&svg, "text");
+    let rects = svg_elements(&svg, "rect");
+    let swatches: Vec<&std::collections::HashMap<String, String>> = rects.iter().filter(|(a, _)| a["y"] == "56").map(|(a, _)| a).collect();
+    let kinds: Vec<&str> = ["success", "goal out", "clutter out", "gripper out", "truncation"].into_iter().collect();
+    for kind in &kinds {
+        // The legend's label sits right of its swatch.
+        let label = texts.iter().find(|(_, t)| t == kind).unwrap_or_else(|| panic!("no legend entry {kind}"));
+        let swatch = swatches.iter().filter(|s| num(s, "x") < num(&label.0, "x")).max_by(|a, b| num(a, "x").total_cmp(&num(b, "x"))).unwrap();
+        let colour = &swatch["fill"];
+        let ends = |e: &serde_json::Value| match (e["outcome"].as_str().unwrap(), e["left_world"].as_str()) {
+            ("success", _) => "success",
+            ("truncated", _) => "truncation",
+            (_, Some("goal")) => "goal out",
+            (_, Some("gripper")) => "gripper out",
+            (_, Some(c)) if c.starts_with("clutter") => "clutter out",
+            other => panic!("{other:?}"),
+        };
+        let shares: Vec<f64> = (0..agents.len())
+            .flat_map(|k| cells(k).filter(|c| c["status"] == "played").collect::<Vec<_>>())
+            .map(|c| {
+                let eps = c["report"]["episodes"].as_array().unwrap();
+                eps.iter().filter(|e| ends(e) == *kind).count() as f64 / eps.len() as f64
+            })
+            .filter(|s| *s > 0.0)
+            .collect();
+        let segs: Vec<f64> = rects.iter().filter(|(a, _)| &a["fill"] == colour && a["y"] != "56").map(|(a, _)| num(a, "width")).collect();
+        assert_eq!(segs.len(), shares.len(), "{kind}: a segment per cell where it happened");
+        let (drawn, want) = (segs.iter().sum::<f64>(), shares.iter().sum::<f64>() * (x1 - x0));
+        assert!((drawn - want).abs() <= segs.len() as f64 + 0.5, "{kind}: {drawn} px drawn for {want}");
+    }
+
+    // lengths.svg: a panel per experiment, and in it a histogram line per played cell, of its agent's colour.
+    let svg = std::fs::read_to_string(report.join("lengths.svg")).unwrap();
+    let lines = svg_elements(&svg, "polyline");
+    for row in rows {
+        assert!(svg_elements(&svg, "text").iter().any(|(_, t)| t == row["name"].as_str().unwrap()), "a panel titled {}", row["name"]);
+    }
+    for (k, agent) in agents.iter().enumerate() {
+        let colour = &legend[k];
+        let drawn = lines.iter().filter(|(a, _)| &a["stroke"] == colour && a["stroke-width"] == "2").count();
+        assert_eq!(drawn, cells(k).filter(|c| c["status"] == "played").count(), "{agent}: a line per played cell");
+    }
+}
