@@ -95,6 +95,58 @@ fn the_test_seed_is_no_seed_the_tools_use() {
     assert!(seen > 10, "{seen} seed literals found");
 }
 
+/// Rows of README.md's results that CI plays (a fixed layout the published PPO solved, and
+/// random layouts with domain randomisation): about an eighth of the table's episodes, so
+/// that the test takes a minute, not six. `BGE_README_FULL=1` plays the whole block.
+const README_ROWS: [&str; 2] = ["Exp II", "Exp IV"];
+
+#[test]
+fn the_readme_results_are_what_the_suite_prints() {
+    // README.md's results block names its command in its opening comment; the block is that
+    // command's stdout, byte for byte (at --quick sizes; the full protocol is the same
+    // command without --quick). CI plays README_ROWS of it and checks the header, the
+    // table's head and those rows (and their notes) against the block.
+    let readme = std::fs::read_to_string(repo("README.md")).unwrap();
+    let begin = "<!-- bge suite results: ";
+    let start = readme.find(begin).expect("README.md has a `<!-- bge suite results: COMMAND -->` block");
+    let (command, rest) = readme[start + begin.len()..].split_once(" -->\n").unwrap();
+    let (shown, _) = rest.split_once("<!-- end of bge suite results -->").expect("the block's end marker");
+    let mut args: Vec<&str> = command.strip_prefix("bge ").expect("the command is a bge command").split_whitespace().collect();
+    assert_eq!(args.first(), Some(&"suite"), "{command}");
+    assert!(args.contains(&"--quick") && !args.contains(&"--only"), "the README shows the whole suite at --quick sizes: {command}");
+    let full = std::env::var_os("BGE_README_FULL").is_some();
+    let expected = if full {
+        shown.to_string()
+    } else {
+        for r in README_ROWS {
+            args.extend(["--only", r]);
+        }
+        // The header and the table's head, then the rows (and notes) of README_ROWS.
+        let ours = |line: &str| README_ROWS.iter().any(|r| line.starts_with(&format!("| {r} |")) || (line.starts_with("- ") && line.contains(&format!(" on {r}: "))));
+        let lines: Vec<&str> = shown.lines().collect();
+        let head = lines.iter().position(|l| l.starts_with("|---")).expect("the block has a table") + 1;
+        let mut e: String = lines[..head].iter().map(|l| format!("{l}\n")).collect();
+        let picked: Vec<&&str> = lines[head..].iter().filter(|l| ours(l)).collect();
+        assert!(picked.len() >= README_ROWS.len(), "README.md's table has the rows {README_ROWS:?}: {shown}");
+        for l in picked.iter().filter(|l| l.starts_with('|')) {
+            e += &format!("{l}\n");
+        }
+        let notes: Vec<&&&str> = picked.iter().filter(|l| l.starts_with("- ")).collect();
+        if !notes.is_empty() {
+            e += "\n";
+            for l in notes {
+                e += &format!("{l}\n");
+            }
+        }
+        e
+    };
+    let o = bge(&args);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("| expert |") && out.contains("| random |") && out.contains(" [0."), "{out}");
+    assert_eq!(out, expected, "README.md's results are not what `{command}` prints now: paste its output into the block");
+}
+
 /// The elements `<TAG …>` of an SVG text, each as its attributes and the text up to its
 /// closing tag (trimmed; empty for a self-closing element).
 fn svg_elements(svg: &str, tag: &str) -> Vec<(std::collections::HashMap<String, String>, String)> {
