@@ -819,6 +819,60 @@ fn eval_report(level_text: &str, level_file: &str, seed: u64, episodes: usize, a
     Ok((report.header() + &report.table(), json, String::from_utf8_lossy(&csv).into_owned()))
 }
 
+/// The plan of `bge suite --policy P… [--quick] [--only NAME…] [--levels DIR]`, made by the
+/// suite's own code (the protocol of `levels/suite.json`, every level read and every policy
+/// checked against it): `(plan, level_texts, models)`, the plan as JSON (hand it back to
+/// `suite_report`), each row's level text as read, and each agent's `(policy, model bytes)`
+/// (None for `random`, `expert` and a model that fits no level). A level that cannot be read
+/// or an unknown `--only` raises ValueError.
+#[pyfunction]
+#[pyo3(signature = (policies, quick=false, only=Vec::new(), levels=std::path::PathBuf::from("levels")))]
+#[allow(clippy::type_complexity)]
+fn suite_plan<'py>(py: Python<'py>, policies: Vec<String>, quick: bool, only: Vec<String>, levels: std::path::PathBuf) -> PyResult<(String, Vec<String>, Vec<(String, Option<Bound<'py, PyBytes>>)>)> {
+    use crate::cli::suite::{PlannedCell, plan, suite};
+    let def = suite().map_err(|e| PyValueError::new_err(format!("{e:#}")))?;
+    let planned = plan(&def, &policies, quick, &only, &levels).map_err(|e| PyValueError::new_err(format!("{e:#}")))?;
+    let json = serde_json::to_string(&planned.plan).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let mut models = Vec::with_capacity(planned.plan.agents.len());
+    for k in 0..planned.plan.agents.len() {
+        let policy = planned.plan.rows.iter().find_map(|r| match &r.cells[k] {
+            PlannedCell::Play { policy, .. } => Some(policy.clone()),
+            PlannedCell::DoesNotFit { .. } => None,
+        });
+        let bytes = planned.policies.iter().find_map(|row| row[k].as_ref().and_then(|l| l.model_bytes()));
+        models.push((policy.unwrap_or_default(), bytes.map(|b| PyBytes::new(py, b))));
+    }
+    Ok((json, planned.level_texts, models))
+}
+
+/// The suite's report from a plan (`suite_plan`'s JSON) and each cell's episodes:
+/// `results[row][agent]` is the JSON of a played cell's results (the concatenated lists of
+/// `eval_episodes`, any order) or None for a cell that does not fit. Returns `(text, json)`,
+/// what `bge suite` prints and its `--json`; `report_dir` writes `--report DIR` (report.md,
+/// report.json and the charts) as `bge suite` does.
+#[pyfunction]
+#[pyo3(signature = (plan, results, report_dir=None))]
+fn suite_report(plan: &str, results: Vec<Vec<Option<String>>>, report_dir: Option<std::path::PathBuf>) -> PyResult<(String, String)> {
+    let plan: crate::cli::suite::SuitePlan = serde_json::from_str(plan).map_err(|e| PyValueError::new_err(format!("the suite plan: {e}")))?;
+    let mut parsed = Vec::with_capacity(results.len());
+    for (r, row) in results.into_iter().enumerate() {
+        let mut cells = Vec::with_capacity(row.len());
+        for (k, cell) in row.into_iter().enumerate() {
+            cells.push(match cell {
+                Some(js) => Some(serde_json::from_str::<Vec<crate::eval::EpisodeResult>>(&js).map_err(|e| PyValueError::new_err(format!("results of row {r}, agent {k}: {e}")))?),
+                None => None,
+            });
+        }
+        parsed.push(cells);
+    }
+    let report = plan.report(parsed).map_err(|e| PyValueError::new_err(format!("{e:#}")))?;
+    if let Some(dir) = report_dir {
+        report.write_dir(&dir).map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
+    }
+    let json = report.to_json().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    Ok((report.text(), json))
+}
+
 #[pymodule]
 fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
@@ -828,6 +882,8 @@ fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(eval_check, m)?)?;
     m.add_function(wrap_pyfunction!(eval_episodes, m)?)?;
     m.add_function(wrap_pyfunction!(eval_report, m)?)?;
+    m.add_function(wrap_pyfunction!(suite_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(suite_report, m)?)?;
     m.add_class::<NativeEnv>()?;
     m.add_class::<NativeVectorEnv>()?;
     m.add_class::<PyRecording>()?;

@@ -110,6 +110,28 @@ def test_a_killed_worker_is_retried_and_the_table_is_identical(cluster, tmp_path
     assert json.loads(out.read_text()) == local
 
 
+def test_suite_on_the_cluster_is_bge_suite(cluster, tmp_path):
+    # Two experiments at --quick sizes: a gray model, one that does not fit (RGB on gray
+    # levels), the expert and random; the table, the JSON and the report folder are bge suite's.
+    args = ["--policy", MODEL, "--policy", "tests/fixtures/ppo_rgb.onnx", "--quick", "--only", "Exp II", "--only",
+            "Exp III"]
+    local_json, local_report = tmp_path / "local.json", tmp_path / "local"
+    local = run_bge("suite", *args, "--json", local_json, "--report", local_report)
+    assert local.returncode == 0, local.stderr
+    assert "does not fit" in local.stdout
+    out, report = tmp_path / "ray.json", tmp_path / "ray"
+    r = _module("suite", *args, "--task-size", "20", "--address", str(cluster), "--json", out, "--report", report)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == local.stdout
+    assert out.read_text() == local_json.read_text()
+    names = sorted(p.name for p in local_report.iterdir())
+    assert names == ["lengths.svg", "outcomes.svg", "report.json", "report.md", "success.svg"], names
+    for name in names:
+        assert (report / name).read_bytes() == (local_report / name).read_bytes(), name
+    # 2 experiments x 3 agents that fit x 3 slices of 50 episodes.
+    assert "18 tasks" in r.stderr, r.stderr
+
+
 def test_a_bad_model_fails_on_the_driver_before_any_task(tmp_path):
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"this is not a model")
