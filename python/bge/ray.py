@@ -27,6 +27,10 @@ policy checked against it, "does not fit" cells included), every cell that fits 
 tasks as above, and the engine's suite report (``bge._bge.suite_report``) prints the very table
 ``bge suite`` prints and writes the same ``--json`` and ``--report DIR``.
 
+Only the table goes to standard output: ``main`` points file descriptor 1 at standard error
+for the rest of the process (Ray's own lines after a fault, ``(raylet) ...``, and anything its
+C++ core or a child process writes go there) and prints the table on a copy of the original.
+
 Faults: a task whose worker process dies is retried by Ray (``max_retries``), and the
 merged table is still identical, since a slice's episodes depend only on their indices.
 Ctrl-C cancels the tasks still pending and keeps (and reports) what finished (exit 130).
@@ -292,9 +296,23 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _table_stream():
+    """Points file descriptor 1 at standard error for the rest of the process and returns a
+    text stream on the original standard output: the table alone goes there, whatever Ray,
+    its C++ core or a child process writes to fd 1."""
+    sys.stdout.flush()
+    table = os.fdopen(os.dup(1), "w", encoding="utf-8", closefd=True)
+    os.dup2(2, 1)
+    return table
+
+
 def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
-    return _main(a, sys.stdout)
+    table = _table_stream()
+    try:
+        return _main(a, table)
+    finally:
+        table.flush()
 
 
 def _main(a, table) -> int:

@@ -1,7 +1,8 @@
-"""Distributed evaluation on a real local Ray cluster: a head started with `ray start --head`
-plus a second node joined to it (two raylets on this machine), driven by `python -m bge.ray`.
-The merged table equals `bge eval`'s; a worker killed mid-run (found by its pid) still gives
-the identical table; a bad model fails before any task runs."""
+"""Distributed evaluation on a real local Ray cluster of the module's own: a head and a second
+node, each `ray start --block` in a session of its own (two raylets on this machine), ended by
+pid at the end; driven by `python -m bge.ray`. The merged table equals `bge eval`'s; a worker of
+this cluster killed mid-run (found among the cluster's processes) still gives the identical
+table, alone on stdout; `suite` is `bge suite`; a bad model fails before any task runs."""
 import json
 import os
 import secrets
@@ -32,32 +33,110 @@ def _ray(*args, **kw):
     return subprocess.run([str(VENV_BIN / "ray"), *args], capture_output=True, text=True, timeout=180, **kw)
 
 
+def _procs() -> dict:
+    """{pid: (ppid, session id, command line)} of every live process now (from /proc;
+    zombies are left out: they are dead, waiting for a parent to reap them)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:
+            continue
+        # pid (comm) state ppid pgrp session ...: comm may hold spaces and parentheses.
+        fields = stat[stat.rindex(")") + 2:].split()
+        if fields[0] == "Z":
+            continue
+        out[int(d.name)] = (int(fields[1]), int(fields[3]), cmd)
+    return out
+
+
+class Cluster:
+    """A Ray cluster of this test module's own: `ray start --block` for the head and for the
+    second node, each the leader of a session of its own (start_new_session), so that the
+    cluster's processes are those sessions' members and the descendants of the two."""
+
+    def __init__(self, address: str, roots: list):
+        self.address = address
+        self.roots = roots
+
+    def __str__(self) -> str:
+        return self.address
+
+    def pids(self) -> dict:
+        """{pid: command line} of the cluster's processes now."""
+        procs = _procs()
+        sessions = {r.pid for r in self.roots}
+        mine = {pid for pid, (_ppid, sid, _cmd) in procs.items() if sid in sessions}
+        mine |= {r.pid for r in self.roots if r.pid in procs}
+        grew = True
+        while grew:  # descendants, in case a process left the session (setsid)
+            new = {pid for pid, (ppid, _sid, _cmd) in procs.items() if ppid in mine and pid not in mine}
+            mine |= new
+            grew = bool(new)
+        return {pid: procs[pid][2] for pid in mine}
+
+    def stop(self) -> None:
+        """Ends the cluster's processes, by pid: SIGTERM, then SIGKILL for what is left."""
+        for sig, wait in ((signal.SIGTERM, 15.0), (signal.SIGKILL, 10.0)):
+            pids = self.pids()
+            for pid in pids:
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.time() + wait
+            while time.time() < deadline:
+                for r in self.roots:
+                    r.poll()  # reaps the two roots (our children)
+                if not self.pids():
+                    return
+                time.sleep(0.2)
+        left = self.pids()
+        assert not left, f"cluster processes still alive: {left}"
+
+
+def _start(args, env, log: Path):
+    with open(log, "ab") as f:
+        return subprocess.Popen([str(VENV_BIN / "ray"), "start", "--block", *args], env=env, stdout=f,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+
+
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
-    """Two raylets: the head and a second node, one CPU each."""
+    """Two raylets: the head and a second node, one CPU each; ended by pid at the end."""
     port = _free_port()
     temp = tmp_path_factory.mktemp("ray")
     # Ray 2.61 authenticates every node and driver with one token: a fresh one for this cluster.
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_TOKEN=secrets.token_hex(32))
     os.environ["RAY_AUTH_TOKEN"] = env["RAY_AUTH_TOKEN"]  # the drivers the tests start
-    head = _ray("start", "--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false",
-                f"--temp-dir={temp}", "--disable-usage-stats", env=env)
-    assert head.returncode == 0, head.stdout + head.stderr
     address = f"127.0.0.1:{port}"
+    c = Cluster(address, [])
     try:
-        node = _ray("start", f"--address={address}", "--num-cpus=1", env=env)
-        assert node.returncode == 0, node.stdout + node.stderr
-        # Both raylets registered before the tests run.
-        deadline = time.time() + 60
-        while True:
-            st = _ray("status", f"--address={address}", env=env)
-            if st.stdout.count("node_") >= 2 or time.time() > deadline:
-                break
-            time.sleep(1)
-        assert st.stdout.count("node_") >= 2, st.stdout + st.stderr
-        yield address
+        c.roots.append(_start(["--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false",
+                               f"--temp-dir={temp}", "--disable-usage-stats"], env, temp / "head.log"))
+        _wait_nodes(c, env, 1, temp)
+        c.roots.append(_start([f"--address={address}", "--num-cpus=1"], env, temp / "node.log"))
+        _wait_nodes(c, env, 2, temp)
+        yield c
     finally:
-        _ray("stop", "--force", env=env)
+        c.stop()
+
+
+def _wait_nodes(c: Cluster, env, n: int, temp: Path) -> None:
+    """Until `ray status` lists n nodes (both raylets registered before the tests run)."""
+    deadline = time.time() + 90
+    while True:
+        dead = [r for r in c.roots if r.poll() is not None]
+        logs = "".join(p.read_text(errors="replace") for p in sorted(temp.glob("*.log")))
+        assert not dead, f"ray start exited: {logs}"
+        st = _ray("status", f"--address={c.address}", env=env)
+        if st.stdout.count("node_") >= n:
+            return
+        assert time.time() < deadline, st.stdout + st.stderr + logs
+        time.sleep(1)
 
 
 def _module(*args, **kw):
@@ -77,7 +156,7 @@ def test_merged_table_equals_bge_eval(cluster, tmp_path):
     local_text, local = _bge_eval_json(tmp_path, *args)
     out = tmp_path / "ray.json"
     csv = tmp_path / "ray.csv"
-    r = _module("eval", *args, "--task-size", "3", "--address", cluster, "--json", out, "--csv", csv)
+    r = _module("eval", *args, "--task-size", "3", "--address", str(cluster), "--json", out, "--csv", csv)
     assert r.returncode == 0, r.stderr
     assert r.stdout == local_text
     merged = json.loads(out.read_text())
@@ -89,25 +168,27 @@ def test_merged_table_equals_bge_eval(cluster, tmp_path):
 
 def test_a_killed_worker_is_retried_and_the_table_is_identical(cluster, tmp_path):
     args = ["levels/exp3.ron", "--policy", "expert", "--episodes", "16", "--seed", "9", "--no-baseline"]
-    _local_text, local = _bge_eval_json(tmp_path, *args)
+    local_text, local = _bge_eval_json(tmp_path, *args)
     out = tmp_path / "ray.json"
-    proc = subprocess.Popen([sys.executable, "-m", "bge.ray", "eval", *args, "--task-size", "2", "--address", cluster,
+    proc = subprocess.Popen([sys.executable, "-m", "bge.ray", "eval", *args, "--task-size", "2", "--address", str(cluster),
                              "--json", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     killed = None
     deadline = time.time() + 120
     while killed is None and time.time() < deadline and proc.poll() is None:
-        ps = subprocess.run(["ps", "-eo", "pid=,args="], capture_output=True, text=True).stdout
-        for line in ps.splitlines():
-            pid, _, cmd = line.strip().partition(" ")
+        # A worker of this test's cluster running a task: never a process of another cluster.
+        for pid, cmd in cluster.pids().items():
             if cmd.startswith("ray::_run_slice"):
-                os.kill(int(pid), signal.SIGKILL)
-                killed = int(pid)
+                os.kill(pid, signal.SIGKILL)
+                killed = pid
                 break
         time.sleep(0.2)
     stdout, stderr = proc.communicate(timeout=600)
     assert killed is not None, "no task's worker process was found to kill"
     assert proc.returncode == 0, stderr
     assert json.loads(out.read_text()) == local
+    # The table alone on stdout, byte for byte bge eval's (Ray's lines about the dead worker
+    # go to stderr).
+    assert stdout == local_text, stdout
 
 
 def test_suite_on_the_cluster_is_bge_suite(cluster, tmp_path):
@@ -148,7 +229,7 @@ def test_a_bad_model_fails_on_the_driver_before_any_task(tmp_path):
 def test_record_writes_one_recording_per_task_that_verify_accepts(cluster, tmp_path):
     rec = tmp_path / "rec"
     r = _module("eval", "levels/exp3.ron", "--policy", "expert", "--episodes", "5", "--seed", "2", "--no-baseline",
-                "--task-size", "3", "--address", cluster, "--record", rec)
+                "--task-size", "3", "--address", str(cluster), "--record", rec)
     assert r.returncode == 0, r.stderr
     files = sorted(rec.glob("*.mcap"))
     assert [f.name for f in files] == ["exp3-expert-0000000.mcap", "exp3-expert-0000003.mcap"]
@@ -170,7 +251,7 @@ def test_record_writes_one_recording_per_task_that_verify_accepts(cluster, tmp_p
 
 def test_rllib_env_runners_sample_on_both_nodes(cluster, tmp_path):
     r = subprocess.run([sys.executable, "tools/rllib_train.py", "--level", "exp1", "--out", str(tmp_path / "rl"),
-                        "--address", cluster, "--env-runners", "2", "--num-envs", "2", "--iterations", "1",
+                        "--address", str(cluster), "--env-runners", "2", "--num-envs", "2", "--iterations", "1",
                         "--train-batch", "128", "--minibatch", "64", "--epochs", "1"],
                        cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
