@@ -452,13 +452,13 @@ impl SuiteReport {
         s
     }
 
-    /// The kinds of ending the report's cells have (success and truncation always; a
-    /// failure kind where some episode ended that way).
+    /// The kinds of ending the tables and charts show: all but `other failure`, which is
+    /// shown only where some episode ended that way.
     pub fn endings(&self) -> Vec<Ending> {
         let played: Vec<&AgentReport> = self.rows.iter().flat_map(|r| &r.cells).filter_map(|c| if let Cell::Played { report, .. } = c { Some(report) } else { None }).collect();
         Ending::ALL
             .into_iter()
-            .filter(|k| matches!(k, Ending::Success | Ending::Truncation | Ending::GoalOut | Ending::ClutterOut | Ending::GripperOut) || played.iter().any(|r| k.share(&r.episodes) > 0.0))
+            .filter(|k| *k != Ending::OtherFailure || played.iter().any(|r| k.share(&r.episodes) > 0.0))
             .collect()
     }
 
@@ -570,6 +570,56 @@ mod tests {
         // The widest interval (p = ½) at the protocol's episode count is at most ±0.05.
         let (lo, hi) = wilson(d.episodes / 2, d.episodes);
         assert!(hi - lo <= 0.1, "{lo} {hi}");
+    }
+
+    fn episode(index: usize, outcome: Outcome, left_world: Option<BodyId>) -> EpisodeResult {
+        EpisodeResult { index, seed: index as u64, reward: 0.0, length: 10, outcome, left_world }
+    }
+
+    #[test]
+    fn a_plan_takes_only_results_that_match_it() {
+        let plan = SuitePlan {
+            protocol: false,
+            seed: 1,
+            episodes: 3,
+            agents: vec!["m".into(), "expert".into()],
+            published_source: String::new(),
+            rows: vec![PlannedRow {
+                name: "Exp II".into(),
+                what: String::new(),
+                level: "exp2.ron".into(),
+                level_file: "levels/exp2.ron".into(),
+                set: vec![],
+                published: vec![],
+                cells: vec![PlannedCell::DoesNotFit { reason: "channels".into() }, PlannedCell::Play { policy: "expert".into(), identity: "expert".into(), sha256: None }],
+            }],
+        };
+        let eps = |n: usize| (0..n).rev().map(|i| episode(i, if i == 0 { Outcome::Success } else { Outcome::Failure }, (i > 0).then_some(BodyId::Clutter(0)))).collect::<Vec<_>>();
+        let r = plan.report(vec![vec![None, Some(eps(3))]]).unwrap();
+        match &r.rows[0].cells[1] {
+            Cell::Played { report, interval } => {
+                assert_eq!(report.episodes.iter().map(|e| e.index).collect::<Vec<_>>(), [0, 1, 2], "sorted by index");
+                assert_eq!(*interval, wilson(1, 3));
+                assert!((Ending::ClutterOut.share(&report.episodes) - 2.0 / 3.0).abs() < 1e-12);
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(r.text().contains("- m on Exp II: does not fit: channels"), "{}", r.text());
+        let err = |res: Vec<Vec<Option<Vec<EpisodeResult>>>>| format!("{:#}", plan.report(res).unwrap_err());
+        assert!(err(vec![vec![None, Some(eps(2))]]).contains("not episodes 0..3"));
+        assert!(err(vec![vec![None, None]]).contains("no results for a cell that fits"));
+        assert!(err(vec![vec![Some(eps(3)), Some(eps(3))]]).contains("results for a cell that does not fit"));
+        assert!(err(vec![]).contains("results for 0 experiments"));
+    }
+
+    #[test]
+    fn an_ending_names_the_body_that_left() {
+        assert_eq!(Ending::of(&episode(0, Outcome::Failure, Some(BodyId::Goal))), Ending::GoalOut);
+        assert_eq!(Ending::of(&episode(0, Outcome::Failure, Some(BodyId::Gripper))), Ending::GripperOut);
+        assert_eq!(Ending::of(&episode(0, Outcome::Failure, Some(BodyId::Clutter(3)))), Ending::ClutterOut);
+        assert_eq!(Ending::of(&episode(0, Outcome::Failure, None)), Ending::OtherFailure);
+        assert_eq!(Ending::of(&episode(0, Outcome::Truncated, None)), Ending::Truncation);
+        assert_eq!(Ending::of(&episode(0, Outcome::Success, None)), Ending::Success);
     }
 
     #[test]
