@@ -818,6 +818,7 @@ fn a_message_larger_than_its_schema_allows_is_refused_before_decoding() {
 /// `wait4` rusage: this child's alone, whatever else the tests run beside it). std has no
 /// safe way to read a child's rusage, hence the two unsafe calls.
 #[allow(unsafe_code)]
+#[allow(clippy::zombie_processes, reason = "wait4 reaps the child by its pid")]
 fn bge_peak_rss(args: &[&str]) -> (Output, u64) {
     use std::io::Read;
     let mut child = Command::new(env!("CARGO_BIN_EXE_bge")).args(args).current_dir(repo("")).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("run bge");
