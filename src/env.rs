@@ -3,7 +3,8 @@
 use crate::config::{ConfigError, EnvConfig, Value};
 use crate::level::{Layout, Level, LevelError};
 use crate::observe::{self, ObsStack, Scene};
-use crate::sim::spawn::{self, DrawSpec, SpawnError};
+use crate::sim::exact::{self, LevelId, SimState, StateError};
+use crate::sim::spawn::{self, DrawSpec, EpisodeEntities, SpawnError};
 use crate::sim::*;
 pub use crate::state::BodyState;
 use bevy::prelude::*;
@@ -31,6 +32,9 @@ pub enum EnvError {
     /// A layout could not be drawn.
     #[error(transparent)]
     Spawn(#[from] SpawnError),
+    /// A saved state that cannot be loaded here.
+    #[error(transparent)]
+    State(#[from] StateError),
     /// A count outside its bounds (see [`crate::limits`]).
     #[error("{what} must lie in 1..={max}, found {found}")]
     Count {
@@ -142,6 +146,17 @@ pub struct Env {
     /// The queries and snapshot [`Env::write_state`] and [`Env::body_states`] read the bodies
     /// through, made once (building a `QueryState` costs more than reading the bodies).
     state_reader: Option<(crate::state::SnapshotReader, crate::state::Snapshot)>,
+    /// The layout the current episode was spawned from (what a saved state respawns).
+    episode_layout: Option<Layout>,
+    /// The current episode's entities.
+    entities: Option<EpisodeEntities>,
+    /// What a saved state must match to be loaded here.
+    level_id: std::sync::Arc<LevelId>,
+    /// The actions taken in this episode (a saved state's serde form replays them).
+    actions: Vec<u8>,
+    /// Whether the episode began with a reset (not [`Env::restore`]): what the serde form
+    /// of its state can re-create.
+    replayable: bool,
 }
 
 
@@ -164,7 +179,23 @@ impl Env {
         app.cleanup();
         let world = std::mem::take(app.world_mut());
         let rng = ChaCha8Rng::seed_from_u64(c.seed);
-        Ok(Env { world, level, rng, seeded: false, fixed_layout, needs_reset: true, episode_seed: None, clutter_spawned: 0, state_reader: None })
+        let level_id = std::sync::Arc::new(LevelId::of(&level));
+        Ok(Env {
+            world,
+            level,
+            rng,
+            seeded: false,
+            fixed_layout,
+            needs_reset: true,
+            episode_seed: None,
+            clutter_spawned: 0,
+            state_reader: None,
+            episode_layout: None,
+            entities: None,
+            level_id,
+            actions: Vec::new(),
+            replayable: false,
+        })
     }
 
     /// The layout every episode of a level starts from: its own, or for a level that is not
@@ -211,6 +242,7 @@ impl Env {
         self.fixed_layout = fixed_layout;
         self.needs_reset = true;
         self.episode_seed = None;
+        self.level_id = std::sync::Arc::new(LevelId::of(&level));
         self.level = level;
         Ok(())
     }
@@ -286,19 +318,30 @@ impl Env {
                 DrawSpec { clutter, sides: spawn::clutter_sides(c.randomise_domain), radius },
             )?,
         };
+        self.start_episode(layout, params);
+        Ok(self.info())
+    }
+
+    /// A reset's episode from its layout and domain: the entities spawned in their fixed
+    /// order in a clean physics world, the no-op frames, the first observation.
+    fn start_episode(&mut self, layout: Layout, params: EpisodeParams) {
+        let c = &self.level.config;
+        let (mass, noops) = (c.clutter_mass, c.noops);
         let world = &mut self.world;
-        spawn::spawn_episode(world, &layout, c.clutter_mass, params);
+        self.entities = Some(spawn::spawn_episode(world, &layout, mass, params));
         self.clutter_spawned = layout.clutter.len() as u32;
+        self.episode_layout = Some(layout);
+        self.actions.clear();
+        self.replayable = true;
         world.insert_resource(PendingAction(None));
         world.run_schedule(StepStart);
         world.schedule_scope(PhysicsFrame, |world, frame| {
-            for _ in 0..c.noops {
+            for _ in 0..noops {
                 frame.run(world);
             }
         });
         world.run_schedule(ResetEnd);
         self.needs_reset = false;
-        Ok(self.info())
     }
 
     /// Takes one agent step: the action held for `agent_act_repeat` physics frames, stopping
@@ -322,6 +365,7 @@ impl Env {
             }
         });
         world.run_schedule(StepEnd);
+        self.actions.push(action.index());
         let record = world.resource::<EpisodeState>().last;
         self.needs_reset = record.done();
         Ok(StepResult { record, info: self.info() })
@@ -437,8 +481,11 @@ impl Env {
         };
         let params = EpisodeParams { friction_coeff, palette: Palette::default() };
         let world = &mut self.world;
-        spawn::spawn_episode(world, &layout, self.level.config.clutter_mass, params);
+        self.entities = Some(spawn::spawn_episode(world, &layout, self.level.config.clutter_mass, params));
         self.clutter_spawned = layout.clutter.len() as u32;
+        self.episode_layout = Some(layout);
+        self.actions.clear();
+        self.replayable = false;
         let mut q = world.query::<(&mut Velocity, Has<Gripper>, Has<GoalObject>, Option<&Clutter>)>();
         for (mut v, g, o, c) in q.iter_mut(world) {
             let b = if g {
@@ -456,6 +503,159 @@ impl Env {
         world.run_schedule(StepStart);
         world.run_schedule(ResetEnd);
         self.needs_reset = false;
+    }
+
+    /// Everything that decides this environment's future ([`SimState`]): rapier's whole
+    /// pipeline state and the episode's bookkeeping, frame stack, curriculum progress and
+    /// random stream. [`Env::load_state`] puts it into any environment of the same level,
+    /// which then continues bit for bit as this one would.
+    pub fn save_state(&self) -> SimState {
+        let rng = if self.seeded { &self.rng } else { &ChaCha8Rng::seed_from_u64(self.level.config.seed) };
+        let world = &self.world;
+        let episode = self.entities.as_ref().zip(self.episode_layout.as_ref()).map(|(ents, layout)| {
+            let ctx = world.entity(ents.context);
+            let sim = ctx.get::<RapierContextSimulation>().expect("the episode's rapier context");
+            let bodies = ctx.get::<RapierRigidBodySet>().expect("the episode's rapier context");
+            let colliders = ctx.get::<RapierContextColliders>().expect("the episode's rapier context");
+            let joints = ctx.get::<RapierContextJoints>().expect("the episode's rapier context");
+            let outcome = *world.resource::<FrameOutcome>();
+            let handles = ents
+                .bodies
+                .iter()
+                .map(|&b| {
+                    let b = world.entity(b);
+                    let rb = b.get::<RapierRigidBodyHandle>().expect("a spawned body's handle");
+                    let co = b.get::<RapierColliderHandle>().expect("a spawned body's collider");
+                    (rb.0, co.0)
+                })
+                .collect();
+            exact::EpisodeData {
+                layout: layout.clone(),
+                params: world.resource::<EpisodeParams>().clone(),
+                actions: self.actions.clone(),
+                state: world.resource::<EpisodeState>().clone(),
+                frame_success: outcome.success,
+                frame_left_world: outcome.left_world,
+                pending: world.resource::<PendingAction>().0,
+                replayable: self.replayable,
+                live: Some(Box::new(exact::Physics {
+                    islands: sim.islands.clone(),
+                    broad_phase: sim.broad_phase.clone(),
+                    narrow_phase: sim.narrow_phase.clone(),
+                    ccd_solver: sim.ccd_solver.clone(),
+                    integration_parameters: sim.integration_parameters,
+                    bodies: bodies.bodies.clone(),
+                    colliders: colliders.colliders.clone(),
+                    impulse_joints: joints.impulse_joints.clone(),
+                    multibody_joints: joints.multibody_joints.clone(),
+                    handles,
+                    obs: self.observation().to_vec(),
+                })),
+            }
+        });
+        SimState(std::sync::Arc::new(exact::Inner {
+            version: exact::SIM_STATE_VERSION,
+            level: self.level_id.clone(),
+            rng: exact::RngState::of(rng),
+            needs_reset: self.needs_reset,
+            episode_seed: self.episode_seed,
+            curriculum: world.get_resource::<CurriculumState>().copied(),
+            episode,
+        }))
+    }
+
+    /// Puts a [`SimState`] saved by an environment of the same level into this one: from
+    /// here on it continues exactly as the saving environment did from the save. A state of
+    /// another level (or other parameters; `seed` aside, the state carries its random
+    /// stream) is refused, and nothing changes. The episode's entities are spawned anew
+    /// from the state's layout unless this environment's episode has the same one.
+    pub fn load_state(&mut self, state: &SimState) -> Result<(), EnvError> {
+        let s = &*state.0;
+        if !std::sync::Arc::ptr_eq(&s.level, &self.level_id) {
+            s.level.check(&self.level_id)?;
+        }
+        let Some(e) = &s.episode else {
+            self.set_bookkeeping(s);
+            return Ok(());
+        };
+        let Some(p) = &e.live else {
+            // Read from bytes: the episode again from its start, then a check that it got there.
+            self.start_episode(e.layout.clone(), e.params.clone());
+            for &a in &e.actions {
+                self.step(a as i64).map_err(|_| StateError::Diverged { step: e.state.steps })?;
+            }
+            if self.episode() != &e.state {
+                return Err(StateError::Diverged { step: e.state.steps }.into());
+            }
+            self.set_bookkeeping(s);
+            return Ok(());
+        };
+        let world = &mut self.world;
+        let same = self.entities.is_some() && self.episode_layout.as_ref() == Some(&e.layout);
+        if same {
+            *world.resource_mut::<EpisodeParams>() = e.params.clone();
+        } else {
+            // A fresh episode of that layout, as a reset spawns it; its physics is replaced below.
+            self.entities = Some(spawn::spawn_episode(world, &e.layout, self.level.config.clutter_mass, e.params.clone()));
+            self.clutter_spawned = e.layout.clutter.len() as u32;
+            self.episode_layout = Some(e.layout.clone());
+            world.insert_resource(PendingAction(None));
+            world.run_schedule(StepStart);
+        }
+        let ents = self.entities.as_ref().expect("spawned above");
+        let mut ctx = world.entity_mut(ents.context);
+        {
+            let mut sim = ctx.get_mut::<RapierContextSimulation>().expect("the episode's rapier context");
+            sim.islands.clone_from(&p.islands);
+            sim.broad_phase.clone_from(&p.broad_phase);
+            sim.narrow_phase.clone_from(&p.narrow_phase);
+            sim.ccd_solver.clone_from(&p.ccd_solver);
+            sim.integration_parameters = p.integration_parameters;
+            // Workspace only, but its caches were filled for the physics replaced here.
+            sim.pipeline = bevy_rapier2d::rapier::pipeline::PhysicsPipeline::new();
+        }
+        ctx.get_mut::<RapierRigidBodySet>().expect("the episode's rapier context").bodies.clone_from(&p.bodies);
+        ctx.get_mut::<RapierContextColliders>().expect("the episode's rapier context").colliders.clone_from(&p.colliders);
+        {
+            let mut joints = ctx.get_mut::<RapierContextJoints>().expect("the episode's rapier context");
+            joints.impulse_joints.clone_from(&p.impulse_joints);
+            joints.multibody_joints.clone_from(&p.multibody_joints);
+        }
+        // Handles follow the spawn order (gripper, goal, clutter), so they are the state's;
+        // should they not be, the bodies' components name the state's handles.
+        for (&b, &(rb, co)) in ents.bodies.iter().zip(&p.handles) {
+            let mut b = world.entity_mut(b);
+            if let Some(mut h) = b.get_mut::<RapierRigidBodyHandle>().filter(|h| h.0 != rb) {
+                h.0 = rb;
+            }
+            if let Some(mut h) = b.get_mut::<RapierColliderHandle>().filter(|h| h.0 != co) {
+                h.0 = co;
+            }
+        }
+        world.run_schedule(StateSync);
+        world.resource_mut::<EpisodeState>().clone_from(&e.state);
+        *world.resource_mut::<FrameOutcome>() = e.frame_outcome();
+        world.resource_mut::<PendingAction>().0 = e.pending;
+        if !world.resource_mut::<ObsStack>().set_data(&p.obs) {
+            // Cannot happen for the same level (the stack's size is its config's).
+            return Err(StateError::OtherLevel("its frame stack has another size".into()).into());
+        }
+        self.actions.clone_from(&e.actions);
+        self.replayable = e.replayable;
+        self.set_bookkeeping(s);
+        Ok(())
+    }
+
+    /// A loaded state's bookkeeping outside the episode: the random stream, whether the
+    /// episode is over, its seed, the curriculum's progress.
+    fn set_bookkeeping(&mut self, s: &exact::Inner) {
+        self.rng = s.rng.rng();
+        self.seeded = true;
+        self.needs_reset = s.needs_reset;
+        self.episode_seed = s.episode_seed;
+        if let (Some(c), Some(mut now)) = (s.curriculum, self.world.get_resource_mut::<CurriculumState>()) {
+            *now = c;
+        }
     }
 
     /// Turns the pixel observation on or off. Off, no frame is rendered (the stack keeps

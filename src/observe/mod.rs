@@ -84,6 +84,16 @@ impl ObsStack {
         }
         self.start = 0;
     }
+    /// Replaces the observation (oldest frame first, as [`ObsStack::data`] gives it): a
+    /// loaded state's frame stack. `false`, and nothing changes, for a stack of another size.
+    pub fn set_data(&mut self, data: &[u8]) -> bool {
+        let n = self.history * self.frame_len();
+        if data.len() != n {
+            return false;
+        }
+        self.buf[self.start..self.start + n].copy_from_slice(data);
+        true
+    }
     /// The newest frame.
     pub fn newest(&self) -> &[u8] {
         let d = self.data();

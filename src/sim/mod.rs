@@ -10,6 +10,7 @@
 //! A reset runs [`StepStart`], `noops` frames of [`PhysicsFrame`], then [`ResetEnd`].
 
 pub mod control;
+pub mod exact;
 pub mod friction;
 pub mod outcome;
 pub mod spawn;
@@ -61,6 +62,11 @@ pub struct StepEnd;
 /// Runs last in a reset: writeback, measurements, the episode's first observation.
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
 pub struct ResetEnd;
+/// Runs when a [`exact::SimState`] is loaded, after its physics is put in: rapier's
+/// writeback alone, so the bodies' components (and bevy_rapier's record of the transforms it
+/// wrote) are the ones the saving environment's last writeback left.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct StateSync;
 
 /// The system sets of an agent step, chained in this order by [`plugin`].
 #[derive(SystemSet, Clone, Debug, PartialEq, Eq, Hash)]
@@ -521,7 +527,7 @@ fn sync_backend() -> bevy::ecs::schedule::ScheduleConfigs<bevy::ecs::system::Sch
 
 /// Registers the simulation's schedules, resources and systems on an app.
 pub fn plugin(app: &mut App) {
-    for label in [StepStart.intern(), PhysicsFrame.intern(), StepEnd.intern(), ResetEnd.intern()] {
+    for label in [StepStart.intern(), PhysicsFrame.intern(), StepEnd.intern(), ResetEnd.intern(), StateSync.intern()] {
         let mut schedule = Schedule::new(label);
         schedule.set_executor(SingleThreadedExecutor::new());
         app.add_schedule(schedule);
@@ -558,6 +564,7 @@ pub fn plugin(app: &mut App) {
             bevy_rapier2d::plugin::systems::writeback_rigid_bodies.in_set(PhysicsSet::Writeback).before(SimSystems::Measure),
         );
     }
+    app.add_systems(StateSync, bevy_rapier2d::plugin::systems::writeback_rigid_bodies);
     app.add_systems(StepEnd, outcome::measure.in_set(SimSystems::Measure));
     app.add_systems(ResetEnd, outcome::measure_initial.in_set(SimSystems::Measure));
 }

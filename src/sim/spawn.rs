@@ -207,9 +207,20 @@ pub fn clutter(index: usize, item: &ClutterItem, default_mass: f32) -> impl Bund
     )
 }
 
+/// The entities of one episode, as [`spawn_episode`] made them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeEntities {
+    /// The rapier context (its simulation, body, collider and joint sets).
+    pub context: Entity,
+    /// The bodies in [`BodyId`] order: gripper, goal, then clutter by index.
+    pub bodies: Vec<Entity>,
+    /// The target disc.
+    pub target: Entity,
+}
+
 /// Replaces the episode: despawns the previous one's entities and physics context,
 /// then spawns a fresh context and the layout's bodies.
-pub fn spawn_episode(world: &mut World, layout: &Layout, mass: f32, params: EpisodeParams) {
+pub fn spawn_episode(world: &mut World, layout: &Layout, mass: f32, params: EpisodeParams) -> EpisodeEntities {
     let old: Vec<Entity> = world.query_filtered::<Entity, With<EpisodeEntity>>().iter(world).collect();
     for e in old {
         world.despawn(e);
@@ -230,15 +241,17 @@ pub fn spawn_episode(world: &mut World, layout: &Layout, mass: f32, params: Epis
     sim.integration_parameters.length_unit = 100.0;
     let mut rapier_config = RapierConfiguration::new(100.0);
     rapier_config.gravity = Vec2::ZERO;
-    world.spawn((Name::new("rapier context"), EpisodeEntity, sim, rapier_config, DefaultRapierContext));
+    let context = world.spawn((Name::new("rapier context"), EpisodeEntity, sim, rapier_config, DefaultRapierContext)).id();
     world.spawn((Name::new("bounds"), Bounds { size: crate::WORLD_SIZE }, EpisodeEntity));
-    world.spawn(gripper(layout.gripper));
-    world.spawn(goal_object(layout.goal, mass));
-    world.spawn(target(layout.target));
+    let mut bodies = Vec::with_capacity(2 + layout.clutter.len());
+    bodies.push(world.spawn(gripper(layout.gripper)).id());
+    bodies.push(world.spawn(goal_object(layout.goal, mass)).id());
+    let target = world.spawn(target(layout.target)).id();
     for (i, item) in layout.clutter.iter().enumerate() {
-        world.spawn(clutter(i, item, mass));
+        bodies.push(world.spawn(clutter(i, item, mass)).id());
     }
     world.insert_resource(params);
+    EpisodeEntities { context, bodies, target }
 }
 
 #[cfg(test)]

@@ -2,6 +2,7 @@
 
 mod cli;
 mod determinism;
+mod exact;
 mod expert;
 mod golden;
 mod harden;
