@@ -219,13 +219,6 @@ impl Env {
     /// [`Env::reset`] starts the new level's episode, the same as a fresh environment's.
     pub fn set_level(&mut self, level: Level) -> Result<(), EnvError> {
         level.validate()?;
-        if level.curriculum.is_some() != self.level.curriculum.is_some() {
-            // Adding or removing the curriculum's resource would give the world's entities
-            // other ids than a fresh environment's, and entity ids order some of rapier's
-            // work: the episode would differ in the last bits. A new app, then.
-            *self = Env::new(level)?;
-            return Ok(());
-        }
         let fixed_layout = Self::fixed_layout_of(&level)?;
         let c = &level.config;
         let world = &mut self.world;
@@ -234,8 +227,11 @@ impl Env {
         let mut stack = ObsStack::new(c.agent_history_len as usize, c.frame_channels());
         stack.pixels = pixels;
         world.insert_resource(stack);
-        if let Some(cur) = &level.curriculum {
-            world.insert_resource(CurriculumState::start(cur));
+        // Spawning is canonical (`spawn::spawn_episode`), so a resource more or less does
+        // not change the episodes.
+        match &level.curriculum {
+            Some(cur) => world.insert_resource(CurriculumState::start(cur)),
+            None => drop(world.remove_resource::<CurriculumState>()),
         }
         self.rng = ChaCha8Rng::seed_from_u64(c.seed);
         self.seeded = false;

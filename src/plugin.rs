@@ -40,10 +40,8 @@ impl Plugin for SimPlugin {
         }
         // bevy_rapier propagates transforms with bevy_transform's systems; their parallel
         // variant (`multi_threaded`) reads this resource, which TransformPlugin would
-        // otherwise insert. Disabled: always propagate, as the serial variant does. It is
-        // inserted in every build, so the world (and so the episode: resources are entities
-        // in bevy 0.19, and entity ids order some of rapier's work) is the same whatever
-        // bevy's features.
+        // otherwise insert. Disabled: always propagate, as the serial variant does (in every
+        // build, so that the world is the same whatever bevy's features).
         app.insert_resource(bevy::transform::StaticTransformOptimizations::Disabled);
         app.insert_resource(SimConfig { env: c.clone(), curriculum: self.curriculum });
         app.insert_resource(ObsStack::new(c.agent_history_len as usize, c.frame_channels()));

@@ -9,7 +9,7 @@ use crate::level::{Level, LevelError};
 use crate::sim::Outcome;
 use crate::vector::{Autoreset, StepOut, VectorEnv};
 use numpy::{PyArray1, PyArray2, PyArray3, PyArray4, PyArrayMethods};
-use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyFileNotFoundError, PyIndexError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyString};
 
@@ -139,6 +139,55 @@ fn config_dict<'py>(py: Python<'py>, env: &Env) -> PyResult<Bound<'py, PyDict>> 
     Ok(d)
 }
 
+/// A saved simulation state ([`crate::sim::exact::SimState`]): `Env.get_state()` gives one,
+/// `Env.set_state(s)` loads it. It pickles (as its versioned bytes), so a state can go to
+/// another process.
+#[pyclass(module = "bge._bge", name = "SimState", frozen)]
+struct PySimState {
+    state: crate::sim::exact::SimState,
+}
+
+fn state_err(e: crate::sim::exact::StateError) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+#[pymethods]
+impl PySimState {
+    /// The versioned serde form (what a pickle holds).
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let b = self.state.to_bytes().map_err(state_err)?;
+        Ok(PyBytes::new(py, &b))
+    }
+
+    /// A state from `to_bytes()`'s form.
+    #[staticmethod]
+    fn from_bytes(data: &[u8]) -> PyResult<Self> {
+        Ok(PySimState { state: crate::sim::exact::SimState::from_bytes(data).map_err(state_err)? })
+    }
+
+    /// The level it was saved in.
+    #[getter]
+    fn level_name(&self) -> String {
+        self.state.level_name().to_owned()
+    }
+
+    /// The agent step it was saved at (`None` before the first reset).
+    #[getter]
+    fn step(&self) -> Option<u32> {
+        self.state.step()
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+        let py = slf.py();
+        let from = slf.getattr("from_bytes")?;
+        Ok((from, (slf.get().to_bytes(py)?,)))
+    }
+
+    fn __repr__(&self) -> String {
+        format!("SimState(level={:?}, step={:?})", self.state.level_name(), self.state.step())
+    }
+}
+
 /// One environment.
 #[pyclass(module = "bge._bge", name = "NativeEnv")]
 struct NativeEnv {
@@ -225,6 +274,19 @@ impl NativeEnv {
     /// The privileged expert's action for the current state.
     fn expert_action(&mut self) -> i64 {
         self.expert.action(&self.env).index() as i64
+    }
+
+    /// Everything that decides the future (`SimState`).
+    fn get_state(&self) -> PySimState {
+        PySimState { state: self.env.save_state() }
+    }
+
+    /// Loads a state saved by an environment of the same level: it continues exactly as that
+    /// one did. `ValueError` for a state of another level.
+    fn set_state(&mut self, py: Python<'_>, state: &PySimState) -> PyResult<()> {
+        let env = &mut self.env;
+        let s = &state.state;
+        py.detach(|| env.load_state(s)).map_err(to_py_err)
     }
 
     /// Every body's pose and velocity: a list of `(name, (x, y, angle), (vx, vy, w))`.
@@ -434,6 +496,21 @@ impl NativeVectorEnv {
         let mut out = vec![0.0f32; n * d];
         self.vec.write_snapshots(&mut out);
         numpy::ndarray::Array2::from_shape_vec((n, d), out).map(|a| PyArray2::from_owned_array(py, a)).unwrap_or_else(|_| PyArray2::zeros(py, [n, d], false))
+    }
+
+    /// Environment `i`'s state (`SimState`).
+    fn get_state(&self, i: usize) -> PyResult<PySimState> {
+        let n = self.vec.len();
+        self.vec.save_state(i).map(|state| PySimState { state }).ok_or_else(|| PyIndexError::new_err(format!("no environment {i} (there are {n})")))
+    }
+
+    /// Loads a state (of this level) into environment `i`; its row of the obs buffer is
+    /// rewritten. It continues exactly as the environment that saved it.
+    fn set_state(&mut self, py: Python<'_>, i: usize, state: &PySimState) -> PyResult<()> {
+        let obs = self.obs.bind(py);
+        let mut rw = obs.readwrite();
+        let obs = rw.as_slice_mut().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        self.vec.load_state(i, &state.state, obs).map_err(to_py_err)
     }
 
     /// Starts environment `i`'s episode anew from one row of `snapshots()` (of this level):
@@ -887,6 +964,7 @@ fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeEnv>()?;
     m.add_class::<NativeVectorEnv>()?;
     m.add_class::<PyRecording>()?;
+    m.add_class::<PySimState>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -280,6 +280,27 @@ impl VectorEnv {
         Ok(())
     }
 
+    /// Environment `i`'s state ([`Env::save_state`]); `None` when there is no environment `i`.
+    pub fn save_state(&self, i: usize) -> Option<crate::sim::exact::SimState> {
+        self.slots.get(i).map(|s| s.env.save_state())
+    }
+
+    /// Loads a state into environment `i` ([`Env::load_state`]): it continues exactly as
+    /// the environment that saved it. Its observation is written into `obs` (its row of the
+    /// `[n, …]` buffer); an episode the state has ended waits for the next step's autoreset.
+    pub fn load_state(&mut self, i: usize, state: &crate::sim::exact::SimState, obs: &mut [u8]) -> Result<(), EnvError> {
+        let n = self.obs_len;
+        let count = self.slots.len();
+        let slot = self.slots.get_mut(i).ok_or_else(|| {
+            EnvError::Config(crate::config::ConfigError::new("index", format!("no environment {i} (there are {count})")))
+        })?;
+        slot.env.load_state(state)?;
+        obs[i * n..(i + 1) * n].copy_from_slice(slot.env.observation());
+        slot.info = Some(slot.env.info());
+        slot.pending_reset = slot.env.needs_reset();
+        Ok(())
+    }
+
     /// The privileged expert's action for every environment's current state (what a
     /// student is labelled with in DAgger); one per environment.
     pub fn expert_actions(&mut self, out: &mut [i64]) -> Result<(), EnvError> {

@@ -237,12 +237,6 @@ pub struct SceneBuffer {
 }
 
 /// Registers the observation systems.
-///
-/// Note: in bevy 0.19 a resource is an entity, so registering one here shifts the ids of the
-/// entities spawned after it, and rapier's body order follows those ids: until spawning is
-/// canonical (a clean physics world in a fixed order at every reset), adding or removing a
-/// resource in any plugin changes the physics' rounding. This one stands where the
-/// rasteriser's state stood before, so episodes are the ones recorded with it.
 pub fn plugin(app: &mut App) {
     app.init_resource::<SceneBuffer>();
     app.add_systems(StepEnd, capture_observation::<false>.in_set(SimSystems::Observe));

@@ -14,7 +14,8 @@
 //!   overrides any action that would, within two steps, bring the gripper's reach onto
 //!   clutter (or onto the goal while going round it) or its centre out of the world.
 //! - [`Expert`], which improves that controller by rollouts: it replays the state in a
-//!   scratch copy of the physics ([`Env::restore`]), tries each action (once, and held for
+//!   scratch copy of the physics (an exact one: [`Env::save_state`] loaded into a scratch
+//!   environment of the same level), tries each action (once, and held for
 //!   three steps) followed by the reactive controller, and takes another action than the
 //!   reactive one only when its rollout ends clearly better (success sooner, then the goal
 //!   resting nearer the target; a failure worst).
@@ -31,6 +32,7 @@
 use super::{Member, Policy, PolicyError};
 use crate::config::{EnvConfig, GripperControl};
 use crate::env::Env;
+use crate::sim::exact::SimState;
 use crate::sim::{Action, DT};
 use crate::state::{snapshot, to_frame, Snapshot};
 use bevy::math::Vec2;
@@ -66,7 +68,8 @@ pub const HORIZON: usize = 32;
 
 /// The expert: the reactive controller ([`decide`]) improved by rollouts. Each decision
 /// plays the reactive choice from the current state in a scratch copy of the physics (the
-/// bodies restored from the snapshot), then each action once and held for three steps,
+/// environment's saved state, [`Env::save_state`], which continues exactly as the episode
+/// would), then each action once and held for three steps,
 /// each followed by the reactive controller up to [`HORIZON`] steps, and takes another
 /// action only when its rollout ends clearly better (success soonest, then the goal
 /// resting nearest the target; failure worst). The scratch environment is made on first
@@ -149,7 +152,7 @@ impl Expert {
         let tabu: Vec<Action> = self.visited.iter().filter(|(k, _)| k.matches(&key)).map(|(_, a)| *a).collect();
         let horizon = self.horizon;
         let Some(scratch) = self.scratch_for(env) else { return base };
-        let action = choose(scratch, env.friction_coeff(), &s, base, &tabu, horizon);
+        let action = choose(scratch, &env.save_state(), env.friction_coeff(), base, &tabu, horizon);
         let memory = if c.gripper_control == GripperControl::Direct { LOOP_MEMORY_DIRECT } else { LOOP_MEMORY };
         while self.visited.len() >= memory {
             self.visited.pop_front();
@@ -166,27 +169,24 @@ impl Expert {
     /// neither read nor changed. All equal before the first reset.
     pub fn scores(&mut self, env: &Env) -> [f32; 4] {
         let mut out = [0.0; 4];
-        let Some(s) = snapshot(env.world()) else { return out };
+        if snapshot(env.world()).is_none() {
+            return out;
+        }
         let friction = env.friction_coeff();
+        let state = env.save_state();
         let Some(scratch) = self.scratch_for(env) else { return out };
         // Always the default horizon, whatever this expert's own: one yardstick.
         for a in Action::ALL {
-            out[a.index() as usize] = [1, 3].iter().map(|&r| rollout(scratch, &s, friction, a, r, HORIZON)).fold(f32::NEG_INFINITY, f32::max);
+            out[a.index() as usize] = [1, 3].iter().map(|&r| rollout(scratch, &state, friction, a, r, HORIZON)).fold(f32::NEG_INFINITY, f32::max);
         }
         out
     }
 
-    /// The scratch environment for `env`'s level, made if there is none (or it was made for
-    /// another clutter count); `None` when it cannot be made.
+    /// The scratch environment for `env`'s level (what its saved states load into), made if
+    /// there is none or it was made for another level; `None` when it cannot be made.
     fn scratch_for(&mut self, env: &Env) -> Option<&mut Env> {
-        let c = env.config();
-        if self.scratch.as_ref().is_none_or(|e| e.config().clutter_items != c.clutter_items) {
-            let mut level = env.level().clone();
-            level.config.max_timesteps = 1_000_000;
-            level.config.randomise = true;
-            level.layout = None;
-            level.curriculum = None;
-            let mut e = Env::new(level).ok()?;
+        if self.scratch.as_ref().is_none_or(|e| e.level() != env.level()) {
+            let mut e = Env::new(env.level().clone()).ok()?;
             e.set_pixels(false);
             self.scratch = Some(e);
         }
@@ -197,12 +197,12 @@ impl Expert {
 /// The rollout choice from a snapshot: `base` unless another first action is clearly
 /// better; at a state the episode returned to, the best action not in `tabu`, looking
 /// further ahead.
-fn choose(scratch: &mut Env, friction: f32, s: &Snapshot, base: Action, tabu: &[Action], horizon: usize) -> Action {
+fn choose(scratch: &mut Env, state: &SimState, friction: f32, base: Action, tabu: &[Action], horizon: usize) -> Action {
     let looping = !tabu.is_empty();
     let margin = if scratch.config().gripper_control == GripperControl::Direct { OVERRIDE_MARGIN_DIRECT } else { OVERRIDE_MARGIN };
     let horizon = if looping { horizon * LOOP_HORIZON_FACTOR } else { horizon };
     let allowed = |a: Action| !looping || !tabu.contains(&a) || tabu.len() >= Action::ALL.len();
-    let base_score = rollout(scratch, s, friction, base, 1, horizon);
+    let base_score = rollout(scratch, state, friction, base, 1, horizon);
     if !looping && base_score >= SUCCESS_SCORE - 10_000.0 {
         return base; // the reactive plan already succeeds
     }
@@ -217,7 +217,7 @@ fn choose(scratch: &mut Env, friction: f32, s: &Snapshot, base: Action, tabu: &[
             if first == base && repeat == 1 {
                 continue;
             }
-            let score = rollout(scratch, s, friction, first, repeat, horizon);
+            let score = rollout(scratch, state, friction, first, repeat, horizon);
             if score > best.0 {
                 best = (score, first);
             }
@@ -242,16 +242,22 @@ const OVERRIDE_MARGIN_DIRECT: f32 = 1000.0;
 /// is progress too).
 const GRIPPER_WEIGHT: f32 = 0.3;
 
-/// Plays `first` (`repeat` times) then the reactive controller from the snapshot for
-/// `horizon` steps in all, in the scratch env; higher is better.
-fn rollout(scratch: &mut Env, s: &Snapshot, friction: f32, first: Action, repeat: usize, horizon: usize) -> f32 {
-    scratch.restore(s, friction);
+/// Plays `first` (`repeat` times) then the reactive controller from the saved state for
+/// `horizon` steps in all (or to the episode's truncation), in the scratch env: exactly the
+/// episode's own continuation under those actions. Higher is better.
+fn rollout(scratch: &mut Env, state: &SimState, friction: f32, first: Action, repeat: usize, horizon: usize) -> f32 {
+    if scratch.load_state(state).is_err() {
+        return f32::NEG_INFINITY;
+    }
     let c = scratch.config().clone();
     let mut action = first;
     for t in 0..horizon {
         let Ok(r) = scratch.step(action.index() as i64) else { return f32::NEG_INFINITY };
         if r.record.terminated {
             return if r.info.is_success { SUCCESS_SCORE - 100.0 * t as f32 } else { -SUCCESS_SCORE + 100.0 * t as f32 };
+        }
+        if r.record.truncated {
+            break; // the episode's end: scored where it stands
         }
         if t + 1 < repeat {
             continue;

@@ -105,17 +105,6 @@ pub struct Clutter {
     /// Index in the layout.
     pub index: usize,
 }
-/// The world bounds, [0, 800]², as an entity of every episode. No system queries it (the
-/// outcome check uses [`crate::inside_world`]); the entity stays because the bodies spawned
-/// after it are numbered from it and rapier's order follows those numbers. Without it every
-/// episode changes at the bit level (the determinism hash test shows it), and every
-/// recording made so far, `tests/fixtures/recording_v1.mcap` among them, would fail
-/// `bge verify`'s re-simulation. It can go with the next deliberate change of the simulation.
-#[derive(Component, Debug)]
-pub struct Bounds {
-    /// Side length, px.
-    pub size: f32,
-}
 /// A rectangle's half extents (goal and clutter), for rendering and friction.
 #[derive(Component, Debug, Clone, Copy)]
 pub struct HalfExtents(pub Vec2);
@@ -386,10 +375,7 @@ pub struct EpisodeState {
 /// [`crate::env::Env::step`] returns, what a recording's `bge.Step` message carries (with its
 /// episode index), and what `Info`, the eval's episode results and the Python info dicts are
 /// read from. It is a view of [`EpisodeState`], which the step's systems write, plus the
-/// action, written by [`SimSystems::Record`] into [`EpisodeState::last`]: not a resource of
-/// its own, since resources are entities in bevy 0.19 and one more would shift the bodies'
-/// entity ids, which order some of rapier's work, and so change every episode in its last
-/// bits against the recordings made so far.
+/// action, written by [`SimSystems::Record`] into [`EpisodeState::last`].
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StepRecord {
     /// Step number (0 = after the reset).

@@ -219,7 +219,8 @@ pub struct EpisodeEntities {
 }
 
 /// Replaces the episode: despawns the previous one's entities and physics context,
-/// then spawns a fresh context and the layout's bodies.
+/// then spawns a fresh context and the layout's bodies, each synced into rapier before the
+/// next is spawned (so their handles follow the spawn order whatever the world's history).
 pub fn spawn_episode(world: &mut World, layout: &Layout, mass: f32, params: EpisodeParams) -> EpisodeEntities {
     let old: Vec<Entity> = world.query_filtered::<Entity, With<EpisodeEntity>>().iter(world).collect();
     for e in old {
@@ -241,14 +242,24 @@ pub fn spawn_episode(world: &mut World, layout: &Layout, mass: f32, params: Epis
     sim.integration_parameters.length_unit = 100.0;
     let mut rapier_config = RapierConfiguration::new(100.0);
     rapier_config.gravity = Vec2::ZERO;
+    // Canonical physics: bevy_rapier creates a body's handles (and marks its collider for
+    // the broad phase) when its backend sync runs, in the order its queries meet the
+    // entities, which is the order of their archetypes and so depends on the world's
+    // history (a resource more or less, the episodes before). Syncing after each body
+    // makes the handles, and everything rapier orders by them, follow the spawn order:
+    // gripper, goal, clutter by index, in the clean physics world of this context.
+    world.insert_resource(PendingAction(None));
     let context = world.spawn((Name::new("rapier context"), EpisodeEntity, sim, rapier_config, DefaultRapierContext)).id();
-    world.spawn((Name::new("bounds"), Bounds { size: crate::WORLD_SIZE }, EpisodeEntity));
+    world.run_schedule(StepStart);
     let mut bodies = Vec::with_capacity(2 + layout.clutter.len());
     bodies.push(world.spawn(gripper(layout.gripper)).id());
+    world.run_schedule(StepStart);
     bodies.push(world.spawn(goal_object(layout.goal, mass)).id());
+    world.run_schedule(StepStart);
     let target = world.spawn(target(layout.target)).id();
     for (i, item) in layout.clutter.iter().enumerate() {
         bodies.push(world.spawn(clutter(i, item, mass)).id());
+        world.run_schedule(StepStart);
     }
     world.insert_resource(params);
     EpisodeEntities { context, bodies, target }

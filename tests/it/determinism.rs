@@ -37,8 +37,8 @@ and paste the printed hash here. If it is not meant to, you have found a regress
 #[test]
 fn determinism_hash_over_800_seeded_steps() {
     for (level, expected) in [
-        ("levels/exp3.ron", "beb2c08e81d13980e59d41fe21be3b57eaa9e1c79d0eb2c3e93f97330c77edfb"),
-        ("levels/exp4.ron", "c601b91aa1a6d928ea04f0a4359743996cd34545450d9a281280810976917155"),
+        ("levels/exp3.ron", "e7c625b134b0da6ab44095d1033d826969d420ef71d3459c3c2ca4e61d1b553f"),
+        ("levels/exp4.ron", "b10a00ea4ddc394e6872fead616908702f22cf6f5221b8664843565b1aedb285"),
     ] {
         let got = trace_hash(level, &[], 7, 800);
         println!("{level}: {got}");

@@ -159,8 +159,12 @@ fn a_curriculum_stage_is_the_plain_level_with_its_config() {
     let mut plain = Env::new(plain_level).unwrap();
     for (k, (a, b)) in episodes(&mut staged, 0..60).iter().zip(episodes(&mut plain, 0..60)).enumerate() {
         // The info's `curriculum` differs by design; everything else must not.
-        let strip = |t: &Vec<Trace>| t.iter().map(|t| (t.record.split(" Info").next().unwrap().to_owned(), t.bodies.clone(), t.obs.clone())).collect::<Vec<_>>();
-        assert_eq!(strip(a), strip(&b), "episode {k}");
+        let strip = |t: &Trace| (t.record.split(" Info").next().unwrap().to_owned(), t.bodies.clone(), t.obs.clone());
+        assert_eq!(a.len(), b.len(), "episode {k}: lengths");
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            let (x, y) = (strip(x), strip(y));
+            assert!(x == y, "episode {k}, step {}: {} / {}\nbodies {:?}\n    vs {:?}", i + 1, x.0, y.0, x.1, y.1);
+        }
     }
 }
 
@@ -179,3 +183,4 @@ fn an_episode_after_a_thousand_others_is_the_first() {
     }
     assert_eq!(episodes(&mut env, [42].into_iter()), first);
 }
+

@@ -14,7 +14,7 @@ import sensitivity  # noqa: E402
 LEVEL = str(ROOT / "levels/exp3.ron")
 
 
-def test_the_expert_cli_reports_rates_and_a_zero_nudge_is_the_restore(tmp_path):
+def test_the_expert_cli_reports_rates_and_the_unchanged_copy_ends_as_the_original(tmp_path):
     out = tmp_path / "s.json"
     r = subprocess.run([sys.executable, str(ROOT / "tools/sensitivity.py"), "--level", LEVEL, "--policy", "expert",
                         "--episodes", "4", "--warmup", "2", "--nudge", "0", "--nudge", "5", "--json", str(out)],
@@ -25,18 +25,17 @@ def test_the_expert_cli_reports_rates_and_a_zero_nudge_is_the_restore(tmp_path):
     assert abs(sum(res["original"].values()) - 1.0) < 1e-9
     zero, five = res["nudges"]
     assert (zero["px"], five["px"]) == (0.0, 5.0)
-    # A 0 px nudge restores the very row the unchanged copy restores: the same episodes.
-    assert zero["differs"] == res["restored_differs"]
+    # The unchanged copy is the original's exact state: it must end as the original does.
+    assert res["restored_differs"] == 0.0
     assert all(0.0 <= x["differs"] <= 1.0 and 0.0 <= x["success"] <= 1.0 for x in res["nudges"])
 
 
 def test_a_state_policy_is_measured_on_the_episodes_running_after_the_warmup():
     # An always-forward policy: some episodes end in the warm-up (the gripper leaves the
-    # world), and those are left out; forward is deterministic, so the restore is exact or
-    # not independently of the policy.
+    # world), and those are left out; the unchanged copy (an exact state) ends as the original.
     res = sensitivity.measure(LEVEL, lambda s: np.zeros(len(s), np.int64), 6, 0, 3, [0.0], threads=1)
     assert 1 <= res["episodes"] <= 6
-    assert res["nudges"][0]["differs"] == res["restored_differs"]
+    assert res["restored_differs"] == 0.0
 
 
 def test_bad_arguments_are_refused_with_a_message():
