@@ -3,10 +3,10 @@
 from a state a few steps in, with the goal moved by a fraction of a pixel.
 
 Every episode (seeded as `bge eval --seed SEED` seeds them) is played by the policy for
-`--warmup` steps; its bodies are then copied (`NativeVectorEnv.snapshots`) into copies of
-the environment: one restored unchanged (the reference: a restore does not carry the
-solver's warm start, so it may already differ) and one per `--nudge D`, with the goal's x
-moved by D px. The policy plays every copy to its end, and the report gives, per nudge, the
+`--warmup` steps; it is then copied into copies of the environment: one restored unchanged
+(its exact state, `NativeVectorEnv.get_state` / `set_state`, so it must end as the original
+does: the reference) and one per `--nudge D`, its bodies (`NativeVectorEnv.snapshots`) restored
+with the goal's x moved by D px (a restore starts the contacts' warm start afresh). The policy plays every copy to its end, and the report gives, per nudge, the
 share of episodes whose outcome (success, failure, truncation) differs from the original's.
 A policy whose outcome flips under a 1 px nudge in a quarter of the episodes is winning and
 losing them by chance: the contact physics after its choices is chaotic there.
@@ -75,9 +75,11 @@ def measure(level: str, act, episodes: int, seed: int, warmup: int, nudges: list
         c = i % copies
         if c == 0 or not alive[i]:
             continue
+        if c == 1:
+            vec.set_state(i, vec.get_state(i - 1))
+            continue
         row = snaps[i].copy()
-        if c >= 2:
-            row[GOAL_X] += nudges[c - 2]
+        row[GOAL_X] += nudges[c - 2]
         vec.restore(i, row)
     while alive.any():
         step()

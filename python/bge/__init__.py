@@ -50,9 +50,9 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from ._bge import NativeEnv, NativeVectorEnv, Recording, __version__, episode_seed, metrics
+from ._bge import NativeEnv, NativeVectorEnv, Recording, SimState, __version__, episode_seed, metrics
 
-__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "__version__", "episode_seed",
+__all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "SimState", "__version__", "episode_seed",
            "metrics", "evaluate_seeded", "OBS_TYPES",
            "LEVELS_DIR", "resolve_level"]
 
@@ -187,6 +187,21 @@ class GripperEnv(gym.Env):
         self._check_open()
         return self._env.body_states()
 
+    def get_state(self) -> SimState:
+        """Everything that decides the future: the physics engine's whole state and the
+        episode's bookkeeping, frame stack, curriculum progress and random stream
+        (``SimState``; it pickles)."""
+        self._check_open()
+        return self._env.get_state()
+
+    def set_state(self, state: SimState) -> None:
+        """Loads a ``get_state()`` of an environment of the same level (in this process or,
+        pickled, another): from here on this one continues exactly as that one did. A state
+        of another level raises ``ValueError``."""
+        self._check_open()
+        self._env.set_state(state)
+        self._seeded = True
+
 
 class VectorEnv(gym.vector.VectorEnv):
     """``num_envs`` BGE environments stepped together in Rust threads.
@@ -261,6 +276,17 @@ class VectorEnv(gym.vector.VectorEnv):
         self._native.step(a)
         return (self._observation(), self._rewards.astype(np.float64), self._out(self._terminated),
                 self._out(self._truncated), self._infos())
+
+    def get_state(self, i: int) -> SimState:
+        """Sub-environment ``i``'s state (``SimState``, as ``GripperEnv.get_state``)."""
+        self._check_open()
+        return self._native.get_state(i)
+
+    def set_state(self, i: int, state: SimState) -> None:
+        """Loads a state (of this level) into sub-environment ``i``: it continues exactly as
+        the environment that saved it."""
+        self._check_open()
+        self._native.set_state(i, state)
 
     def expert_actions(self) -> np.ndarray:
         """The privileged expert's action for every environment's current state (int64
