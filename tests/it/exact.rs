@@ -184,3 +184,52 @@ fn an_episode_after_a_thousand_others_is_the_first() {
     assert_eq!(episodes(&mut env, [42].into_iter()), first);
 }
 
+
+/// Save + load with 10 clutter items costs about one step (the aim: under 20 µs together).
+/// Medians of many, so a busy machine does not decide; printed for the benchmark notes.
+#[test]
+fn save_and_load_cost_about_a_step() {
+    use std::time::Instant;
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut env = env_for("levels/exp3.ron", &["clutter_items=10"]);
+    let mut other = env_for("levels/exp3.ron", &["clutter_items=10"]);
+    env.set_pixels(false);
+    other.set_pixels(false);
+    env.reset(Some(3)).unwrap();
+    for a in [0, 0, 2, 0, 0, 3, 0, 0] {
+        env.step(a).unwrap();
+    }
+    let mut rng = action_rng(3);
+    let (mut save, mut load, mut step) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..300 {
+        let t = Instant::now();
+        let s = env.save_state();
+        save.push(t.elapsed().as_secs_f64() * 1e6);
+        let t = Instant::now();
+        other.load_state(&s).unwrap();
+        load.push(t.elapsed().as_secs_f64() * 1e6);
+        let t = Instant::now();
+        let r = other.step(rng.random_range(0..4)).unwrap();
+        step.push(t.elapsed().as_secs_f64() * 1e6);
+        assert!(!r.record.done() || other.needs_reset());
+    }
+    // Loading a state of another episode spawns its entities anew (the slow path).
+    let mut third = env_for("levels/exp3.ron", &["clutter_items=10"]);
+    third.reset(Some(4)).unwrap();
+    let (a, b) = (env.save_state(), third.save_state());
+    let mut respawn = Vec::new();
+    for k in 0..100 {
+        let t = Instant::now();
+        other.load_state(if k % 2 == 0 { &a } else { &b }).unwrap();
+        respawn.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    let (save, load, step, respawn) = (median(save), median(load), median(step), median(respawn));
+    println!(
+        "10 clutter, state only: save {save:.1} µs, load {load:.1} µs, save + load {:.1} µs; a step {step:.1} µs; a load that respawns another episode {respawn:.1} µs",
+        save + load
+    );
+    assert!(save + load < 4.0 * step, "save {save:.1} µs + load {load:.1} µs against a step of {step:.1} µs");
+}
