@@ -321,10 +321,12 @@ pub fn plan(def: &SuiteDef, policies: &[String], quick: bool, only: &[String], l
                     cells.push(PlannedCell::Play { policy: text, identity, sha256 });
                     row_policies.push(Some(l));
                 }
-                Err(err) => {
+                Err(err) if err.is_contract_mismatch() => {
                     cells.push(PlannedCell::DoesNotFit { reason: err.to_string() });
                     row_policies.push(None);
                 }
+                // A model that cannot be read or run, or no backend: the run fails, naming it.
+                Err(err) => return Err(anyhow::Error::new(err).context(format!("{} on {}", spec.label(), e.name))),
             }
         }
         rows.push(PlannedRow {

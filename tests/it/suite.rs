@@ -60,6 +60,24 @@ fn a_policy_whose_contract_does_not_fit_is_reported_not_run() {
     assert!(cell.get("report").is_none());
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();
     assert!(md.contains("## Outcomes") && md.contains("| Exp II | expert |"), "{md}");
+    // A model that cannot be read, or no inference backend, is an error of the run, not a
+    // cell that does not fit.
+    let o = bge(&["suite", "--policy", "models/no-such-model.onnx", "--quick", "--only", "Exp II"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no-such-model.onnx") && !String::from_utf8_lossy(&o.stdout).contains("does not fit"), "{err}");
+    let o = Command::new(env!("CARGO_BIN_EXE_bge"))
+        .args(["suite", "--policy", "tests/fixtures/ppo_gray.onnx", "--quick", "--only", "Exp II"])
+        .current_dir(repo(""))
+        .env_remove("ORT_DYLIB_PATH")
+        .env_remove("BGE_ORT_DYLIB")
+        .output()
+        .unwrap();
+    if cfg!(not(feature = "tract")) {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(err.contains("inference backend"), "{err}");
+    }
     // An unknown experiment name is an error naming the suite's experiments.
     let o = bge(&["suite", "--policy", "random", "--only", "Exp XII"]);
     assert_eq!(o.status.code(), Some(1));

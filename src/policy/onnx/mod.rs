@@ -119,6 +119,15 @@ pub enum PolicyError {
     },
 }
 
+impl PolicyError {
+    /// Whether the model is sound but made for another level's contract (its frame stack or
+    /// channels, or its metadata's level parameters): `bge suite` reports such a cell as not
+    /// fitting. Every other error (an unreadable or refused model, no backend) is the run's.
+    pub fn is_contract_mismatch(&self) -> bool {
+        matches!(self, PolicyError::InputShape { .. } | PolicyError::Mismatch { .. })
+    }
+}
+
 /// What the model's recognised output is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum OutputKind {
