@@ -776,15 +776,22 @@ fn verify_checks_a_models_sha256_and_actions() {
     assert!(o.status.success(), "{}", texts(&o).0);
 }
 
+/// A good recording of two random exp3 episodes of at most 40 steps, `DIR/good.mcap`: the
+/// file the size tests forge theirs from.
+fn two_short_episodes(dir: &Path) -> PathBuf {
+    let good = dir.join("good.mcap");
+    let o = bge(&["eval", "levels/exp3.ron", "--episodes", "2", "--no-baseline", "--set", "max_timesteps=40", "--record", s(&good)]);
+    assert!(o.status.success(), "{}", texts(&o).1);
+    good
+}
+
 #[test]
 fn a_message_larger_than_its_schema_allows_is_refused_before_decoding() {
     // One observation of 16 MB (an 84 × 84 frame is at most 21 KB): refused by its size,
     // before it is decoded or kept, by verify and render alike; a frame of the wrong size
     // for its config is a difference verify names.
     let dir = crate::scratch("harden-sizes");
-    let good = dir.join("good.mcap");
-    let o = bge(&["eval", "levels/exp3.ron", "--episodes", "2", "--no-baseline", "--set", "max_timesteps=40", "--record", s(&good)]);
-    assert!(o.status.success(), "{}", texts(&o).1);
+    let good = two_short_episodes(&dir);
     let with_frame = |name: &str, px: usize| {
         let path = dir.join(name);
         let mut first = true;
@@ -889,9 +896,7 @@ fn a_small_file_cannot_make_a_reader_hold_more_than_its_bound() {
     // one observation frame (1 GB decoded) under a header that allows a million steps,
     // and 300,000 copies of a header numbered 0, 1, 2… (about 600 MB).
     let dir = crate::scratch("harden-bomb");
-    let good = dir.join("good.mcap");
-    let o = bge(&["eval", "levels/exp3.ron", "--episodes", "2", "--no-baseline", "--set", "max_timesteps=40", "--record", s(&good)]);
-    assert!(o.status.success(), "{}", texts(&o).1);
+    let good = two_short_episodes(&dir);
     let frames = dir.join("frames.mcap");
     bomb(&good, &frames, "/bge/obs", 150_000, |v| v["config"]["max_timesteps"] = 1_000_000.into());
     let headers = dir.join("headers.mcap");
