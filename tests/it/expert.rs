@@ -20,7 +20,7 @@ fn run_expert(env: &mut bge::env::Env, seed: u64) -> (Outcome, u32) {
 fn expert_solves_hand_made_levels() {
     // Under momentum (the reference scenarios' mode) the detour (go round the goal to its
     // far side, then push it back past the start) and the corner; under direct, the
-    // straight push. The expert's direct-mode behaviour is weaker (see the README's gaps).
+    // straight push. The expert's direct-mode behaviour is weaker (docs/research-log.md; 0.92-1.00 on the shipped levels since the exact-state rollouts).
     for (level, control) in [
         ("tests/levels/expert_detour.ron", "momentum"),
         ("tests/levels/push_straight.ron", "momentum"),
