@@ -57,7 +57,7 @@ def test_the_readme_has_its_blocks():
     assert len(blocks("python")) >= 1, "README.md: a ```python example"
     setup = commands(blocks("sh")[0])
     assert setup == [
-        "bash tools/run.sh eval levels/exp2.ron --policy models/exp2_distilled.onnx --episodes 100",
+        "bash tools/run.sh eval levels/exp3.ron --policy models/exp3_distilled.onnx --episodes 100",
         "bash tools/test.sh",
     ], setup
 
