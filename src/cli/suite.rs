@@ -201,7 +201,8 @@ pub struct Row {
 pub struct SuiteReport {
     /// Whether this is the protocol (false for `--quick` or `--only`).
     pub protocol: bool,
-    /// The test seed.
+    /// The test seed (in JSON its decimal string: [`crate::record::u64_text`]).
+    #[serde(with = "crate::record::u64_text")]
     pub seed: u64,
     /// Episodes per cell.
     pub episodes: usize,

@@ -49,7 +49,8 @@ impl Default for EvalOptions {
 pub struct EpisodeResult {
     /// Episode index in the run.
     pub index: usize,
-    /// The seed it was reset with.
+    /// The seed it was reset with (in JSON its decimal string: [`crate::record::u64_text`]).
+    #[serde(with = "crate::record::u64_text")]
     pub seed: u64,
     /// Sum of rewards.
     pub reward: f64,

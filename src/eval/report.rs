@@ -49,11 +49,13 @@ pub struct Report {
     pub level: String,
     /// The level file as given.
     pub level_file: String,
-    /// The run's seed.
+    /// The run's seed (in JSON its decimal string: [`crate::record::u64_text`]).
+    #[serde(with = "crate::record::u64_text")]
     pub seed: u64,
     /// Episodes per agent.
     pub episodes: usize,
-    /// The parameters in force.
+    /// The parameters in force (their `seed` a decimal string).
+    #[serde(with = "crate::record::u64_text::config")]
     pub config: EnvConfig,
     /// `none`, `first` or `final`.
     pub curriculum_stage: String,

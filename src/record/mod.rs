@@ -15,10 +15,13 @@
 //! Recordings of the first format (before 0.2: `/bge/obs` and `/bge/scene` as JSON, no
 //! `/tf`) still read; see [`read`]. `assets/foxglove-layout.json` opens a recording in
 //! Foxglove or Lichtblick with the scene, the observation and the reward plot arranged.
+//! Seeds are written as decimal strings, so that a JavaScript reader keeps them exact: the
+//! rule, and where it applies, is [`u64_text`]'s.
 
 pub mod episode;
 pub mod read;
 pub mod schemas;
+pub mod u64_text;
 
 pub use episode::EpisodeRecorder;
 
@@ -75,14 +78,17 @@ pub struct BodyInfo {
 pub struct EpisodeMsg {
     /// Index in the recording.
     pub episode: u64,
-    /// The seed the episode was reset with (None: reset without one, not reproducible).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// The seed the episode was reset with (None: reset without one, not reproducible);
+    /// in JSON its decimal string ([`u64_text`]).
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "u64_text::option")]
     pub seed: Option<u64>,
     /// The level's name.
     pub level: String,
     /// The attachment holding the level's RON text.
     pub level_attachment: String,
-    /// The config in force (the level's after overrides).
+    /// The config in force (the level's after overrides); its `seed` in JSON is a decimal
+    /// string ([`u64_text`]).
+    #[serde(with = "u64_text::config")]
     pub config: EnvConfig,
     /// The curriculum's state at the reset.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -46,12 +46,12 @@ pub fn schema_by_example(sample: &Value) -> Value {
     }
 }
 
-fn titled(title: &str, sample: impl serde::Serialize) -> String {
+fn titled(title: &str, sample: impl serde::Serialize) -> Value {
     let mut s = schema_by_example(&serde_json::to_value(sample).unwrap_or(Value::Null));
     if let Value::Object(m) = &mut s {
         m.insert("title".into(), Value::String(title.into()));
     }
-    s.to_string()
+    s
 }
 
 /// A sample episode header with every optional field present (for its schema).
@@ -99,19 +99,36 @@ fn sample_state() -> StateMsg {
     StateMsg { episode: 0, step: 0, bodies: vec![BodyState { name: crate::sim::BodyId::Gripper, pose: [0.5; 3], velocity: [0.5; 3] }] }
 }
 
-/// `bge.Episode`'s JSON schema.
+/// `bge.Episode`'s JSON schema: its seeds are strings of a u64's digits ([`super::u64_text`]).
 pub fn episode_schema() -> String {
-    titled("bge.Episode", sample_episode())
+    let mut s = titled("bge.Episode", sample_episode());
+    for path in [&["seed"][..], &["config", "seed"]] {
+        u64_text_field(&mut s, path);
+    }
+    s.to_string()
+}
+
+/// Marks the string field at `path` (property names from the root) as a u64 written as text.
+fn u64_text_field(schema: &mut Value, path: &[&str]) {
+    let mut node = schema;
+    for key in path {
+        node = &mut node["properties"][*key];
+    }
+    if let Value::Object(m) = node {
+        m.insert("type".into(), Value::String("string".into()));
+        m.insert("pattern".into(), Value::String(super::u64_text::PATTERN.into()));
+        m.insert("description".into(), Value::String(super::u64_text::DESCRIPTION.into()));
+    }
 }
 
 /// `bge.Step`'s JSON schema.
 pub fn step_schema() -> String {
-    titled("bge.Step", sample_step())
+    titled("bge.Step", sample_step()).to_string()
 }
 
 /// `bge.State`'s JSON schema.
 pub fn state_schema() -> String {
-    titled("bge.State", sample_state())
+    titled("bge.State", sample_state()).to_string()
 }
 
 /// A Foxglove message type's schema (name, encoding, data) as the crate embeds it.
@@ -298,7 +315,12 @@ mod tests {
         assert_eq!(s["properties"]["config"]["properties"]["agent_speed"]["type"], "number");
         assert_eq!(s["properties"]["config"]["properties"]["max_timesteps"]["type"], "integer");
         assert_eq!(s["properties"]["left_world"]["type"], "string");
-        assert_eq!(s["properties"]["seed"]["type"], "integer");
+        for seed in [&s["properties"]["seed"], &s["properties"]["config"]["properties"]["seed"]] {
+            assert_eq!(seed["type"], "string");
+            assert_eq!(seed["pattern"], crate::record::u64_text::PATTERN);
+            assert!(seed["description"].as_str().unwrap().contains("decimal string"));
+        }
+        assert_eq!(s["properties"]["steps"]["type"], "integer");
     }
 
     #[test]

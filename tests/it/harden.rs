@@ -608,7 +608,7 @@ fn six_logits_model() -> Vec<u8> {
 /// returns the bytes to write (None: left out); `attach` may change each attachment's name
 /// and text. Channels, schemas, times and order are kept: a forgery made with BGE's own
 /// file format, not damage.
-fn forge(from: &Path, to: &Path, mut edit: impl FnMut(&str, &[u8]) -> Option<Vec<u8>>, mut attach: impl FnMut(&str, &[u8]) -> (String, Vec<u8>)) {
+pub(crate) fn forge(from: &Path, to: &Path, mut edit: impl FnMut(&str, &[u8]) -> Option<Vec<u8>>, mut attach: impl FnMut(&str, &[u8]) -> (String, Vec<u8>)) {
     let bytes = std::fs::read(from).unwrap();
     let mut w = mcap::WriteOptions::new().compression(Some(mcap::Compression::Zstd)).create(std::io::BufWriter::new(std::fs::File::create(to).unwrap())).unwrap();
     for rec in mcap::read::LinearReader::new(&bytes).unwrap() {
@@ -642,7 +642,7 @@ fn json_edit(topic: &'static str, episode: Option<u64>, mut f: impl FnMut(&mut s
     }
 }
 
-fn keep_attachments(name: &str, data: &[u8]) -> (String, Vec<u8>) {
+pub(crate) fn keep_attachments(name: &str, data: &[u8]) -> (String, Vec<u8>) {
     (name.to_owned(), data.to_vec())
 }
 
@@ -696,9 +696,9 @@ fn verify_refuses_every_forgery_of_a_good_recording() {
     case("palette", &mut header(|v| v["palette"]["background"][0] = (v["palette"]["background"][0].as_u64().unwrap() ^ 1).into()), &mut keep, None, "the header's palette");
     case("start time", &mut header(|v| v["start_time_ns"] = (v["start_time_ns"].as_u64().unwrap() + 20_000_000).into()), &mut keep, None, "start time");
     case("level name", &mut header(|v| v["level"] = "exp1".into()), &mut keep, None, "the header's level is \"exp1\"");
-    case("config", &mut header(|v| v["config"]["seed"] = (v["config"]["seed"].as_u64().unwrap() + 1).into()), &mut keep, None, "the header's config differs from its level attachment's");
+    case("config", &mut header(|v| v["config"]["seed"] = (v["config"]["seed"].as_str().unwrap().parse::<u64>().unwrap() + 1).to_string().into()), &mut keep, None, "the header's config differs from its level attachment's");
     case("max_timesteps below the steps", &mut header(|v| v["config"]["max_timesteps"] = 10.into()), &mut keep, None, "episode 1 has more bge.Step messages than its header's max_timesteps allows (11 with the reset's)");
-    case("seed", &mut header(|v| v["seed"] = (v["seed"].as_u64().unwrap() ^ 1).into()), &mut keep, None, "episode 1: step 0");
+    case("seed", &mut header(|v| v["seed"] = (v["seed"].as_str().unwrap().parse::<u64>().unwrap() ^ 1).to_string().into()), &mut keep, None, "episode 1: step 0");
     // The level attachment: swapped for another level under the same name, or the
     // attachment's config changed and renamed to match its text.
     case("attachment swapped", &mut |_: &str, d: &[u8]| Some(d.to_vec()), &mut |name: &str, _: &[u8]| (name.to_owned(), exp1.clone()), None, "holds a level whose name and text make");

@@ -334,3 +334,97 @@ fn ctrl_c_and_sigterm_finish_the_recording() {
         assert!(bge::record::read::chunk_times(&bytes).is_some());
     }
 }
+
+/// What a JSON reader whose numbers are f64 (JavaScript's `JSON.parse`, so Foxglove's and
+/// Lichtblick's) makes of `v`, written back as `JSON.stringify` writes it: every number
+/// becomes the nearest f64, integral ones printed as integers.
+fn through_f64(v: &mut serde_json::Value) {
+    use serde_json::Value;
+    match v {
+        Value::Number(n) => {
+            let f = n.as_f64().unwrap();
+            *v = if f.fract() == 0.0 && f.abs() < 1.8e19 { if f < 0.0 { Value::from(f as i64) } else { Value::from(f as u64) } } else { Value::from(f) };
+        }
+        Value::Array(xs) => xs.iter_mut().for_each(through_f64),
+        Value::Object(m) => m.values_mut().for_each(through_f64),
+        _ => {}
+    }
+}
+
+/// Every JSON message of a recording edited by `f`.
+fn every_json(f: impl Fn(&str, &mut serde_json::Value)) -> impl FnMut(&str, &[u8]) -> Option<Vec<u8>> {
+    move |topic, data| {
+        if !topic.starts_with("/bge/") || topic == "/bge/obs" || topic == "/bge/scene" {
+            return Some(data.to_vec());
+        }
+        let mut v: serde_json::Value = serde_json::from_slice(data).unwrap();
+        f(topic, &mut v);
+        Some(serde_json::to_vec(&v).unwrap())
+    }
+}
+
+#[test]
+fn seeds_above_2_pow_53_survive_a_json_reader_with_f64_numbers() {
+    let dir = crate::scratch("record-wide-seed");
+    let good = dir.join("good.mcap");
+    // An episode seed and a level seed that f64 cannot hold (2^53 + 1 is the least).
+    let seeds = [12035550249420947055u64, (1 << 53) + 1];
+    let level_seed = u64::MAX - 58;
+    let mut env = env_for("levels/exp3.ron", &[&format!("seed={level_seed}"), "max_timesteps=30"]);
+    let mut rec = EpisodeRecorder::new(&env, "random", None);
+    let mut eps = Vec::new();
+    for seed in seeds {
+        env.reset(Some(seed)).unwrap();
+        rec.after_reset(&mut env, Some(seed));
+        let mut rng = action_rng(seed);
+        while !env.needs_reset() {
+            let r = env.step(rng.random_range(0..4)).unwrap();
+            rec.after_step(&mut env, &r.record);
+        }
+        eps.push(rec.take_finished().unwrap());
+    }
+    write(&good, &eps);
+    let verify = |p: &std::path::Path| {
+        let o = bge(&["verify", p.to_str().unwrap()]);
+        (o.status.code(), String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr))
+    };
+    let (code, out) = verify(&good);
+    assert!(code == Some(0) && out.contains("identical: 2 episodes"), "{out}");
+    // Every JSON message read and written back with f64 numbers: the seeds are text, kept
+    // exact, and the file still verifies.
+    let js = dir.join("js.mcap");
+    crate::harden::forge(&good, &js, every_json(|_, v| through_f64(v)), crate::harden::keep_attachments);
+    let read = Recording::open(&js).unwrap();
+    assert_eq!(read.episodes.iter().map(|e| e.header.seed.unwrap()).collect::<Vec<_>>(), seeds);
+    assert!(read.episodes.iter().all(|e| e.header.config.seed == level_seed));
+    let (code, out) = verify(&js);
+    assert!(code == Some(0) && out.contains("identical: 2 episodes"), "{out}");
+    // The first format's numbers still read and verify ...
+    let as_number = |topic: &str, v: &mut serde_json::Value| {
+        if topic == "/bge/episode" {
+            v["seed"] = v["seed"].as_str().unwrap().parse::<u64>().unwrap().into();
+            v["config"]["seed"] = v["config"]["seed"].as_str().unwrap().parse::<u64>().unwrap().into();
+        }
+    };
+    let old = dir.join("old.mcap");
+    crate::harden::forge(&good, &old, every_json(as_number), crate::harden::keep_attachments);
+    let (code, out) = verify(&old);
+    assert!(code == Some(0) && out.contains("identical: 2 episodes"), "{out}");
+    // ... but through an f64 reader they are other seeds: another layout, refused.
+    let old_js = dir.join("old-js.mcap");
+    crate::harden::forge(&good, &old_js, every_json(|t, v| { as_number(t, v); through_f64(v) }), crate::harden::keep_attachments);
+    let (code, out) = verify(&old_js);
+    assert_eq!(code, Some(1), "{out}");
+}
+
+#[test]
+fn the_first_format_fixture_still_verifies_and_renders() {
+    let fixture = repo("tests/fixtures/recording_v1.mcap");
+    let o = bge(&["verify", fixture.to_str().unwrap()]);
+    assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let rec = Recording::open(&fixture).unwrap();
+    assert!(rec.episodes.iter().all(|e| e.header.seed.is_some()), "the fixture's numeric seeds read");
+    let gif = crate::scratch("record-v1-render").join("v1.gif");
+    let o = bge(&["render", fixture.to_str().unwrap(), "--out", gif.to_str().unwrap()]);
+    assert!(o.status.success() && std::fs::metadata(&gif).unwrap().len() > 0, "{}", String::from_utf8_lossy(&o.stderr));
+}

@@ -96,8 +96,9 @@ def test_seeded_episode_matches_bge_eval(tmp_path):
     sess = ort.InferenceSession(model, providers=["CPUExecutionProvider"])
     env = bge.GripperEnv("levels/exp3.ron")
     for ep in episodes:
-        assert ep["seed"] == bge.episode_seed(9, ep["index"])
-        obs, info = env.reset(seed=ep["seed"])
+        seed = int(ep["seed"])  # a decimal string, exact for any JSON reader
+        assert seed == bge.episode_seed(9, ep["index"])
+        obs, info = env.reset(seed=seed)
         steps = 0
         while True:
             logits = sess.run(["logits"], {"obs": obs[None]})[0][0]

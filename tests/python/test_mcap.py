@@ -185,3 +185,39 @@ def test_a_first_format_recording_still_reads(tmp_path):
     r = run_bge("render", old, "--out", tmp_path / "old.gif")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "old.gif").stat().st_size > 0
+
+
+def test_seeds_stay_exact_for_a_json_reader_with_float_numbers(tmp_path):
+    """JavaScript's JSON.parse (Foxglove's, Lichtblick's) keeps every number as a float: the
+    episode seed (a u64, most above 2^53) and the config's seed are decimal strings, exact
+    for it, and the schema says so."""
+    import bge
+
+    run_seed, level_seed = 12035550249420947055, 2**64 - 59
+    path = tmp_path / "wide.mcap"
+    r = run_bge("eval", "levels/exp3.ron", "--episodes", "3", "--seed", str(run_seed), "--set", f"seed={level_seed}",
+                "--set", "max_timesteps=30", "--no-baseline", "--record", path, "--json", tmp_path / "r.json")
+    assert r.returncode == 0, r.stderr
+    as_js = lambda text: json.loads(text, parse_int=float)  # noqa: E731  (numbers as JSON.parse has them)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schema = next(json.loads(s.data) for s in summary.schemas.values() if s.name == "bge.Episode")
+        validator = jsonschema.Draft7Validator(schema)
+        headers = [as_js(m.data) for _s, _c, m in reader.iter_messages(topics=["/bge/episode"])]
+    for k, h in enumerate(headers):
+        want = bge.episode_seed(run_seed, k)
+        assert h["seed"] == str(want) and int(h["seed"]) == want
+        assert h["config"]["seed"] == str(level_seed)
+        validator.validate(h)
+    assert any(float(bge.episode_seed(run_seed, k)) != bge.episode_seed(run_seed, k) for k in range(3)), \
+        "a seed above 2^53, which a float would round"
+    assert schema["properties"]["seed"]["type"] == "string" and "pattern" in schema["properties"]["seed"]
+    assert schema["properties"]["config"]["properties"]["seed"]["type"] == "string"
+    # The seed a float reader gets replays the recorded layout: the file verifies.
+    r = run_bge("verify", path)
+    assert r.returncode == 0 and "identical: 3 episodes" in r.stdout, r.stdout + r.stderr
+    # `bge eval --json` follows the same rule.
+    report = as_js((tmp_path / "r.json").read_text())
+    assert report["seed"] == str(run_seed) and report["config"]["seed"] == str(level_seed)
+    assert [e["seed"] for e in report["agents"][0]["episodes"]] == [str(bge.episode_seed(run_seed, k)) for k in range(3)]
