@@ -713,6 +713,36 @@ fn suite_test_seed() -> PyResult<u64> {
     crate::cli::suite::suite().map(|d| d.test_seed).map_err(|e| PyValueError::new_err(format!("{e:#}")))
 }
 
+/// The state vector's layout for a level with `clutter_items` clutter slots, from the one
+/// table in [`crate::state`]: a dict of `head` and `slot` (each a dict of field name ->
+/// `(start, stop)`, in order; a slot's are offsets into the slot), `head_len`, `slot_len`,
+/// `clutter_items` and `len` (the vector's length).
+#[pyfunction]
+fn state_layout<'py>(py: Python<'py>, clutter_items: u32) -> PyResult<Bound<'py, PyDict>> {
+    use crate::state::{CLUTTER_FIELDS, HEAD_FIELDS, HEAD_LAYOUT, SLOT_LAYOUT};
+    if clutter_items > crate::config::MAX_CLUTTER_ITEMS {
+        return Err(PyValueError::new_err(format!(
+            "clutter_items must be at most {}, found {clutter_items}",
+            crate::config::MAX_CLUTTER_ITEMS
+        )));
+    }
+    let table = |fields: &[crate::state::Field]| -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for f in fields {
+            d.set_item(f.name, (f.start, f.start + f.len))?;
+        }
+        Ok(d)
+    };
+    let d = PyDict::new(py);
+    d.set_item("head", table(&HEAD_LAYOUT)?)?;
+    d.set_item("slot", table(&SLOT_LAYOUT)?)?;
+    d.set_item("head_len", HEAD_FIELDS)?;
+    d.set_item("slot_len", CLUTTER_FIELDS)?;
+    d.set_item("clutter_items", clutter_items)?;
+    d.set_item("len", HEAD_FIELDS + CLUTTER_FIELDS * clutter_items as usize)?;
+    Ok(d)
+}
+
 /// The seed of episode `i` of a run seeded with `run_seed`, as `bge eval` uses it.
 #[pyfunction]
 fn episode_seed(run_seed: u64, i: u64) -> u64 {
@@ -965,7 +995,15 @@ fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeVectorEnv>()?;
     m.add_class::<PyRecording>()?;
     m.add_class::<PySimState>()?;
+    m.add_function(wrap_pyfunction!(state_layout, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    // The facts Python must not restate: the action count, the physics rate (frames per
+    // second = PHYSICS_HZ / agent_act_repeat) and SPEC §7's defaults (the episode length).
+    m.add("ACTIONS", crate::sim::Action::ALL.len())?;
+    m.add("PHYSICS_HZ", (1.0 / f64::from(crate::DT)).round())?;
+    let defaults = crate::config::EnvConfig::default();
+    m.add("DEFAULT_MAX_TIMESTEPS", defaults.max_timesteps)?;
+    m.add("DEFAULT_ACT_REPEAT", defaults.agent_act_repeat)?;
     Ok(())
 }
 

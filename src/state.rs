@@ -128,11 +128,68 @@ pub fn to_frame(angle: f32, v: Vec2) -> Vec2 {
 /// Length scale of the state vector's positions and sizes: half the view, px.
 pub const POS_SCALE: f32 = 400.0;
 
+/// A named stretch of the state vector: `len` values from `start` (an index into the head,
+/// or, in [`SLOT_LAYOUT`], an offset into each clutter slot). The one table of the layout:
+/// [`state_vector`] writes it, the Python binding exports it (`bge.state_layout`), and a test
+/// checks the doc tables (here and in `levels/README.md`) against it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Field {
+    pub name: &'static str,
+    pub start: usize,
+    pub len: usize,
+}
+
+const fn f(name: &'static str, start: usize, len: usize) -> Field {
+    Field { name, start, len }
+}
+
+/// The fields before the clutter slots, in order (see [`state_vector`]'s table).
+pub const HEAD_LAYOUT: [Field; 12] = [
+    f("gripper_velocity", 0, 2),
+    f("gripper_spin", 2, 1),
+    f("gripper_position", 3, 2),
+    f("gripper_heading", 5, 2),
+    f("goal_position", 7, 2),
+    f("goal_angle", 9, 2),
+    f("goal_velocity", 11, 2),
+    f("goal_in_view", 13, 1),
+    f("target_position", 14, 2),
+    f("target_in_view", 16, 1),
+    f("goal_world", 17, 2),
+    f("target_world", 19, 2),
+];
+
+/// The fields of one clutter slot, in order (offsets into the slot).
+pub const SLOT_LAYOUT: [Field; 7] = [
+    f("present", 0, 1),
+    f("position", 1, 2),
+    f("angle", 3, 2),
+    f("half_size", 5, 2),
+    f("in_view", 7, 1),
+    f("velocity", 8, 2),
+    f("world", 10, 2),
+];
+
+const fn layout_len(fields: &[Field]) -> usize {
+    let last = fields[fields.len() - 1];
+    last.start + last.len
+}
+
 /// Values per clutter slot: mask, x, y, cos, sin, half width, half height, in view,
 /// velocity x, y, world x, y.
-pub const CLUTTER_FIELDS: usize = 12;
+pub const CLUTTER_FIELDS: usize = layout_len(&SLOT_LAYOUT);
 /// Values before the clutter slots (see [`state_vector`]).
-pub const HEAD_FIELDS: usize = 21;
+pub const HEAD_FIELDS: usize = layout_len(&HEAD_LAYOUT);
+
+/// The index column of the state vector's doc table (`levels/README.md` and
+/// [`state_vector`]'s), derived from [`HEAD_LAYOUT`] and [`SLOT_LAYOUT`]: one entry per head
+/// field (`"0, 1"`, `"2"`, …) and the clutter slot's row (`"21 + 12k …"`).
+pub fn doc_index_column() -> Vec<String> {
+    let mut out: Vec<String> =
+        HEAD_LAYOUT.iter().map(|f| (f.start..f.start + f.len).map(|i| i.to_string()).collect::<Vec<_>>().join(", ")).collect();
+    out.push(format!("{HEAD_FIELDS} + {CLUTTER_FIELDS}k"));
+    out
+}
 
 /// Length of the state vector for a config: [`HEAD_FIELDS`] + [`CLUTTER_FIELDS`] per
 /// possible clutter item (`clutter_items` slots).

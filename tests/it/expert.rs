@@ -291,3 +291,35 @@ fn a_flat_snapshot_restores_the_same_episode_anywhere() {
     vec.write_states(&mut states);
     assert_eq!(states, before);
 }
+
+/// The index column of a state-vector doc table: the first cell of each row after the
+/// `| index | value |` header, up to the table's end (a slot row's `…` tail cut off).
+fn doc_table_indices(text: &str, what: &str) -> Vec<String> {
+    let mut lines = text.lines().map(|l| l.trim_start_matches("///").trim());
+    assert!(lines.any(|l| l == "| index | value |"), "{what}: no `| index | value |` table");
+    lines
+        .skip(1)
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| l.trim_matches('|').split('|').next().unwrap().trim().split(" …").next().unwrap().trim().to_string())
+        .collect()
+}
+
+#[test]
+fn state_layout_is_one_table_and_the_doc_tables_follow_it() {
+    use bge::state::{doc_index_column, CLUTTER_FIELDS, HEAD_FIELDS, HEAD_LAYOUT, SLOT_LAYOUT};
+    // The fields tile the head and the slot without gaps or overlaps.
+    for (fields, len) in [(&HEAD_LAYOUT[..], HEAD_FIELDS), (&SLOT_LAYOUT[..], CLUTTER_FIELDS)] {
+        let mut next = 0;
+        for f in fields {
+            assert_eq!(f.start, next, "{} starts at {}, the previous field ends at {next}", f.name, f.start);
+            assert!(f.len > 0, "{} is empty", f.name);
+            next += f.len;
+        }
+        assert_eq!(next, len);
+    }
+    let want = doc_index_column();
+    for file in ["src/state.rs", "levels/README.md"] {
+        let text = std::fs::read_to_string(crate::repo(file)).unwrap();
+        assert_eq!(doc_table_indices(&text, file), want, "{file}'s state table rows against bge::state::HEAD_LAYOUT / SLOT_LAYOUT");
+    }
+}
