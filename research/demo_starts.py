@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Collect the states the privileged expert visits on its successful episodes, as starts
-for training (`tools/train.py --demo-starts`).
+for training (`bge-train --demo-starts`).
 
 Every step of every successful expert episode is kept as one flat snapshot
 (`NativeVectorEnv.snapshots()`: each body's pose, velocity and size, the target and the
@@ -8,7 +8,7 @@ friction), so a learner can begin an episode anywhere along a demonstration: nea
 (the goal about to reach the target) as well as at its start. Failed and truncated
 episodes are dropped.
 
-    python tools/demo_starts.py --level exp3 --episodes 400 --out runs/exp3-demos.npz
+    python -m research.demo_starts --level exp3 --episodes 400 --out runs/exp3-demos.npz
 
 Writes an .npz with `snapshots` [K, D] float32, `episode` and `step` [K] int32 (which
 episode and step each row is), and the level's name and snapshot length; the file is
@@ -91,7 +91,7 @@ def collect(level: str, episodes: int, envs: int, seed: int, threads: int | None
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m research.demo_starts", description=__doc__.split("\n\n")[0])
     ap.add_argument("--level", required=True, help="level file or name in levels/")
     ap.add_argument("--episodes", type=int, default=400, help="expert episodes to play (default 400)")
     ap.add_argument("--envs", type=int, default=16, help="environments stepped together (default 16)")

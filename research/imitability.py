@@ -6,7 +6,7 @@ then trains a small MLP on the *state vector* (privileged input: an upper bound 
 student) and reports, on held-out states, how often its choice is the expert's label and
 how often it is near-optimal (within the expert's override margin of the best score).
 
-    python tools/imitability.py --level levels/exp3.ron --steps 1000 --envs 16
+    python -m research.imitability --level levels/exp3.ron --steps 1000 --envs 16
 
 A teacher whose near-optimal rate stays far below 1 under this probe will not be learnt
 from pixels either.
@@ -17,9 +17,11 @@ import time
 
 import numpy as np
 
+import bge
+
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m research.imitability", description=__doc__.split("\n\n")[0])
     ap.add_argument("--level", default="levels/exp3.ron")
     ap.add_argument("--steps", type=int, default=1000, help="vector steps (states = steps x envs)")
     ap.add_argument("--envs", type=int, default=16)
@@ -50,7 +52,7 @@ def main(argv=None) -> int:
         ss.append(vec.expert_scores().copy())
         act = ys[-1].copy()
         flip = rng.random(a.envs) < a.noise
-        act[flip] = rng.integers(0, 4, int(flip.sum()))
+        act[flip] = rng.integers(0, bge.ACTIONS, int(flip.sum()))
         vec.step(act)
     collect_s = time.time() - t0
     x, y, s = np.concatenate(xs), np.concatenate(ys), np.concatenate(ss)
@@ -65,7 +67,7 @@ def main(argv=None) -> int:
     for mode in ("hard", "near-optimal set"):
         torch.manual_seed(a.seed)
         net = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 256), torch.nn.ReLU(), torch.nn.Linear(256, 256), torch.nn.ReLU(),
-                                  torch.nn.Linear(256, 4))
+                                  torch.nn.Linear(256, bge.ACTIONS))
         opt = torch.optim.Adam(net.parameters(), 1e-3)
         soft = nt.float() / nt.float().sum(1, keepdim=True)
         for _ in range(a.epochs):

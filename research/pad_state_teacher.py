@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """A state teacher for a level with fewer clutter items than the one it was trained on.
 
-    python tools/pad_state_teacher.py models/teachers/exp3_state_teacher.zip OUT.zip [--clutter 1]
+    python -m research.pad_state_teacher models/teachers/exp3_state_teacher.zip OUT.zip [--clutter 1]
 
 The state vector (levels/README.md) is 21 values and 12 per clutter slot: exp3's teacher
 reads 57 (3 slots), exp2's state has 33 (1 slot). Fed to the 57-value teacher, the missing
@@ -10,7 +10,7 @@ episodes, seed 777: success 0.12); the level's clutter items repeated into the m
 (item k into slot k, k + n, ...) keep it in distribution (0.85). That repetition is a linear
 map P (57 x 21+12n), folded here into the first layer of the actor and of the critic
 (W' = W P), so OUT is an ordinary SB3 PPO MlpPolicy over the smaller state vector:
-`tools/distill.py --teacher OUT.zip` and `tools/finetune.py --teacher OUT.zip` take it as it is.
+`bge-distill --teacher OUT.zip` and `bge-finetune --teacher OUT.zip` take it as it is.
 The fold is checked: the probabilities and values of OUT on random states equal the
 original's on the repeated states (to 1e-5).
 """
@@ -23,7 +23,7 @@ import numpy as np
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m research.pad_state_teacher", description=__doc__.split("\n\n")[0])
     ap.add_argument("teacher")
     ap.add_argument("out")
     ap.add_argument("--clutter", type=int, default=1, help="clutter items of the target level (default 1)")
@@ -32,18 +32,22 @@ def main(argv=None) -> int:
     import torch
     from stable_baselines3 import PPO
 
+    import bge
+
     m = PPO.load(a.teacher, device="cpu")
+    lay = bge.state_layout(0)
+    h, c = lay["head_len"], lay["slot_len"]
     big = int(m.observation_space.shape[0])
-    slots_big = (big - 21) // 12
+    slots_big = (big - h) // c
     n = a.clutter
-    if 21 + 12 * slots_big != big or not 1 <= n <= slots_big:
-        raise SystemExit(f"pad_state_teacher: {a.teacher} reads {big} values; need 21 + 12k and 1 <= --clutter <= k")
-    small = 21 + 12 * n
+    if h + c * slots_big != big or not 1 <= n <= slots_big:
+        raise SystemExit(f"pad_state_teacher: {a.teacher} reads {big} values; need {h} + {c}k and 1 <= --clutter <= k")
+    small = h + c * n
     P = torch.zeros(big, small)
-    P[:21, :21] = torch.eye(21)
+    P[:h, :h] = torch.eye(h)
     for k in range(slots_big):
         j = k % n
-        P[21 + 12 * k:33 + 12 * k, 21 + 12 * j:33 + 12 * j] = torch.eye(12)
+        P[h + c * k:h + c * (k + 1), h + c * j:h + c * (j + 1)] = torch.eye(c)
     sd = m.policy.state_dict()
     for key in ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight"):
         sd[key] = sd[key] @ P

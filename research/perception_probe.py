@@ -3,7 +3,7 @@
 state a view-limited teacher reads (`bge.sb3.SeenState`), and the teacher acting on the
 estimate. Three probes (none has trained a shipped model so far):
 
-    python tools/perception_probe.py teacher --level levels/exp3.ron \\
+    python -m research.perception_probe teacher --level levels/exp3.ron \\
         --teacher models/teachers/exp3_seen_teacher.zip --episodes 200 --vel-noise 0.05 --vel-noise 0.1
 
 plays the teacher on the `bge eval --seed SEED` episodes three ways: on the state vector as it
@@ -11,7 +11,7 @@ is, on its *canonical* form (below), and on the canonical form with Gaussian noi
 position (`--pos-noise` px) and velocity (each `--vel-noise`, a fraction of `agent_speed`).
 That is how well a perfect, and a slightly wrong, state estimator would do with this teacher.
 
-    python tools/perception_probe.py localize --level levels/exp3.ron \\
+    python -m research.perception_probe localize --level levels/exp3.ron \\
         --teacher models/teachers/exp3_seen_teacher.zip --samples 30000 --steps 1200 [--fields goal]
 
 collects frames with the teacher driving (each action random with probability `--noise`), and
@@ -24,7 +24,7 @@ moments have no weights). Every `--eval-every` steps it prints the mean
 absolute error on frames of other episodes (seed + 1), in px and fractions of `agent_speed`,
 next to predicting the training mean.
 
-    python tools/perception_probe.py student --level levels/exp3.ron \\
+    python -m research.perception_probe student --level levels/exp3.ron \\
         --teacher models/teachers/exp3_seen_teacher.zip --out runs/perc1 [--bc-steps 150000 --rounds 1]
 
 builds the split as one policy: the `values` network estimates the canonical seen state, and
@@ -54,32 +54,38 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import distill  # noqa: E402  (the frame store, collection, the state teacher)
-import train as _train  # noqa: E402  (level resolution, errors, JSON)
-from bge.sb3 import GOAL_IN_VIEW, SLOT_IN_VIEW, STATE_HEAD as H, STATE_SLOT as S, TARGET_IN_VIEW  # noqa: E402
+from bge import common, distill, state_layout
+from bge.sb3 import GOAL_IN_VIEW, SLOT_IN_VIEW, STATE_HEAD as H, STATE_SLOT as S, TARGET_IN_VIEW
 
-GOAL_ANGLE, SLOT_ANGLE, SLOT_SIDES = (9, 10), (3, 4), (5, 6)
+# The fields this probe reads, by name from the binding's layout (`bge.state_layout`).
+_HEAD, _SLOT = state_layout(0)["head"], state_layout(0)["slot"]
+
+
+def _at(table, *names) -> tuple:
+    return tuple(i for n in names for i in range(*table[n]))
+
+
+GOAL_ANGLE, SLOT_ANGLE, SLOT_SIDES = _at(_HEAD, "goal_angle"), _at(_SLOT, "angle"), _at(_SLOT, "half_size")
 FLAGS_HEAD = (GOAL_IN_VIEW, TARGET_IN_VIEW)
-SLOT_FLAGS = (0, SLOT_IN_VIEW)  # present, inside the view
-POSITIONS_HEAD = (7, 8, 14, 15)
-VELOCITIES_HEAD = (0, 1, 11, 12)
-SLOT_POSITIONS, SLOT_VELOCITIES = (1, 2), (8, 9)
+SLOT_FLAGS = (_SLOT["present"][0], SLOT_IN_VIEW)  # present, inside the view
+POSITIONS_HEAD = _at(_HEAD, "goal_position", "target_position")
+VELOCITIES_HEAD = _at(_HEAD, "gripper_velocity", "goal_velocity")
+SLOT_POSITIONS, SLOT_VELOCITIES = _at(_SLOT, "position"), _at(_SLOT, "velocity")
 #: What `localize` reports: field group -> (indices, unit multiplier, unit).
 GROUPS = {
-    "gripper velocity": ((0, 1), 1.0, "agent_speed"),
-    "gripper spin": ((2,), 1.0, "agent_ang_speed"),
-    "goal position": ((7, 8), 400.0, "px"),
-    "goal velocity": ((11, 12), 1.0, "agent_speed"),
-    "target position": ((14, 15), 400.0, "px"),
-    "nearest clutter position": ((H + 1, H + 2), 400.0, "px"),
+    "gripper velocity": (_at(_HEAD, "gripper_velocity"), 1.0, "agent_speed"),
+    "gripper spin": (_at(_HEAD, "gripper_spin"), 1.0, "agent_ang_speed"),
+    "goal position": (_at(_HEAD, "goal_position"), 400.0, "px"),
+    "goal velocity": (_at(_HEAD, "goal_velocity"), 1.0, "agent_speed"),
+    "target position": (_at(_HEAD, "target_position"), 400.0, "px"),
+    "nearest clutter position": (tuple(H + i for i in SLOT_POSITIONS), 400.0, "px"),
 }
 
 
 def slots_of(d: int) -> int:
     k = (d - H) // S
     if d != H + S * k:
-        raise _train.TrainError(f"a state vector has {H} + {S} x slots values, found {d}")
+        raise common.TrainError(f"a state vector has {H} + {S} x slots values, found {d}")
     return k
 
 
@@ -178,7 +184,7 @@ def probe_teacher(a) -> dict:
     from bge.evaluation import evaluate_seeded
     import bge
 
-    level = str(_train.resolve_level(a.level))
+    level = str(common.resolve_level(a.level))
     d = bge.NativeVectorEnv(1, level, None, "final", 1, "next_step").state_len
     teacher = distill.StateTeacher(Path(a.teacher), d)
     rng = np.random.default_rng(a.seed)
@@ -285,7 +291,7 @@ def probe_localize(a) -> dict:
 
     torch.manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
-    level = str(_train.resolve_level(a.level))
+    level = str(common.resolve_level(a.level))
     vec = bge.NativeVectorEnv(a.n_envs, level, None, "final", a.threads, "next_step")
     cfg = vec.config()
     hist, channels = int(cfg["agent_history_len"]), 1 if cfg["grayscale"] else 3
@@ -385,7 +391,7 @@ def build_student(level: str, teacher: distill.StateTeacher, mean: np.ndarray, s
     for k in own:
         if k.startswith(("mlp_extractor.", "action_net.", "value_net.")):
             if k not in src or src[k].shape != own[k].shape:
-                raise _train.TrainError(f"the teacher has no {k} of shape {tuple(own[k].shape)}")
+                raise common.TrainError(f"the teacher has no {k} of shape {tuple(own[k].shape)}")
             own[k] = src[k]
     model.policy.load_state_dict(own)
     model.policy.set_training_mode(False)
@@ -495,10 +501,10 @@ def engine_form(student, palette: list[int]):
 
 
 def export_student(student, palette: list[int], path: Path, level_name: str, hist: int, gray: bool):
-    """Writes the student as an engine model (tools/export_onnx.py's checks and metadata)."""
+    """Writes the student as an engine model (bge-export's checks and metadata)."""
     import copy
 
-    from export_onnx import export_model
+    from bge.export import export_model
 
     m = copy.copy(student)
     m.policy = copy.deepcopy(student.policy)
@@ -520,13 +526,13 @@ def probe_student(a) -> dict:
 
     torch.manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
-    level = str(_train.resolve_level(a.level))
+    level = str(common.resolve_level(a.level))
     a.out.mkdir(parents=True, exist_ok=True)
     vec = bge.NativeVectorEnv(a.n_envs, level, None, "final", a.threads, "next_step")
     cfg = vec.config()
     hist, channels = int(cfg["agent_history_len"]), 1 if cfg["grayscale"] else 3
     if not cfg["transpose"]:
-        raise _train.TrainError(f"{a.level}: the student is for the agent-centric view (transpose: true)")
+        raise common.TrainError(f"{a.level}: the student is for the agent-centric view (transpose: true)")
     teacher = distill.StateTeacher(Path(a.teacher), vec.state_len)
     labeller = _CanonicalTeacher(teacher)
     total = a.bc_steps + a.rounds * a.dagger_steps + a.n_envs * (a.rounds + 2)
@@ -579,13 +585,13 @@ def probe_student(a) -> dict:
             "model": str(res.path)}
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def _main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m research.perception_probe", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="probe", required=True)
     for name in ("teacher", "localize", "student"):
         p = sub.add_parser(name)
         p.add_argument("--level", required=True, help="level file or name in levels/")
-        p.add_argument("--teacher", required=True, help="a state policy MODEL.zip (tools/train.py --obs state)")
+        p.add_argument("--teacher", required=True, help="a state policy MODEL.zip (bge-train --obs state)")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--torch-threads", type=int, default=None)
         p.add_argument("--json", type=Path, help="also write the result here")
@@ -641,9 +647,14 @@ def main(argv=None) -> int:
         torch.set_num_threads(a.torch_threads)
     res = {"teacher": probe_teacher, "localize": probe_localize, "student": probe_student}[a.probe](a)
     if a.json:
-        _train.write_json(a.json, res)
+        common.write_json(a.json, res)
     return 0
 
 
+def main(argv=None) -> int:
+    """The `research.perception_probe` command."""
+    return common.run_tool("research.perception_probe", lambda: _main(argv), (common.TrainError, distill.DistillError))
+
+
 if __name__ == "__main__":
-    _train.run_tool("perception_probe.py", main, (_train.TrainError, distill.DistillError))
+    sys.exit(main())

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Evaluate policies on one level's own layout with the goal and the target moved.
 
-    python tools/perturb_eval.py --level levels/exp2.ron --policy models/exp2_distilled.onnx
+    python -m research.perturb_eval --level levels/exp2.ron --policy models/exp2_distilled.onnx
         [--policy expert ...] [--episodes 400] [--px 40] [--seed 424242] [--set k=v ...]
 
 A level whose episodes all share one layout (exp1, exp2: `randomise: false`) tells a
@@ -87,7 +87,7 @@ def level_text(src: str, layout: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m research.perturb_eval", description=__doc__.split("\n\n")[0])
     ap.add_argument("--level", required=True)
     ap.add_argument("--policy", action="append", required=True, help="a model, expert or random (repeatable)")
     ap.add_argument("--episodes", type=int, default=400)

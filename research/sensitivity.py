@@ -11,10 +11,10 @@ share of episodes whose outcome (success, failure, truncation) differs from the 
 A policy whose outcome flips under a 1 px nudge in a quarter of the episodes is winning and
 losing them by chance: the contact physics after its choices is chaotic there.
 
-The policy is a state policy (an SB3 PPO/A2C `MODEL.zip` of `tools/train.py --obs state`,
+The policy is a state policy (an SB3 PPO/A2C `MODEL.zip` of `bge-train --obs state`,
 greedy) or `expert`, the engine's privileged controller:
 
-    python tools/sensitivity.py --level levels/exp3.ron \\
+    python -m research.sensitivity --level levels/exp3.ron \\
         --policy models/teachers/exp3_state_teacher.zip --episodes 400 --nudge 0.001 --nudge 1
 """
 from __future__ import annotations
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import train as _train  # noqa: E402  (level resolution, errors)
+from bge import common
+
 
 GOAL_X = 8  # the goal's x in a flat snapshot (state::Snapshot::write_flat: gripper's 8 values, then the goal's)
 
@@ -85,7 +85,7 @@ def measure(level: str, act, episodes: int, seed: int, warmup: int, nudges: list
         step()
     g = ends.reshape(episodes, copies)[running]
     if len(g) == 0:
-        raise _train.TrainError(f"every episode ended within the {warmup} warm-up steps")
+        raise common.TrainError(f"every episode ended within the {warmup} warm-up steps")
     base = g[:, 0]
     res = {"episodes": int(len(g)), "warmup": warmup,
            "original": {k: float(np.mean(base == k)) for k in ("success", "failure", "truncation")},
@@ -96,10 +96,10 @@ def measure(level: str, act, episodes: int, seed: int, warmup: int, nudges: list
     return res
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def _main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m research.sensitivity", description=__doc__.split("\n\n")[0])
     ap.add_argument("--level", required=True, help="level file or name in levels/")
-    ap.add_argument("--policy", required=True, help="a state policy MODEL.zip (tools/train.py --obs state) or `expert`")
+    ap.add_argument("--policy", required=True, help="a state policy MODEL.zip (bge-train --obs state) or `expert`")
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0, help="episodes seeded as `bge eval --seed` (default 0)")
     ap.add_argument("--warmup", type=int, default=3, help="steps played before the copies are made (default 3)")
@@ -119,10 +119,10 @@ def main(argv=None) -> int:
     import torch
 
     import bge
-    from rollouts import load_state_policy
+    from bge.teacher import load_state_policy
 
     torch.set_num_threads(a.torch_threads)
-    level = str(_train.resolve_level(a.level))
+    level = str(common.resolve_level(a.level))
     expert = a.policy == "expert"
     act = None
     if not expert:
@@ -137,9 +137,14 @@ def main(argv=None) -> int:
     res.update(policy=a.policy, level=a.level, seed=a.seed)
     print(json.dumps(res))
     if a.json:
-        _train.write_json(a.json, res)
+        common.write_json(a.json, res)
     return 0
 
 
+def main(argv=None) -> int:
+    """The `research.sensitivity` command."""
+    return common.run_tool("research.sensitivity", lambda: _main(argv), (common.TrainError,))
+
+
 if __name__ == "__main__":
-    _train.run_tool("sensitivity.py", main, (_train.TrainError,))
+    sys.exit(main())

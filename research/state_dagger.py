@@ -10,13 +10,13 @@ the data is aggregated and the student retrained. Each round ends with a closed-
 evaluation: the student alone, greedy, on fresh seeded episodes.
 
 With `--teacher MODEL.zip` the labeller is that state policy improved by rollouts
-(`tools/rollouts.py`) instead of the expert, and the student starts as the policy itself:
+(`research/rollouts.py`) instead of the expert, and the student starts as the policy itself:
 one step of approximate policy iteration, the improvement distilled back into a network.
 
-    python tools/state_dagger.py --level exp3 --out runs/exp3-state-dagger --rounds 8
+    python -m research.state_dagger --level exp3 --out runs/exp3-state-dagger --rounds 8
 
-Writes OUT/model.zip (an SB3 PPO model, loadable by `tools/distill.py --teacher` and
-`tools/train.py --init-from`), OUT/data.npz (the aggregated states and labels, so a run
+Writes OUT/model.zip (an SB3 PPO model, loadable by `bge-distill --teacher` and
+`bge-train --init-from`), OUT/data.npz (the aggregated states and labels, so a run
 can be resumed with `--resume`) and OUT/rounds.json (per-round samples, wall time and
 closed-loop success). Files are written atomically after every round.
 """
@@ -32,9 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import rollouts as _rollouts  # noqa: E402  (the rollout-improved teacher of --teacher)
-import train as _train  # noqa: E402  (the state policy's network, as tools/train.py --obs state builds it)
+from bge import ACTIONS, common
+from bge import nets
+from bge.teacher import RolloutImprover, load_state_policy
+from bge.teacher import add_args as add_rollout_args
+
 
 
 def collect(vec, model, n_states: int, *, expert_drives: bool, beta: float, noise: float, rng, labeller=None) -> tuple:
@@ -63,7 +65,7 @@ def collect(vec, model, n_states: int, *, expert_drives: bool, beta: float, nois
             flip = np.zeros(n, bool)
             take = rng.random(n) < beta
             act[take] = y[take]
-        act[flip] = rng.integers(0, 4, int(flip.sum()))
+        act[flip] = rng.integers(0, ACTIONS, int(flip.sum()))
         vec.step(act.astype(np.int64))
         done = term | trunc
         if done.any():
@@ -122,8 +124,8 @@ def save_atomic(path: Path, write) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    _train.add_level_and_out(ap)
+    ap = argparse.ArgumentParser(prog="python -m research.state_dagger", description=__doc__.split("\n\n")[0])
+    common.add_level_and_out(ap)
     ap.add_argument("--rounds", type=int, default=8, help="DAgger rounds after the first cloning (default 8)")
     ap.add_argument("--bc-states", type=int, default=40_000, help="expert-driven states of round 0 (default 40,000)")
     ap.add_argument("--round-states", type=int, default=30_000, help="student-driven states per round (default 30,000)")
@@ -131,7 +133,7 @@ def main(argv=None) -> int:
     ap.add_argument("--noise", type=float, default=0.2, help="round 0: share of random executed actions (default 0.2)")
     ap.add_argument("--beta", type=float, default=0.5, help="round 1's expert share of the driving; halves each round")
     ap.add_argument("--net", default="512,512,512",
-                    help="actor and critic hidden sizes (default 512,512,512; ReLU, as tools/train.py --obs state)")
+                    help="actor and critic hidden sizes (default 512,512,512; ReLU, as bge-train --obs state)")
     ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -141,9 +143,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, help="Rust threads for stepping and labelling (default: every core)")
     ap.add_argument("--torch-threads", type=int, default=1)
     ap.add_argument("--teacher", type=Path, metavar="MODEL.zip",
-                    help="label with this state policy improved by rollouts (tools/rollouts.py) instead of the "
+                    help="label with this state policy improved by rollouts (research/rollouts.py) instead of the "
                          "engine's expert: approximate policy iteration; the student starts as this policy")
-    _rollouts.add_args(ap)  # with --teacher
+    add_rollout_args(ap)  # with --teacher
     ap.add_argument("--resume", action="store_true", help="continue from OUT/model.zip and OUT/data.npz")
     a = ap.parse_args(argv)
     for name, lo in (("rounds", 0), ("bc_states", 1), ("round_states", 1), ("envs", 1), ("epochs", 1), ("batch", 1),
@@ -175,11 +177,11 @@ def main(argv=None) -> int:
     if a.teacher is not None:
         # The labels improve the teacher as it was given, whatever the student becomes.
         try:
-            teacher = _rollouts.load_state_policy(a.teacher, state_len)
-        except _train.TrainError as e:
+            teacher = load_state_policy(a.teacher, state_len)
+        except common.TrainError as e:
             print(f"state_dagger: --teacher {e}", file=sys.stderr)
             return 2
-        improver = _rollouts.RolloutImprover(teacher, level, horizon=a.horizon, margin=a.margin,
+        improver = RolloutImprover(teacher, level, horizon=a.horizon, margin=a.margin,
                                              reward_scale=a.reward_scale, batch=a.envs, threads=a.threads)
         labeller = lambda snaps, states: improver.improve(snaps, states)[0]  # noqa: E731
     rounds_log = []
@@ -192,7 +194,7 @@ def main(argv=None) -> int:
     elif a.teacher is not None:
         model = PPO.load(a.teacher, env=spaces, device="cpu")  # the student: a copy that learns
     else:
-        kwargs = {**_train.default_policy_kwargs("ppo", "spec", "state"), "net_arch": dict(pi=net, vf=net)}
+        kwargs = {**nets.default_policy_kwargs("ppo", "spec", "state"), "net_arch": dict(pi=net, vf=net)}
         model = PPO("MlpPolicy", spaces, policy_kwargs=kwargs, device="cpu", seed=a.seed)
     first = len(rounds_log)
     vec = NativeVectorEnv(a.envs, level, None, "final", a.threads, "same_step")

@@ -5,7 +5,7 @@
     python tools/make_fixtures.py --nature OUT_DIR # full-size Nature CNN ppo/dqn (benchmarks)
 
 Each model is built by Stable-Baselines3 on a dummy env (Box(0,255,(C,H,W),uint8),
-Discrete(4)), saved as a .zip, and exported with tools/export_onnx.py's export_zip, so
+Discrete(4)), saved as a .zip, and exported with bge-export's export_zip, so
 the fixtures go through the same path as trained models. The policies' zero-initialised
 biases are replaced by small seeded random values so that every layer's bias shows in
 the graph (the exporter's optimiser drops all-zero biases) and the reference outputs are
@@ -22,8 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import export_onnx as ex  # noqa: E402
+from bge import export as ex
 
 SMALL_FEATURES_DIM = 64
 NATURE_FEATURES_DIM = 512

@@ -29,9 +29,12 @@ cargo test --release --locked --features "$BGE_FEATURES"
 
 echo "== the Python wheel (maturin, same target dir and profile)"
 wheels="$BGE_CACHE/wheels"
-rm -f "$wheels"/bge-*.whl
+rm -f "$wheels"/bge-*.whl "$wheels"/bge_gripper-*.whl
 "$venv/bin/maturin" build --release --locked --features "python${BGE_FEATURES:+,$BGE_FEATURES}" -i "$py" --out "$wheels"
-"$py" -m pip install --disable-pip-version-check -q --force-reinstall --no-deps "$wheels"/bge-*.whl
-echo "== pytest"
-export BGE_BIN
-"$py" -m pytest -q tests/python
+# The distribution was called "bge" before it became "bge-gripper" (the same import name):
+# an old install would own the same files.
+"$py" -m pip uninstall --disable-pip-version-check -q -y bge 2>/dev/null || true
+"$py" -m pip install --disable-pip-version-check -q --force-reinstall --no-deps "$wheels"/bge_gripper-*.whl
+echo "== pytest (the product's tests, the research probes' and the fresh-venv install: -m \"\")"
+export BGE_BIN BGE_WHEEL_DIR="$wheels"
+"$py" -m pytest -q -m "" tests/python research/tests

@@ -2,13 +2,19 @@
 
 ``GripperEnv`` is one environment; ``VectorEnv`` steps many in Rust threads; ``bge.sb3``
 has a Stable-Baselines3 ``VecEnv`` over the same native vector. After ``import bge``,
-``gymnasium.make("BGE-v0", level="exp3", **overrides)`` works too, and
-``gymnasium.make_vec("BGE-v0", num_envs=8, level="exp3")`` returns the native ``VectorEnv``
-(not Python copies). A level is a RON file path or the name of a shipped level
-(``default``, ``exp1`` … ``exp6``; ``bge.LEVELS_DIR``). The registered
-``max_episode_steps`` is SPEC §7's ``max_timesteps`` default, 300 (``gym.make`` adds
-Gymnasium's ``TimeLimit`` at it; pass ``max_episode_steps=N`` for a level with a longer
-``max_timesteps``).
+``gymnasium.make("bge/Gripper-v1", level="exp3", **overrides)`` works too, and
+``gymnasium.make_vec("bge/Gripper-v1", num_envs=8, level="exp3")`` returns the native
+``VectorEnv`` (not Python copies); ``BGE-v0`` is an alias of the same registration. A level
+is a RON file path or the name of a shipped level (``default``, ``exp1`` … ``exp6``;
+``bge.LEVELS_DIR``). An episode ends at the level's own ``max_timesteps`` (the env truncates
+it itself, so the registration has no ``max_episode_steps`` and ``gym.make`` adds no
+``TimeLimit``); ``max_timesteps=N`` overrides it (``make_vec``'s ``max_episode_steps=N`` is the
+same parameter; ``gym.make``'s adds Gymnasium's ``TimeLimit`` at N over the level's own end).
+
+The facts the engine defines are read from the binding, never restated: ``ACTIONS`` (the
+action count), ``PHYSICS_HZ`` (frames per second = ``PHYSICS_HZ / agent_act_repeat``),
+``DEFAULT_MAX_TIMESTEPS`` (SPEC §7) and ``state_layout(clutter_items)`` (the state vector's
+fields and slices; ``GripperEnv.state_layout()`` for an env's own).
 
 Description
     A top-down gripper pushes a goal object onto a target among clutter (SPEC §1).
@@ -37,6 +43,9 @@ Arguments
     and every SPEC §7 key as a keyword argument (``max_timesteps=100``, ``grayscale=False``…).
     A bad key or value raises ``ValueError``; a missing level ``FileNotFoundError``.
 Version History
+    v1 (``bge/Gripper-v1``; ``BGE-v0`` is its alias): the state vector's layout version 2
+    (world positions and clutter velocities, ``state_layout``), and the level's own
+    ``max_timesteps`` instead of a registered ``max_episode_steps`` of 300.
     v0: the first release.
 """
 
@@ -50,19 +59,21 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from ._bge import NativeEnv, NativeVectorEnv, Recording, SimState, __version__, episode_seed, metrics
+from ._bge import (ACTIONS, DEFAULT_ACT_REPEAT, DEFAULT_MAX_TIMESTEPS, PHYSICS_HZ, NativeEnv, NativeVectorEnv,
+                   Recording, SimState, __version__, episode_seed, metrics, state_layout)
 
 __all__ = ["GripperEnv", "VectorEnv", "NativeEnv", "NativeVectorEnv", "Recording", "SimState", "__version__", "episode_seed",
-           "metrics", "evaluate_seeded", "OBS_TYPES",
-           "LEVELS_DIR", "resolve_level"]
+           "metrics", "evaluate_seeded", "OBS_TYPES", "ENV_ID", "ENV_ALIASES", "ACTIONS", "PHYSICS_HZ",
+           "DEFAULT_MAX_TIMESTEPS", "state_layout", "LEVELS_DIR", "resolve_level"]
 
 OBS_TYPES = ("pixels", "state", "both")
 
 #: The levels shipped with the package (a copy of the repository's ``levels/``).
 LEVELS_DIR = Path(__file__).resolve().parent / "levels"
 
-#: SPEC §7's default ``max_timesteps``: the registered ``max_episode_steps``.
-DEFAULT_MAX_STEPS = 300
+#: The Gymnasium id, and the older ids registered for the same environment.
+ENV_ID = "bge/Gripper-v1"
+ENV_ALIASES = ("BGE-v0",)
 
 
 def resolve_level(level: str | os.PathLike) -> str:
@@ -93,7 +104,8 @@ def _check_options(options):
 
 
 def _fps(config) -> float:
-    return 50.0 / float(config["agent_act_repeat"])
+    """Decisions per second of an env's config: the physics rate over its action repeat."""
+    return float(PHYSICS_HZ) / float(config["agent_act_repeat"])
 
 
 def _steps_override(overrides: dict, max_episode_steps) -> dict:
@@ -120,7 +132,7 @@ def _spaces(obs_type: str, obs_shape, state_len: int):
 class GripperEnv(gym.Env):
     """One BGE environment (see the module docstring)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": PHYSICS_HZ / DEFAULT_ACT_REPEAT}
 
     def __init__(self, level: str | os.PathLike = "default", render_mode: str | None = None,
                  curriculum: str = "progress", obs_type: str = "pixels", **overrides):
@@ -135,7 +147,7 @@ class GripperEnv(gym.Env):
         self.render_mode = render_mode
         self.config = self._env.config()
         self.metadata = dict(self.metadata, render_fps=_fps(self.config))
-        self.action_space = spaces.Discrete(4)
+        self.action_space = spaces.Discrete(ACTIONS)
 
     def _obs(self, pixels):
         if self.obs_type == "pixels":
@@ -170,6 +182,10 @@ class GripperEnv(gym.Env):
         self._check_open()
         obs, reward, terminated, truncated, info = self._env.step(action)
         return self._obs(obs), reward, terminated, truncated, info
+
+    def state_layout(self) -> dict:
+        """This env's state-vector layout (``bge.state_layout`` for its clutter slots)."""
+        return state_layout(int(self.config["clutter_items"]))
 
     def expert_action(self) -> int:
         """The privileged expert's action (0..3) for the current state."""
@@ -213,7 +229,7 @@ class VectorEnv(gym.vector.VectorEnv):
     reward 0 and no flags.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": PHYSICS_HZ / DEFAULT_ACT_REPEAT, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int, level: str | os.PathLike = "default", *, threads: int | None = None,
                  curriculum: str = "progress", copy: bool = True, render_mode: str | None = None,
@@ -231,7 +247,7 @@ class VectorEnv(gym.vector.VectorEnv):
         self.metadata = dict(self.metadata, render_fps=_fps(self.config))
         self.single_observation_space = _spaces(obs_type, self._native.obs_shape, self._native.state_len)
         self._native.set_pixels(obs_type != "state")
-        self.single_action_space = spaces.Discrete(4)
+        self.single_action_space = spaces.Discrete(ACTIONS)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self._obs, self._rewards, self._terminated, self._truncated, _ = self._native.buffers()
@@ -288,6 +304,10 @@ class VectorEnv(gym.vector.VectorEnv):
         self._check_open()
         self._native.set_state(i, state)
 
+    def state_layout(self) -> dict:
+        """The sub-environments' state-vector layout (``bge.state_layout`` for their clutter slots)."""
+        return state_layout(int(self.config["clutter_items"]))
+
     def expert_actions(self) -> np.ndarray:
         """The privileged expert's action for every environment's current state (int64
         ``[num_envs]``): the labels of DAgger, whoever drives."""
@@ -306,7 +326,7 @@ class VectorEnv(gym.vector.VectorEnv):
         self._obs = self._rewards = self._terminated = self._truncated = None
 
 
-gym.register(id="BGE-v0", entry_point="bge:GripperEnv", vector_entry_point="bge:VectorEnv",
-             max_episode_steps=DEFAULT_MAX_STEPS)
+for _id in (ENV_ID, *ENV_ALIASES):
+    gym.register(id=_id, entry_point="bge:GripperEnv", vector_entry_point="bge:VectorEnv")
 
 from .evaluation import evaluate_seeded  # noqa: E402  (the tools' seeded evaluation of a Python-side policy)

@@ -1,14 +1,14 @@
 #!/usr/bin/env python3
 """Write a model card for a trained policy: models/NAME.md next to models/NAME.onnx.
 
-Usage: python tools/model_card.py RUN_DIR NAME [--model RUN_DIR/best.onnx] [--episodes 100]
+Usage: bge-card RUN_DIR NAME [--model RUN_DIR/best.onnx] [--episodes 100]
        [--seed 0] [--models-dir models] [--bge PATH] [--note TEXT ...]
 
 Copies the ONNX model to MODELS_DIR/NAME.onnx, runs `bge eval LEVEL --policy NAME.onnx
 --episodes N --seed S --json` (which adds the expert and the random baseline), and writes MODELS_DIR/NAME.md:
 level, algorithm, timesteps, wall time on this machine, hyperparameters, the evaluation table
 against the random baseline, and the commands that made the model and the table.
-Reads RUN_DIR/config.json (written by tools/train.py) and the model's .bge.json sidecar
+Reads RUN_DIR/config.json (written by bge-train) and the model's .bge.json sidecar
 (or RUN_DIR/run.json) for the timesteps and wall time.
 """
 
@@ -23,7 +23,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def bge_bin(explicit: str | None) -> str:
@@ -66,36 +65,38 @@ def table(agents: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="bge-card", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run", type=Path)
     p.add_argument("name")
     p.add_argument("--model", type=Path)
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--models-dir", type=Path, default=ROOT / "models")
+    p.add_argument("--models-dir", type=Path, default=Path("models"), help="where the card goes (default models/)")
     p.add_argument("--bge")
     p.add_argument("--note", action="append", default=[], help="a paragraph for the card's Training notes (repeatable)")
     a = p.parse_args(argv)
     cfg_path = a.run / "config.json"
     if not cfg_path.exists():
-        print(f"model_card: {cfg_path} is missing (is {a.run} a tools/train.py run?)", file=sys.stderr)
+        print(f"bge-card: {cfg_path} is missing (is {a.run} a bge-train run?)", file=sys.stderr)
         return 1
     cfg = json.loads(cfg_path.read_text())
     model = a.model or (a.run / "best.onnx")
     if not model.exists():
-        print(f"model_card: {model} is missing", file=sys.stderr)
+        print(f"bge-card: {model} is missing", file=sys.stderr)
         return 1
     a.models_dir.mkdir(parents=True, exist_ok=True)
     dest = a.models_dir / f"{a.name}.onnx"
     shutil.copyfile(model, dest)
     level_file = cfg.get("level_file", f"levels/{cfg['level']}.ron")
-    rel = os.path.relpath(dest, ROOT)
+    from .common import display_path
+
+    rel = display_path(dest.resolve())
     eval_cmd = ["bge", "eval", level_file, "--policy", rel, "--episodes", str(a.episodes), "--seed", str(a.seed)]
     with tempfile.TemporaryDirectory() as td:
         js = Path(td) / "eval.json"
-        r = subprocess.run([bge_bin(a.bge), *eval_cmd[1:], "--json", str(js)], cwd=ROOT, capture_output=True, text=True)
+        r = subprocess.run([bge_bin(a.bge), *eval_cmd[1:], "--json", str(js)], capture_output=True, text=True)
         if r.returncode != 0:
-            print(f"model_card: bge eval failed:\n{r.stderr}", file=sys.stderr)
+            print(f"bge-card: bge eval failed:\n{r.stderr}", file=sys.stderr)
             return 1
         report = json.loads(js.read_text())
     facts = training_facts(a.run, model)
@@ -127,7 +128,7 @@ def main(argv=None) -> int:
         "",
         "```sh",
         cfg.get("command") or (
-            f"python tools/train.py --algo {cfg['algo']} --level {level_file} --timesteps {cfg.get('timesteps')} --seed {cfg.get('seed')} --n-envs {cfg.get('n_envs')}"
+            f"bge-train --algo {cfg['algo']} --level {level_file} --timesteps {cfg.get('timesteps')} --seed {cfg.get('seed')} --n-envs {cfg.get('n_envs')}"
             + "".join(f" --hp {k}={v}" for k, v in cfg.get("hp_overrides", {}).items())),
         " ".join(eval_cmd),
         "```",

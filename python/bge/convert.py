@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
-"""Re-export an engine model (a `tools/export_onnx.py` ONNX file) for another level or
+"""Re-export an engine model (a `bge-export` ONNX file) for another level or
 another contract, with the same choices:
 
-    python tools/convert_model.py models/exp3_distilled.onnx models/exp6_distilled.onnx --level exp6
-    python tools/convert_model.py models/exp3_distilled.onnx models/exp3_dqn_distilled.onnx --algo dqn
+    bge-convert models/exp3_distilled.onnx models/exp6_distilled.onnx --level exp6
+    bge-convert models/exp3_distilled.onnx models/exp3_dqn_distilled.onnx --algo dqn
 
 The weights are loaded into a fresh SB3 student of `--algo` for `--level`'s observation
-(`tools/distill.py`'s `init_student`: a PPO actor becomes the DQN Q-network, its logits the
+(`bge-distill`'s `init_student`: a PPO actor becomes the DQN Q-network, its logits the
 q_values, so the greedy play is the same) and exported by `export_model`, which checks the
 file against torch before writing it. Then the greedy actions of the source and the result
 are compared on random observations; the output is written only if they agree.
@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import distill as _distill  # noqa: E402  (the student network and its loading from ONNX)
-import train as _train  # noqa: E402
-from export_onnx import ExportError, export_model  # noqa: E402
+from .export import ExportError, export_model
+from . import common
+from . import distill
 
 
 def greedy(path: Path, obs: np.ndarray) -> np.ndarray:
@@ -34,8 +33,8 @@ def greedy(path: Path, obs: np.ndarray) -> np.ndarray:
     return sess.run([name], {sess.get_inputs()[0].name: obs})[0].argmax(1)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def _main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bge-convert", description=__doc__.split("\n\n")[0])
     ap.add_argument("model", type=Path, help="source engine model (.onnx)")
     ap.add_argument("out", type=Path, help="output .onnx")
     ap.add_argument("--algo", choices=("ppo", "dqn"), default="ppo", help="the output's contract (default ppo)")
@@ -48,21 +47,21 @@ def main(argv=None) -> int:
     try:
         meta = {p.key: p.value for p in onnx.load(str(a.model), load_external_data=False).metadata_props}
     except Exception as e:  # noqa: BLE001 - onnx raises several kinds for a foreign file
-        raise _distill.DistillError(f"{a.model}: not an ONNX model ({e})") from e
+        raise distill.DistillError(f"{a.model}: not an ONNX model ({e})") from e
     name = a.level or meta.get("bge.level")
     if not name:
-        raise _distill.DistillError(f"{a.model}: it names no level (bge.level); give --level")
-    level = _train.resolve_level(name)
-    model, env = _distill.make_student(a.algo, level, {}, 1e-4, 0)
-    _distill.init_student(model, a.algo, a.model)
-    obs_meta = _train.env_config(env)[0]
+        raise distill.DistillError(f"{a.model}: it names no level (bge.level); give --level")
+    level = common.resolve_level(name)
+    model, env = distill.make_student(a.algo, level, {}, 1e-4, 0)
+    distill.init_student(model, a.algo, a.model)
+    obs_meta = common.env_config(env)[0]
     tmp = a.out.with_name(a.out.name + ".part.onnx")
     try:
         export_model(model, a.algo, tmp, obs_meta=obs_meta, level=level.stem)
         obs = np.random.default_rng(0).integers(0, 256, (a.check, *env.observation_space.shape), dtype=np.uint8)
         src, dst = greedy(a.model, obs), greedy(tmp, obs)
         if not np.array_equal(src, dst):
-            raise _distill.DistillError(f"{a.out}: greedy actions differ from {a.model} on "
+            raise distill.DistillError(f"{a.out}: greedy actions differ from {a.model} on "
                                         f"{int((src != dst).sum())} of {a.check} observations; not written")
         tmp.replace(a.out)
     finally:
@@ -71,5 +70,10 @@ def main(argv=None) -> int:
     return 0
 
 
+def main(argv=None) -> int:
+    """The `bge-convert` command."""
+    return common.run_tool("bge-convert", lambda: _main(argv), (distill.DistillError, ExportError, common.TrainError))
+
+
 if __name__ == "__main__":
-    _train.run_tool("convert_model.py", main, (_distill.DistillError, ExportError, _train.TrainError))
+    sys.exit(main())

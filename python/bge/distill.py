@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Distil a privileged teacher into a pixel policy: behaviour cloning, then DAgger.
 
-    python tools/distill.py --level levels/exp3.ron --out runs/exp3-distill
+    bge-distill --level levels/exp3.ron --out runs/exp3-distill
         [--teacher expert|STATE_MODEL.zip [--teacher-rollouts H]]
         [--algo ppo|dqn] [--rounds 4] [--bc-steps 60000] [--dagger-steps 40000]
         [--epochs 3] [--n-envs 16] [--batch-size 256] [--lr 3e-4] [--no-bf16]
@@ -9,9 +9,9 @@
         [--demos FILE.mcap ...] [--eval-episodes 50] [--torch-threads 2] [--set k=v ...]
 
 The teacher is the engine's expert (one action per state, `VectorEnv.expert_actions()`)
-or a policy over the state vector trained with `tools/train.py --obs state` (its action
+or a policy over the state vector trained with `bge-train --obs state` (its action
 distribution is the soft target), optionally improved by H-step rollouts in a scratch copy
-of the physics (`--teacher-rollouts H`, tools/rollouts.py: the teacher's choice unless
+of the physics (`--teacher-rollouts H`, research/rollouts.py: the teacher's choice unless
 another action is clearly better with the teacher driving after it). Round 0 collects `--bc-steps` labelled steps with the
 teacher driving (each action replaced by a random one with probability `--noise`,
 DART-style, while the label stays the teacher's), optionally plus recorded expert episodes
@@ -19,7 +19,7 @@ DART-style, while the label stays the teacher's), optionally plus recorded exper
 drive (the teacher's own action with probability beta**round) for `--dagger-steps` steps,
 labels every visited state with the teacher, adds them to the data and trains on all of
 it (DAgger). The student is SB3's network for the algorithm (PPO: the SPEC §10 actor-
-critic CnnPolicy that tools/train.py builds; DQN: the CnnPolicy Q-network), trained with
+critic CnnPolicy that bge-train builds; DQN: the CnnPolicy Q-network), trained with
 cross-entropy on the teacher's distribution; random shifts of up to `--shift` px augment the
 frames (DrQ); in channels-last layout, under bf16 autocast where the CPU has bf16 units
 (`--bf16` / `--no-bf16` force it either way).
@@ -27,8 +27,8 @@ frames (DrQ); in channels-last layout, under bf16 autocast where the CPU has bf1
 The data keeps every frame once and each sample as the indices of its stacked frames, so
 memory is 1/agent_history_len of storing stacks.
 
-Outputs in OUT: model.zip (+ model.bge.json) loadable by SB3 (so `tools/train.py
---init-from OUT/model.zip` fine-tunes it) and exported by tools/export_onnx.py;
+Outputs in OUT: model.zip (+ model.bge.json) loadable by SB3 (so `bge-train
+--init-from OUT/model.zip` fine-tunes it) and exported by bge-export;
 model_round<R>.zip (the student after each round, to export an earlier one, or to continue
 from with --init-from);
 model.onnx (the engine's contract); rounds.csv (per round: samples, time, student success);
@@ -52,19 +52,20 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import rollouts as _rollouts  # noqa: E402  (the state teacher's loading and its rollout improvement)
-import train as _train  # noqa: E402  (the same network, level resolution and JSON helpers)
-from export_onnx import ExportError, export_model  # noqa: E402
+from .export import ExportError, export_model
+from . import common
+from . import nets
+from ._bge import ACTIONS
+from .teacher import RolloutImprover, load_state_policy
+from .teacher import add_args as add_rollout_args
 
 
 class DistillError(Exception):
     """A problem the user must fix; reported without a traceback."""
 
 
-log = _train.logger("distill")
+log = common.logger("distill")
 
 
 # --------------------------------------------------------------------------- data
@@ -80,7 +81,7 @@ class FrameData:
         self.idx = np.zeros((max_samples, history), np.int64)
         self.labels = np.zeros(max_samples, np.int64)
         # The teacher's action distribution (one-hot for the expert's single choice).
-        self.probs = np.zeros((max_samples, 4), np.float16)
+        self.probs = np.zeros((max_samples, ACTIONS), np.float16)
         self.n_frames = 0
         self.n = 0
         self.history = history
@@ -101,7 +102,7 @@ class FrameData:
             raise DistillError(f"the sample store is full ({len(self.labels)} samples): raise --max-samples")
         self.idx[self.n:self.n + k] = idx
         self.labels[self.n:self.n + k] = labels
-        self.probs[self.n:self.n + k] = np.eye(4, dtype=np.float16)[labels] if probs is None else probs
+        self.probs[self.n:self.n + k] = np.eye(ACTIONS, dtype=np.float16)[labels] if probs is None else probs
         if states is not None and self.states.shape[1]:
             self.states[self.n:self.n + k] = states
         self.n += k
@@ -149,7 +150,7 @@ def resolve_bf16(flag: bool | None, log) -> bool:
 
 
 class StateTeacher:
-    """A policy over the privileged state vector (`tools/train.py --obs state`, SB3 PPO/A2C
+    """A policy over the privileged state vector (`bge-train --obs state`, SB3 PPO/A2C
     MlpPolicy): its action distribution for every environment's `vec.states()`. A network
     teacher is smooth in the state, so a pixel student can imitate it far more closely than
     the rollout expert, whose near-tied choices look random from the pixels. Since each
@@ -164,8 +165,8 @@ class StateTeacher:
 
     def _load(self, path: Path) -> None:
         try:
-            self.policy = _rollouts.load_state_policy(path, self.state_len)
-        except _train.TrainError as e:
+            self.policy = load_state_policy(path, self.state_len)
+        except common.TrainError as e:
             raise DistillError(f"--teacher {e}") from e
         self.name = str(path)
 
@@ -185,7 +186,7 @@ class StateTeacher:
     def probs(self, states: np.ndarray, batch: int = 8192) -> np.ndarray:
         import torch
 
-        out = np.empty((len(states), 4), np.float32)
+        out = np.empty((len(states), ACTIONS), np.float32)
         with torch.no_grad():
             for k in range(0, len(states), batch):
                 obs = torch.from_numpy(np.ascontiguousarray(states[k:k + batch], dtype=np.float32))
@@ -211,7 +212,7 @@ class StateTeacher:
 
 
 class RolloutTeacher:
-    """A state teacher improved by rollouts (`tools/rollouts.py`): the teacher's own choice
+    """A state teacher improved by rollouts (`research/rollouts.py`): the teacher's own choice
     unless trying each action in a scratch copy of the physics, the teacher driving after
     it, shows another to be clearly better. Where it keeps the teacher's choice the target is
     the teacher's distribution (soft, as `StateTeacher`'s); where it departs, the better
@@ -219,7 +220,7 @@ class RolloutTeacher:
 
     def __init__(self, teacher: StateTeacher, level: Path, overrides: dict, curriculum: str, horizon: int,
                  margin: float, reward_scale: float, batch: int, threads: int | None):
-        self.improver = _rollouts.RolloutImprover(teacher.policy, str(level), overrides=overrides,
+        self.improver = RolloutImprover(teacher.policy, str(level), overrides=overrides,
                                                   curriculum=curriculum, horizon=horizon, margin=margin,
                                                   reward_scale=reward_scale, batch=batch, threads=threads)
         self.name = f"{teacher.name} improved by {horizon}-step rollouts (margin {margin})"
@@ -227,13 +228,13 @@ class RolloutTeacher:
     def label(self, vec, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Labels for the live environments (the others' rows are uniform and unused)."""
         n = vec.num_envs
-        labels, probs = np.zeros(n, np.int64), np.full((n, 4), 0.25, np.float32)
+        labels, probs = np.zeros(n, np.int64), np.full((n, ACTIONS), 1.0 / ACTIONS, np.float32)
         rows = np.flatnonzero(live)
         if len(rows):
             choice, own = self.improver.improve(vec.snapshots()[rows], np.asarray(vec.states())[rows])
             labels[rows], probs[rows] = choice, own
             moved = rows[choice != own.argmax(1)]
-            probs[moved] = np.eye(4, dtype=np.float32)[labels[moved]]
+            probs[moved] = np.eye(ACTIONS, dtype=np.float32)[labels[moved]]
         return labels, probs.astype(np.float16)
 
 
@@ -268,7 +269,7 @@ def make_student(algo: str, level: Path, overrides: dict, lr: float, seed: int):
     import bge.sb3
 
     env = bge.sb3.BgeVecEnv(1, str(level), **overrides)
-    kwargs = _train.default_policy_kwargs(algo, "spec")
+    kwargs = nets.default_policy_kwargs(algo, "spec")
     if algo == "ppo":
         model = sb3.PPO("CnnPolicy", env, policy_kwargs=kwargs, learning_rate=lr, seed=seed, device="cpu", verbose=0)
     else:
@@ -278,7 +279,7 @@ def make_student(algo: str, level: Path, overrides: dict, lr: float, seed: int):
 
 
 def onnx_state_dict(policy, path: Path) -> dict:
-    """The weights of an engine model (`tools/export_onnx.py`'s ONNX: the traced SB3 policy,
+    """The weights of an engine model (`bge-export`'s ONNX: the traced SB3 policy,
     its initializers named `policy.<parameter>`) as a state dict for `policy`, so that a
     shipped model is a starting point on a machine that has only the repository. The shared
     convolutional trunk is stored once, under any of its names; a bias the exporter left
@@ -573,7 +574,7 @@ def collect(vec, data: FrameData, steps: int, drive: str, model, algo, noise: fl
             actions[use_expert] = labels[use_expert]
         if replay is None:
             flip = rng.random(n) < noise
-            actions[flip] = rng.integers(0, 4, int(flip.sum()))
+            actions[flip] = rng.integers(0, ACTIONS, int(flip.sum()))
         executed[k] = actions
         vec.step(actions)
         if starts is not None and pending.any():
@@ -618,7 +619,7 @@ def bge_binary() -> Path | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="bge-distill", description=__doc__.split("\n\n")[0])
     ap.add_argument("--level", help="level file or name in levels/ (required unless --resume)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
     ap.add_argument("--resume", action="store_true",
@@ -628,14 +629,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--algo", choices=("ppo", "dqn"), default="ppo", help="the student's contract (default ppo)")
     ap.add_argument("--teacher", default="expert",
                     help="who labels: expert (the engine's privileged controller, default) or a state "
-                         "policy MODEL.zip from tools/train.py --obs state (soft targets)")
+                         "policy MODEL.zip from bge-train --obs state (soft targets)")
     ap.add_argument("--teacher-reload", action="store_true",
                     help="before each round, load a state teacher's file again if it changed (a PPO run "
                          "improving it meanwhile) and relabel every sample with it")
     ap.add_argument("--teacher-rollouts", type=int, default=0, metavar="H",
                     help="with a state teacher: label with its choice improved by H-step rollouts "
-                         "(tools/rollouts.py; 0: the teacher alone, the default)")
-    _rollouts.add_args(ap, prefix="rollout-", horizon=False)
+                         "(research/rollouts.py; 0: the teacher alone, the default)")
+    add_rollout_args(ap, prefix="rollout-", horizon=False)
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning (default 4)")
     ap.add_argument("--bc-steps", type=int, default=60000, help="expert-driven labelled steps (default 60,000)")
     ap.add_argument("--dagger-steps", type=int, default=40000, help="student-driven labelled steps per round")
@@ -690,7 +691,7 @@ def given_options(argv) -> dict:
     return vars(ap.parse_args(argv))
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     a = build_parser().parse_args(argv)
     try:
@@ -700,7 +701,7 @@ def main(argv=None) -> int:
         elif a.level is None:
             raise DistillError("--level is required (unless --resume)")
         return run(a, state)
-    except (DistillError, ExportError, _train.TrainError) as e:
+    except (DistillError, ExportError, common.TrainError) as e:
         print(f"distill: {e}", file=sys.stderr)
         return 1
 
@@ -771,7 +772,7 @@ def write_resume(out: Path, a, level: Path, level_sha256: str, round_actions: li
     tmp = out / (COLLECT_FILE + ".tmp.npz")
     np.savez_compressed(tmp, **{f"round{r}": x for r, x in enumerate(round_actions)})
     os.replace(tmp, out / COLLECT_FILE)
-    _train.write_json(out / RESUME_FILE, {
+    common.write_json(out / RESUME_FILE, {
         "version": 1, "args": saved_args(a), "level_file": str(level), "level_sha256": level_sha256,
         "rounds_done": len(rows) - 1, "model": f"model_round{len(rows) - 1}.zip", "rows": rows,
         "rng": rng.bit_generator.state, "wall_s": round(wall_s, 1)})
@@ -823,9 +824,9 @@ def run(a, resume_state: dict | None = None) -> int:
     for name in ("rounds", "bc_steps", "dagger_steps", "n_envs", "batch_size"):
         if getattr(a, name) < (0 if name == "rounds" else 1):
             raise DistillError(f"--{name.replace('_', '-')} must be at least {0 if name == 'rounds' else 1}")
-    level = _train.resolve_level(a.level)
+    level = common.resolve_level(a.level)
     level_sha256 = file_sha256(level)
-    overrides = _train.parse_kv(a.set, "--set")
+    overrides = common.parse_kv(a.set, "--set")
     out: Path = a.out
     if not a.resume and (out / RESUME_FILE).exists():
         raise DistillError(f"{out} already holds a distill run ({RESUME_FILE}): --resume continues it, "
@@ -948,23 +949,28 @@ def run(a, resume_state: dict | None = None) -> int:
         print(res.stdout)
         run_info["eval_command"] = " ".join(cmd)
     run_info.update(timesteps=data.n, wall_seconds=round(wall, 1))
-    _train.write_json(out / "run.json", run_info)
-    # What tools/model_card.py reads.
+    common.write_json(out / "run.json", run_info)
+    # What bge-card reads.
     hp = {k: getattr(a, k) for k in ("rounds", "bc_steps", "dagger_steps", "epochs", "n_envs", "batch_size", "lr",
                                      "aux", "shift", "noise", "beta", "curriculum")}
     hp["bf16"] = bf16
     hp["teacher"] = teacher.name
     hp["teacher_rollouts"] = a.teacher_rollouts
-    _train.write_json(out / "config.json", {
-        "level": level_name, "level_file": os.path.relpath(level, REPO) if Path(level).is_absolute() else str(level),
+    common.write_json(out / "config.json", {
+        "level": level_name, "level_file": common.display_path(level),
         "algo": a.algo, "policy": "CnnPolicy",
-        "network": _train.describe_arch(a.algo, "spec"), "seed": a.seed, "n_envs": a.n_envs,
+        "network": nets.describe_arch(a.algo, "spec"), "seed": a.seed, "n_envs": a.n_envs,
         "hyperparameters": hp, "timesteps_meaning": "expert-labelled samples: behaviour cloning, then DAgger",
-        "command": "python tools/distill.py " + " ".join(sys.argv[1:]) if sys.argv[1:] else "python tools/distill.py",
+        "command": common.command_line("bge-distill"),
         "notes": [f"round {r['round']}: {r['samples']} samples, student success {r['student_success']}" for r in rows]})
     log(f"done in {wall:.0f} s: {out / 'model.onnx'}")
     return 0
 
 
+def main(argv=None) -> int:
+    """The `bge-distill` command."""
+    return common.run_tool("bge-distill", lambda: _main(argv), (DistillError, common.TrainError))
+
+
 if __name__ == "__main__":
-    _train.run_tool("distill.py", main, (DistillError, _train.TrainError))
+    sys.exit(main())

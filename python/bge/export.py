@@ -3,7 +3,7 @@
 image observations) to ONNX following the BGE model contract (see models/README.md).
 
 Usage:
-    python tools/export_onnx.py MODEL.zip OUT.onnx [--algo ppo|a2c|dqn]
+    bge-export MODEL.zip OUT.onnx [--algo ppo|a2c|dqn]
         [--history-len H] [--grayscale | --rgb] [--transpose | --no-transpose]
         [--act-repeat N] [--level NAME] [--no-metadata]
 
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-EXPORTER = "tools/export_onnx.py"
+EXPORTER = "bge-export"
 OPSET = 18
 TOLERANCE = 1e-5
 ALGOS = ("ppo", "a2c", "dqn")
@@ -308,8 +308,10 @@ def export_model(model, algo: str, out_path, *, obs_meta: dict | None, level: st
     if str(space.dtype) != "uint8":
         raise ExportError(f"observation space dtype is {space.dtype}, expected uint8")
     n_actions = int(getattr(model.action_space, "n", -1))
-    if n_actions != 4:
-        raise ExportError(f"action space has {n_actions} actions, expected Discrete(4)")
+    from . import ACTIONS
+
+    if n_actions != ACTIONS:
+        raise ExportError(f"action space has {n_actions} actions, expected Discrete({ACTIONS})")
     if not getattr(model.policy, "normalize_images", True):
         raise ExportError("policy was built with normalize_images=False; the contract needs /255 in the graph")
     if obs_shape[1:] != (84, 84) and not quiet:
@@ -371,7 +373,7 @@ def export_zip(zip_path, out_path, *, algo=None, history_len=None, grayscale=Non
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="bge-export", description=__doc__.split("\n\n")[0])
     ap.add_argument("model", help="SB3 model .zip")
     ap.add_argument("out", help="output .onnx")
     ap.add_argument("--algo", choices=ALGOS, help="default: detected from the zip")
@@ -391,7 +393,7 @@ def main(argv=None) -> int:
                    grayscale=a.grayscale, transpose=a.transpose, act_repeat=a.act_repeat,
                    level=a.level, metadata=not a.no_metadata)
     except ExportError as e:
-        print(f"export_onnx: error: {e}", file=sys.stderr)
+        print(f"bge-export: error: {e}", file=sys.stderr)
         return 1
     return 0
 

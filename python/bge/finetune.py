@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Fine-tune a pixel student by PPO with a privileged critic and a teacher's pull.
 
-    python tools/finetune.py --level levels/exp3.ron --init-from models/exp3_distilled.onnx
+    bge-finetune --level levels/exp3.ron --init-from models/exp3_distilled.onnx
         --teacher models/teachers/exp3_state_teacher.zip --out runs/ft
         [--steps 3000000] [--n-envs 64] [--n-steps 128] [--epochs 4] [--minibatch 2048]
         [--lr 1e-4] [--kick 1.0] [--kick-end 0.05] [--kick-steps 2000000]
@@ -9,7 +9,7 @@
         [--train-trunk] [--eval-every 500000] [--eval-episodes 100]
 
 The actor is the engine's PPO-contract network (SB3's `CnnPolicy`, SPEC §10), started
-from a distilled student (`tools/distill.py`'s model.zip or an exported model.onnx). What
+from a distilled student (`bge-distill`'s model.zip or an exported model.onnx). What
 SB3's PPO cannot do, and why this loop is written here:
 - **A privileged critic** (asymmetric actor-critic, Pinto et al. 2017): the value
   function reads the state vector (`NativeVectorEnv.states()`), not the pixels, and starts
@@ -34,7 +34,7 @@ SB3's PPO cannot do, and why this loop is written here:
   the convolutions too, at a few hundred steps/s on 2 cores).
 
 The exported network keeps the contract: the pixel critic head is trained on the same
-returns (from detached features), so `tools/train.py --init-from` can continue it.
+returns (from detached features), so `bge-train --init-from` can continue it.
 
 Outputs in OUT: model.zip (SB3, the latest), best.zip and best.onnx (the best greedy
 evaluation so far, on episodes seeded as `bge eval --seed EVAL_SEED`), critic.pt,
@@ -53,23 +53,24 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import distill as _distill  # noqa: E402  (the student network, its loading and the greedy evaluation)
-import train as _train  # noqa: E402
-from export_onnx import export_model  # noqa: E402
+from .export import export_model
+from . import common
+from . import nets
+from . import distill
+from ._bge import ACTIONS
 
 
 class FinetuneError(Exception):
     """A problem the user must fix; reported without a traceback."""
 
 
-log = _train.logger("finetune")
+log = common.logger("finetune")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    _train.add_level_and_out(ap)
+    ap = argparse.ArgumentParser(prog="bge-finetune", description=__doc__.split("\n\n")[0])
+    common.add_level_and_out(ap)
     ap.add_argument("--init-from", type=Path, help="the student to start from (model.zip or model.onnx)")
     ap.add_argument("--teacher", type=Path, help="the state teacher (SB3 PPO MlpPolicy .zip; on --resume: the run's)")
     ap.add_argument("--resume", action="store_true",
@@ -103,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--train-trunk", action="store_true", help="train the convolutions too (slow)")
     ap.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
                     help="run the convolutions under torch.autocast(bfloat16) (default: on where the CPU has bf16 "
-                         "units, AMX or AVX512-BF16, as tools/distill.py decides; off elsewhere, where bf16 is "
+                         "units, AMX or AVX512-BF16, as bge-distill decides; off elsewhere, where bf16 is "
                          "emulated and about 13x slower); the heads and critics stay float32")
     ap.add_argument("--eval-every", type=int, default=500_000)
     ap.add_argument("--eval-episodes", type=int, default=100)
@@ -131,23 +132,21 @@ def gae(rewards, values, last_values, dones, gamma, lam):
 
 
 def write_facts(a, out: Path, level: Path, steps: int, wall: float, best: float) -> None:
-    """config.json and run.json, what tools/model_card.py reads for the card."""
-    import os
-
+    """config.json and run.json, what bge-card reads for the card."""
     hp = {k: getattr(a, k) for k in ("steps", "n_envs", "n_steps", "epochs", "minibatch", "lr", "critic_lr", "gamma",
                                      "gae_lambda", "clip", "ent", "temperature", "temperature_end", "temperature_steps",
                                      "reward_scale", "step_cost", "kick", "kick_end", "kick_steps", "train_trunk", "bf16",
                                      "eval_every", "eval_episodes", "eval_seed")}
     hp["teacher"] = str(a.teacher)
     hp["init_from"] = str(a.init_from)
-    rel = os.path.relpath(level, _distill.REPO) if Path(level).is_absolute() else str(level)
-    _train.write_json(out / "config.json", {
+    rel = common.display_path(level)
+    common.write_json(out / "config.json", {
         "level": Path(level).stem, "level_file": rel, "algo": "ppo", "policy": "CnnPolicy",
-        "network": _train.describe_arch("ppo", "spec"), "seed": a.seed, "n_envs": a.n_envs, "hyperparameters": hp,
+        "network": nets.describe_arch("ppo", "spec"), "seed": a.seed, "n_envs": a.n_envs, "hyperparameters": hp,
         "timesteps_meaning": "environment steps of PPO fine-tuning (privileged critic, kickstarting) from the student",
-        "command": "python tools/finetune.py " + " ".join(sys.argv[1:]),
+        "command": common.command_line("bge-finetune"),
         "notes": [f"best greedy success {best:.3f} over {a.eval_episodes} episodes (seed {a.eval_seed})"]})
-    _train.write_json(out / "run.json", {"timesteps": steps, "wall_seconds": round(wall, 1)})
+    common.write_json(out / "run.json", {"timesteps": steps, "wall_seconds": round(wall, 1)})
 
 
 def run(a) -> int:
@@ -159,12 +158,12 @@ def run(a) -> int:
     torch.set_num_threads(a.torch_threads)
     torch.manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
-    level = _train.resolve_level(a.level)
-    overrides = _train.parse_kv(a.set, "--set")
+    level = common.resolve_level(a.level)
+    overrides = common.parse_kv(a.set, "--set")
     out: Path = a.out
     out.mkdir(parents=True, exist_ok=True)
-    a.bf16 = _distill.resolve_bf16(a.bf16, log)
-    _train.require_at_least_one(a, ("steps", "n_envs", "n_steps", "epochs", "minibatch"), FinetuneError)
+    a.bf16 = distill.resolve_bf16(a.bf16, log)
+    common.require_at_least_one(a, ("steps", "n_envs", "n_steps", "epochs", "minibatch"), FinetuneError)
     if a.temperature_end is None:
         a.temperature_end = a.temperature
     if a.temperature_steps is None:
@@ -180,13 +179,13 @@ def run(a) -> int:
     level_name = Path(level).stem
     obs_meta = {"history_len": int(cfg["agent_history_len"]), "grayscale": bool(cfg["grayscale"]),
                 "transpose": bool(cfg["transpose"]), "act_repeat": int(cfg["agent_act_repeat"])}
-    teacher = _distill.StateTeacher(a.teacher, vec.state_len)
+    teacher = distill.StateTeacher(a.teacher, vec.state_len)
 
-    model, _env = _distill.make_student("ppo", level, overrides, a.lr, a.seed)
+    model, _env = distill.make_student("ppo", level, overrides, a.lr, a.seed)
     policy = model.policy
     start_steps, wall0 = 0, 0.0
     if a.resume:
-        _distill.init_student(model, "ppo", out / "model.zip")
+        distill.init_student(model, "ppo", out / "model.zip")
         prog = out / "progress.csv"
         if prog.is_file():
             rows = list(csv.DictReader(prog.open()))
@@ -194,7 +193,7 @@ def run(a) -> int:
             wall0 = float(rows[-1]["wall_s"]) if rows else 0.0  # wall times go on from the run's
         log(f"resumed {out / 'model.zip'} at {start_steps} steps")
     elif a.init_from is not None:
-        _distill.init_student(model, "ppo", a.init_from)
+        distill.init_student(model, "ppo", a.init_from)
         log(f"student starts from {a.init_from}")
     policy.to(memory_format=torch.channels_last)
     policy.set_training_mode(False)
@@ -242,13 +241,13 @@ def run(a) -> int:
     b_states = np.zeros((T, n, state_len), np.float32)
     b_act = np.zeros((T, n), np.int64)
     b_logp = np.zeros((T, n), np.float32)
-    b_tprobs = np.zeros((T, n, 4), np.float32)
+    b_tprobs = np.zeros((T, n, ACTIONS), np.float32)
     b_rew = np.zeros((T, n), np.float32)
     b_done = np.zeros((T, n), np.float32)
     b_val = np.zeros((T, n), np.float32)
 
-    progress = _train.CsvLog(out / "progress.csv")
-    evals = _train.CsvLog(out / "evals.csv")
+    progress = common.CsvLog(out / "progress.csv")
+    evals = common.CsvLog(out / "evals.csv")
     best = -1.0
     if (out / "evals.csv").stat().st_size > 0 and a.resume:
         for r in csv.DictReader((out / "evals.csv").open()):
@@ -262,7 +261,7 @@ def run(a) -> int:
     def evaluate_and_save(at: int) -> None:
         nonlocal best
         policy.set_training_mode(False)
-        succ = _distill.evaluate_student(bge, "ppo", model, level, overrides, a.eval_episodes, a.eval_seed, False)
+        succ = distill.evaluate_student(bge, "ppo", model, level, overrides, a.eval_episodes, a.eval_seed, False)
         evals.write({"steps": at, "success": succ, "episodes": a.eval_episodes, "seed": a.eval_seed})
         log(f"eval at {at} steps: greedy success {succ:.3f} over {a.eval_episodes} episodes (seed {a.eval_seed})")
         model.save(out / "model.zip")
@@ -294,7 +293,7 @@ def run(a) -> int:
             b_feat[t] = feat.numpy()
             b_act[t] = act.numpy()
             vec.step(b_act[t])
-            r = _train.shaped(rew_buf.astype(np.float32), a.reward_scale, a.step_cost)
+            r = common.shaped(rew_buf.astype(np.float32), a.reward_scale, a.step_cost)
             ended = term_buf | trunc_buf
             ep_ret += rew_buf
             if ended.any():
@@ -327,7 +326,7 @@ def run(a) -> int:
         f_states = torch.from_numpy(b_states.reshape(N, state_len))
         f_act = torch.from_numpy(b_act.reshape(N))
         f_logp = torch.from_numpy(b_logp.reshape(N))
-        f_tp = torch.from_numpy(b_tprobs.reshape(N, 4))
+        f_tp = torch.from_numpy(b_tprobs.reshape(N, ACTIONS))
         f_adv = torch.from_numpy(adv.reshape(N))
         f_ret = torch.from_numpy(ret.reshape(N))
         if a.train_trunk:
@@ -420,9 +419,14 @@ def parse(argv=None) -> argparse.Namespace:
     return a
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     return run(parse(argv))
 
 
+def main(argv=None) -> int:
+    """The `bge-finetune` command."""
+    return common.run_tool("bge-finetune", lambda: _main(argv), (FinetuneError, distill.DistillError, common.TrainError))
+
+
 if __name__ == "__main__":
-    _train.run_tool("finetune.py", main, (FinetuneError, _distill.DistillError, _train.TrainError))
+    sys.exit(main())

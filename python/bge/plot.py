@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Draw SPEC §9's training curves from tools/train.py runs.
+"""Draw SPEC §9's training curves from bge-train runs.
 
 Usage:
-    python tools/plot.py RUN_DIR... --out PNG_DIR [--baseline REPORT.json] [--label NAME]...
+    bge-plot RUN_DIR... --out PNG_DIR [--baseline REPORT.json] [--label NAME]...
 
 Reads RUN_DIR/eval.csv of every run and writes four PNGs to PNG_DIR, the runs overlaid:
   mean_reward.png   mean evaluation reward, with a ±std band
@@ -130,7 +130,7 @@ def plot(runs: list[tuple[str, dict]], out_dir: Path, baseline: dict | None, tit
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(prog="bge-plot", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="\n\n".join(__doc__.split("\n\n")[1:]))
     ap.add_argument("runs", nargs="+", type=Path, help="run directories (each with eval.csv)")
@@ -146,13 +146,13 @@ def main(argv=None) -> int:
         for k, r in enumerate(a.runs):
             d = read_run(r)
             if not d["timesteps"]:
-                print(f"plot: warning: {r / 'eval.csv'} has no rows", file=sys.stderr)
+                print(f"bge-plot: warning: {r / 'eval.csv'} has no rows", file=sys.stderr)
             runs.append((a.label[k] if a.label else run_label(r), d))
         baseline = read_baseline(a.baseline) if a.baseline else None
         for p in plot(runs, a.out, baseline, a.title):
             print(f"wrote {p}")
     except PlotError as e:
-        print(f"plot: error: {e}", file=sys.stderr)
+        print(f"bge-plot: error: {e}", file=sys.stderr)
         return 1
     return 0
 

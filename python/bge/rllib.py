@@ -16,7 +16,7 @@
   observation (divided by 255 inside, as the engine's models do). It is the network of the
   engine's PPO contract, layer for layer, so a trained module becomes an engine model by
   copying its weights into SB3's ``CnnPolicy`` (:func:`to_sb3`, used by
-  ``tools/rllib_train.py``, which exports through ``tools/export_onnx.py``), and a shipped
+  ``bge-rllib-train``, which exports through ``bge-export``), and a shipped
   model is a starting point (:func:`from_sb3`).
 
 RLlib pins ``gymnasium==1.2.2``; ``tools/requirements.txt`` follows it.
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 ENV_NAME = "bge"
 
-#: SPEC §10's layer names in SB3's ``CnnPolicy`` (tools/train.py's "spec" network) for
+#: SPEC §10's layer names in SB3's ``CnnPolicy`` (bge-train's "spec" network) for
 #: each of this module's parameters.
 _SB3_NAMES = {
     "trunk.0": "features_extractor.cnn.0",
@@ -60,7 +60,7 @@ def to_sb3(weights: dict) -> dict:
 
 def from_sb3(state: dict) -> dict:
     """An SB3 ``CnnPolicy`` state dict of the engine's PPO network (what
-    ``tools/distill.py`` reads from a shipped model) as :class:`NatureCnnModule` weights; a
+    ``bge-distill`` reads from a shipped model) as :class:`NatureCnnModule` weights; a
     missing layer is a KeyError naming it."""
     out = {}
     for layer, sb3 in _SB3_NAMES.items():
@@ -96,9 +96,10 @@ def _module_class():
     global _CLASS
     if _CLASS is not None:
         return _CLASS
-    import torch
     from torch import nn
     from ray.rllib.core.columns import Columns
+
+    from .nets import flat_features, nature_convs
     from ray.rllib.core.rl_module.apis import ValueFunctionAPI
     from ray.rllib.core.rl_module.torch import TorchRLModule
 
@@ -107,14 +108,9 @@ def _module_class():
         FC 512 ReLU → logits for the actor, FC 512 ReLU → 1 for the critic."""
 
         def setup(self):
-            c, h, w = self.observation_space.shape
-            self.trunk = nn.Sequential(
-                nn.Conv2d(c, 32, kernel_size=8, stride=4), nn.ReLU(),
-                nn.Conv2d(32, 64, kernel_size=4, stride=2), nn.ReLU(),
-                nn.Conv2d(64, 64, kernel_size=3, stride=1), nn.ReLU(),
-                nn.Flatten())
-            with torch.no_grad():
-                n_flat = int(self.trunk(torch.zeros(1, c, h, w)).shape[1])
+            shape = self.observation_space.shape
+            self.trunk = nature_convs(shape[0])
+            n_flat = flat_features(self.trunk, shape)
             self.pi = nn.Sequential(nn.Linear(n_flat, 512), nn.ReLU())
             self.logits = nn.Linear(512, int(self.action_space.n))
             self.vf = nn.Sequential(nn.Linear(n_flat, 512), nn.ReLU())

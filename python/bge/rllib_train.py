@@ -2,7 +2,7 @@
 """Train a BGE pixel policy with RLlib's PPO, on one machine or a Ray cluster, and export it
 to the engine's ONNX contract.
 
-    python tools/rllib_train.py --level exp3 --out runs/rl1 --iterations 50
+    bge-rllib-train --level exp3 --out runs/rl1 --iterations 50
         [--num-envs 16] [--env-runners 0] [--address auto] [--init-from models/exp3_distilled.onnx]
         [--lr 2.5e-4] [--train-batch 2048] [--minibatch 256] [--epochs 4] [--gamma 0.99] [--seed 0]
         [--set KEY=VALUE ...] [--resume]
@@ -11,12 +11,12 @@ The environment and the network come from `bge.rllib`: BGE's native vector env o
 runner (`--num-envs` each; `--env-runners 0` samples in this process, more are Ray actors,
 spread over the cluster `--address` names), and SPEC §10's network as an RLModule. Because
 that module is the engine's PPO network layer for layer, the export copies its weights into
-SB3's `CnnPolicy` and goes through `tools/export_onnx.py` like every other engine model
+SB3's `CnnPolicy` and goes through `bge-export` like every other engine model
 (checked there against ONNX Runtime); there is no second exporter.
 
 Outputs in OUT: checkpoint/ (RLlib's `algo.save_to_path`, what `--resume` restores),
 model.zip (the SB3 copy), model.onnx (the engine model: `bge eval --policy OUT/model.onnx`),
-progress.csv (per iteration), config.json and run.json (for `tools/model_card.py`).
+progress.csv (per iteration), config.json and run.json (for `bge-card`).
 """
 from __future__ import annotations
 
@@ -26,23 +26,23 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import distill as _distill  # noqa: E402  (the SB3 student network and its loading)
-import train as _train  # noqa: E402
-from export_onnx import export_model  # noqa: E402
+from .export import export_model
+from . import common
+from . import nets
+from . import distill
 
 
 class RllibTrainError(Exception):
     """A problem the user must fix; reported without a traceback."""
 
 
-log = _train.logger("rllib_train")
+log = common.logger("rllib_train")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    _train.add_level_and_out(ap)
+    ap = argparse.ArgumentParser(prog="bge-rllib-train", description=__doc__.split("\n\n")[0])
+    common.add_level_and_out(ap)
     ap.add_argument("--iterations", type=int, default=10, help="RLlib training iterations (each --train-batch steps)")
     ap.add_argument("--num-envs", type=int, default=8, help="environments per env runner (one native vector env)")
     ap.add_argument("--env-runners", type=int, default=0, help="remote env runners (0: sample in this process)")
@@ -65,7 +65,7 @@ def run(a) -> int:
     import bge.rllib
     from ray.rllib.core import DEFAULT_MODULE_ID
 
-    _train.require_at_least_one(a, ("iterations", "num_envs", "train_batch", "minibatch", "epochs"), RllibTrainError)
+    common.require_at_least_one(a, ("iterations", "num_envs", "train_batch", "minibatch", "epochs"), RllibTrainError)
     if a.env_runners < 0:
         raise RllibTrainError("--env-runners must not be negative")
     if a.minibatch > a.train_batch:
@@ -74,8 +74,8 @@ def run(a) -> int:
         raise RllibTrainError(f"--resume: {a.out / 'checkpoint'} is not an RLlib checkpoint directory")
     if a.init_from is not None and not a.init_from.is_file():
         raise RllibTrainError(f"--init-from {a.init_from}: no such file")
-    level = _train.resolve_level(a.level)
-    overrides = _train.parse_kv(a.set, "--set")
+    level = common.resolve_level(a.level)
+    overrides = common.parse_kv(a.set, "--set")
     a.out.mkdir(parents=True, exist_ok=True)
     # The level is checked (and its observation settings read) before Ray starts.
     try:
@@ -103,7 +103,7 @@ def run(a) -> int:
     for k, r in enumerate(runners):
         log(f"env runner {k}: {r}")
     # The SB3 twin of the module: the starting point's loader and the exporter's input.
-    model, _env = _distill.make_student("ppo", level, overrides, a.lr, a.seed)
+    model, _env = distill.make_student("ppo", level, overrides, a.lr, a.seed)
     start_steps, wall_offset = 0, 0.0
     if a.resume:
         algo.restore_from_path(str((a.out / "checkpoint").resolve()))
@@ -111,12 +111,12 @@ def run(a) -> int:
         start_steps, wall_offset = int(facts.get("timesteps", 0)), float(facts.get("wall_seconds", 0.0))
         log(f"resumed {a.out / 'checkpoint'} at {start_steps} steps")
     elif a.init_from is not None:
-        _distill.init_student(model, "ppo", a.init_from)
+        distill.init_student(model, "ppo", a.init_from)
         algo.learner_group.set_weights({DEFAULT_MODULE_ID: bge.rllib.from_sb3(model.policy.state_dict())})
         algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group, inference_only=True)
         log(f"the module starts from {a.init_from}")
 
-    progress = _train.CsvLog(a.out / "progress.csv")
+    progress = common.CsvLog(a.out / "progress.csv")
     t0 = time.time()
     steps = start_steps
     for it in range(a.iterations):
@@ -141,20 +141,25 @@ def run(a) -> int:
     hp = {k: getattr(a, k) for k in ("iterations", "num_envs", "env_runners", "lr", "train_batch", "minibatch",
                                      "epochs", "gamma")}
     hp["init_from"] = str(a.init_from) if a.init_from else None
-    _train.write_json(a.out / "config.json", {
+    common.write_json(a.out / "config.json", {
         "level": Path(level).stem, "level_file": str(a.level), "algo": "ppo", "policy": "RLlib NatureCnnModule",
-        "network": _train.describe_arch("ppo", "spec"), "seed": a.seed, "n_envs": a.num_envs * max(1, a.env_runners),
+        "network": nets.describe_arch("ppo", "spec"), "seed": a.seed, "n_envs": a.num_envs * max(1, a.env_runners),
         "hyperparameters": hp, "timesteps_meaning": "environment steps of RLlib PPO",
-        "command": "python tools/rllib_train.py " + " ".join(sys.argv[1:])})
-    _train.write_json(a.out / "run.json", {"timesteps": steps, "wall_seconds": round(wall, 1)})
+        "command": common.command_line("bge-rllib-train")})
+    common.write_json(a.out / "run.json", {"timesteps": steps, "wall_seconds": round(wall, 1)})
     log(f"done: {steps} steps in {wall:.0f} s; {a.out / 'checkpoint'}, {a.out / 'model.onnx'}")
     algo.stop()
     return 0
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     return run(build_parser().parse_args(argv))
 
 
+def main(argv=None) -> int:
+    """The `bge-rllib-train` command."""
+    return common.run_tool("bge-rllib-train", lambda: _main(argv), (RllibTrainError, distill.DistillError, common.TrainError))
+
+
 if __name__ == "__main__":
-    _train.run_tool("rllib_train.py", main, (RllibTrainError, _distill.DistillError, _train.TrainError))
+    sys.exit(main())

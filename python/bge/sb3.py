@@ -6,10 +6,10 @@ end of every episode (SB3's ``EvalCallback`` and ``Monitor`` read it).
 
 ``obs_type="state"`` observes the documented float32 state vector instead of the pixels
 (the raster is skipped, so training runs at physics speed): the privileged teacher that
-``tools/distill.py --teacher`` distils into a pixel student.
+``bge-distill --teacher`` distils into a pixel student.
 
 ``demo_starts`` (rows of ``NativeVectorEnv.snapshots()``, e.g. the states of the expert's
-successful episodes from ``tools/demo_starts.py``) starts a share ``demo_start_prob`` of the
+successful episodes from ``research/demo_starts.py``) starts a share ``demo_start_prob`` of the
 episodes from a state a demonstration visited instead of a fresh layout (reference-state
 initialisation): a learner sees the late stages of the task, pushing the goal home, from
 its first updates instead of only after it has learnt to get there.
@@ -24,7 +24,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from . import _entropy_seed, _fps, resolve_level
-from ._bge import NativeVectorEnv
+from ._bge import ACTIONS, NativeVectorEnv, state_layout
 
 
 class SubEnv:
@@ -81,7 +81,7 @@ class BgeVecEnv(VecEnv):
             obs_space = spaces.Box(-np.inf, np.inf, (self._native.state_len,), np.float32)
         else:
             obs_space = spaces.Box(0, 255, self._native.obs_shape, np.uint8)
-        super().__init__(num_envs, obs_space, spaces.Discrete(4))
+        super().__init__(num_envs, obs_space, spaces.Discrete(ACTIONS))
         self._obs, self._rewards, self._terminated, self._truncated, self._final = self._native.buffers()
         if obs_type == "state":
             self._obs = self._native.states()  # rewritten in place by every states() call
@@ -191,16 +191,25 @@ class BgeVecEnv(VecEnv):
 
 # --------------------------------------------------------------------------- the seen state
 
-#: The state vector's layout (levels/README.md, `src/state.rs`): values before the clutter
-#: slots and values per slot.
-STATE_HEAD, STATE_SLOT = 21, 12
+#: The state vector's layout, read from the binding (`bge.state_layout`, the table in
+#: `src/state.rs`): values before the clutter slots and values per slot.
+_LAYOUT = state_layout(0)
+STATE_HEAD, STATE_SLOT = _LAYOUT["head_len"], _LAYOUT["slot_len"]
+
+
+def _indices(*names) -> tuple:
+    return tuple(i for n in names for i in range(*_LAYOUT["head"][n]))
+
+
 #: Each body's "inside the agent's view" flag, and the values that describe it (what a
 #: pixel policy cannot know while the body is outside its view): the goal's position,
 #: angle, velocity and world position; the target's position and world position. A clutter
-#: slot's flag is at offset 7 and covers the whole slot, its presence included.
-GOAL_IN_VIEW, GOAL_FIELDS = 13, (7, 8, 9, 10, 11, 12, 17, 18)
-TARGET_IN_VIEW, TARGET_FIELDS = 16, (14, 15, 19, 20)
-SLOT_IN_VIEW = 7
+#: slot's flag covers the whole slot, its presence included.
+GOAL_IN_VIEW = _LAYOUT["head"]["goal_in_view"][0]
+GOAL_FIELDS = _indices("goal_position", "goal_angle", "goal_velocity", "goal_world")
+TARGET_IN_VIEW = _LAYOUT["head"]["target_in_view"][0]
+TARGET_FIELDS = _indices("target_position", "target_world")
+SLOT_IN_VIEW = _LAYOUT["slot"]["in_view"][0]
 
 
 def seen_state_gate(states):
@@ -229,7 +238,7 @@ except ImportError:  # pragma: no cover - SB3 is what this module is for
 
 class SeenState(_Extractor):
     """SB3 features extractor for a state policy that must act on what a pixel policy can
-    see (`tools/train.py --obs state --state-view seen`): the state vector with every body
+    see (`bge-train --obs state --state-view seen`): the state vector with every body
     outside the agent's view zeroed (`seen_state_gate`). It has no weights, so a policy
     trained on the full state (SB3's `FlattenExtractor`) loads into it unchanged, and a
     saved model applies it wherever it is loaded (distillation, fine-tuning, rollouts)."""

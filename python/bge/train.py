@@ -16,19 +16,17 @@ Output directory (default runs/<level>-<algo>-<seed>):
   tb/                         TensorBoard: SB3's rollout/train scalars, eval/*, curriculum/*
   checkpoints/model_<T>_steps.zip (+ .bge.json sidecar; DQN replay buffer with --save-buffer)
   final.zip, best.zip         the last model and the one with the best eval mean reward
-  best.onnx                   best.zip exported by tools/export_onnx.py (unless --no-export)
+  best.onnx                   best.zip exported by bge-export (unless --no-export)
   run.json                    level, algo, hyperparameters, timesteps, wall time, steps/s, versions
 
-Example:
-  PY="$(bash tools/venv.sh train tools/requirements.txt)/bin/python"
-  $PY tools/train.py --algo ppo --level exp3 --timesteps 2000000
-  $PY tools/train.py --algo ppo --level exp3 --timesteps 4000000 --resume
-  $PY tools/plot.py runs/exp3-ppo-0 --out plots/
+Example (`pip install 'bge-gripper[train]'`, or the venv of `bash tools/venv.sh train tools/requirements.txt`):
+  bge-train --algo ppo --level exp3 --timesteps 2000000
+  bge-train --algo ppo --level exp3 --timesteps 4000000 --resume
+  bge-plot runs/exp3-ppo-0 --out plots/
 """
 from __future__ import annotations
 
 import argparse
-import ast
 import csv
 import importlib
 import inspect
@@ -43,8 +41,10 @@ import sys
 import time
 from pathlib import Path
 
-TOOLS = Path(__file__).resolve().parent
-REPO = TOOLS.parent
+from .common import (TrainError, jsonable, load_bge, logger, parse_kv, resolve_level, shaped,
+                     write_json)
+from .nets import default_policy_kwargs, describe_arch
+
 ALGOS = ("ppo", "a2c", "dqn")
 EVAL_COLUMNS = ("timesteps", "wall_seconds", "mean_reward", "std_reward", "mean_length",
                 "success_rate", "efficiency")
@@ -73,138 +73,7 @@ DQN_MEMORY_NOTE = (
     "(SB3 requires the latter with the former: truncated episodes are stored as terminal). "
     "Override with --hp buffer_size=... --hp optimize_memory_usage=False ...")
 
-# SPEC §7 defaults of the observation keys (used when neither the env nor the level says).
-
-
-class TrainError(Exception):
-    """A problem the user must fix; reported without a traceback."""
-
-
-def logger(tool: str):
-    """The tools' progress lines: `[TOOL HH:MM:SS] message`, flushed at once."""
-    import time as _time
-
-    def log(msg: str) -> None:
-        print(f"[{tool} {_time.strftime('%H:%M:%S')}] {msg}", flush=True)
-
-    return log
-
-
 log = logger("train")
-
-
-def require_at_least_one(a, names, error) -> None:
-    """Raises `error` naming the first of the arguments `names` (attribute names of `a`)
-    that is below 1."""
-    for name in names:
-        if getattr(a, name) < 1:
-            raise error(f"--{name.replace('_', '-')} must be at least 1")
-
-
-class CsvLog:
-    """Rows appended to a CSV file, flushed one by one; the header (the first row's keys)
-    is written when the file is new, so a resumed run appends to its own log."""
-
-    def __init__(self, path: Path):
-        self._f = Path(path).open("a", newline="")
-        self._w = None
-
-    def write(self, row: dict) -> None:
-        if self._w is None:
-            self._w = csv.DictWriter(self._f, fieldnames=list(row))
-            if self._f.tell() == 0:
-                self._w.writeheader()
-        self._w.writerow(row)
-        self._f.flush()
-
-    def close(self) -> None:
-        self._f.close()
-
-
-def run_tool(script: str, main, errors) -> None:
-    """Runs a tool's `main()` and exits with its status; an error of the kinds `errors` (a
-    problem the user must fix) prints as one line, `SCRIPT: error: ...`, and exits 2."""
-    try:
-        sys.exit(main())
-    except errors as e:
-        print(f"{script}: error: {e}", file=sys.stderr)
-        sys.exit(2)
-
-
-def add_level_and_out(ap, out_help: str = "the run directory") -> None:
-    """The two arguments every training tool takes first."""
-    ap.add_argument("--level", required=True, help="level file or name in levels/")
-    ap.add_argument("--out", type=Path, required=True, help=out_help)
-
-
-# --------------------------------------------------------------------------- helpers
-
-def parse_kv(items, what: str) -> dict:
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise TrainError(f"{what} {item!r}: expected key=value")
-        k, v = item.split("=", 1)
-        k = k.strip()
-        if not k.isidentifier():
-            raise TrainError(f"{what} {item!r}: {k!r} is not a valid key")
-        try:
-            out[k] = ast.literal_eval(v.strip())
-        except (ValueError, SyntaxError):
-            out[k] = v.strip()  # e.g. reward_func=sparse, device=cuda
-    return out
-
-
-def jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, (bool, int, float, str)) or x is None:
-        if isinstance(x, float) and not math.isfinite(x):
-            return str(x)
-        return x
-    if isinstance(x, type):
-        return f"{x.__module__}.{x.__qualname__}"
-    if hasattr(x, "item"):
-        try:
-            return x.item()
-        except (ValueError, TypeError):
-            pass
-    return repr(x)
-
-
-def write_json(path: Path, data) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(jsonable(data), indent=2) + "\n")
-    os.replace(tmp, path)
-
-
-def resolve_level(s: str) -> Path:
-    """A level file, or the shipped level of that name (the binding's own lookup)."""
-    try:
-        return Path(load_bge().resolve_level(s))
-    except FileNotFoundError as e:
-        raise TrainError(f"level {s!r}: {e}") from e
-
-
-def load_bge():
-    """The `bge` module (the Python binding)."""
-    try:
-        import bge  # noqa: PLC0415
-        import bge.sb3  # noqa: F401, PLC0415
-    except ImportError as e:
-        raise TrainError(f"cannot import bge ({e}); install the Python binding into this venv") from e
-    return bge
-
-
-def shaped(rewards, scale: float, step_cost: float = 0.0, failure_cost: float = 0.0, failed=None):
-    """The training reward of `shape_rewards`: `(r - step_cost - failure_cost * failed) *
-    scale`, for an array of the level's rewards (and of which steps ended in failure)."""
-    r = rewards - step_cost
-    if failure_cost and failed is not None:
-        r = r - failure_cost * failed
-    return r * scale
 
 
 def shape_rewards(venv, scale: float, step_cost: float = 0.0, failure_cost: float = 0.0):
@@ -277,9 +146,9 @@ def versions(bge) -> dict:
             v[name] = None
     v["bge"] = getattr(bge, "__version__", None)
     try:
-        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
                                 text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain"], capture_output=True,
+        dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True,
                                text=True, timeout=10).stdout.strip()
         v["git_commit"] = commit + ("-dirty" if dirty else "") if commit else None
     except Exception:  # noqa: BLE001
@@ -287,80 +156,20 @@ def versions(bge) -> dict:
     return v
 
 
-# --------------------------------------------------------------------------- network
-
-_TRUNK = None
-
-
-def nature_trunk_class():
-    """SPEC §10's shared trunk for PPO/A2C: the Nature CNN's three convs + flatten (3136
-    features), without SB3 NatureCNN's own FC 512 (the actor and critic get an FC 512 each
-    through net_arch). Built in a function so cloudpickle stores it by value in the zip:
-    loading the model (e.g. in tools/export_onnx.py) does not need this file."""
-    global _TRUNK
-    if _TRUNK is None:
-        import torch as th
-        from torch import nn
-        from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-
-        class NatureCNNTrunk(BaseFeaturesExtractor):
-            def __init__(self, observation_space, features_dim: int = 0):
-                n_in = observation_space.shape[0]
-                cnn = nn.Sequential(
-                    nn.Conv2d(n_in, 32, kernel_size=8, stride=4), nn.ReLU(),
-                    nn.Conv2d(32, 64, kernel_size=4, stride=2), nn.ReLU(),
-                    nn.Conv2d(64, 64, kernel_size=3, stride=1), nn.ReLU(),
-                    nn.Flatten())
-                with th.no_grad():
-                    n_flat = int(cnn(th.zeros((1, *observation_space.shape))).shape[1])
-                super().__init__(observation_space, n_flat)
-                self.cnn = cnn
-
-            def forward(self, observations):
-                return self.cnn(observations)
-
-        _TRUNK = NatureCNNTrunk
-    return _TRUNK
-
-
-#: The state teacher's network (--obs state): separate actor and critic MLPs.
-STATE_NET = [256, 256]
-
-
-def default_policy_kwargs(algo: str, arch: str, obs_type: str = "pixels") -> dict:
-    if obs_type != "pixels":
-        from torch import nn
-
-        if algo == "dqn":
-            return dict(net_arch=STATE_NET, activation_fn=nn.ReLU)
-        return dict(net_arch=dict(pi=STATE_NET, vf=STATE_NET), activation_fn=nn.ReLU)
-    if algo == "dqn" or arch == "sb3":
-        return {}  # DQN CnnPolicy is already NatureCNN (FC 512) -> 4 Q-values
-    from torch import nn
-
-    return dict(features_extractor_class=nature_trunk_class(), features_extractor_kwargs={},
-                net_arch=dict(pi=[512], vf=[512]), activation_fn=nn.ReLU)
-
-
-def describe_arch(algo: str, arch: str, obs_type: str = "pixels") -> str:
-    if obs_type != "pixels":
-        mlp = " -> ".join(str(n) for n in STATE_NET)
-        head = "4 Q-values" if algo == "dqn" else "actor 4 logits; critic MLP " + mlp + " -> 1"
-        return f"state vector -> MLP {mlp} (ReLU) -> {head} (SB3 MlpPolicy)"
-    if algo == "dqn":
-        return "NatureCNN (3 convs, FC 512) -> 4 Q-values (SB3 DQN CnnPolicy)"
-    if arch == "sb3":
-        return "SB3 CnnPolicy: NatureCNN with a shared FC 512 -> actor 4 / critic 1"
-    return "SPEC §10: shared Nature convs (3136) -> FC 512 ReLU actor -> 4 logits, FC 512 ReLU critic -> 1"
-
-
 # --------------------------------------------------------------------------- state layouts
 
 # The state vector's layouts (levels/README.md): (values before the clutter slots, values per
 # slot). Version 2 added the goal's and the target's world positions to the head and each
 # clutter item's velocity and world position to its slot; the earlier fields kept their order.
-STATE_LAYOUT_V1 = (17, 8)
-STATE_LAYOUT_V2 = (21, 12)
+STATE_LAYOUT_V1 = (17, 8)  # history: the layout before version 2 (no longer in the engine)
+
+
+def state_layout_v2() -> tuple[int, int]:
+    """(head values, values per slot) of today's layout, from the binding."""
+    from . import state_layout
+
+    lay = state_layout(0)
+    return lay["head_len"], lay["slot_len"]
 
 
 def state_column_map(old_dim: int, new_dim: int):
@@ -368,7 +177,7 @@ def state_column_map(old_dim: int, new_dim: int):
     as an index array, or None when the two lengths are not such a pair."""
     import numpy as np
 
-    (h1, c1), (h2, c2) = STATE_LAYOUT_V1, STATE_LAYOUT_V2
+    (h1, c1), (h2, c2) = STATE_LAYOUT_V1, state_layout_v2()
     if (old_dim - h1) % c1 or old_dim < h1:
         return None
     k = (old_dim - h1) // c1
@@ -473,7 +282,7 @@ class Run:
         write_json(zip_path.with_name(zip_path.name[:-4] + ".bge.json"), d)
 
     def save_model(self, model, path: Path) -> None:
-        # Written whole, then moved into place: a reader (tools/distill.py --teacher-reload)
+        # Written whole, then moved into place: a reader (bge-distill --teacher-reload)
         # never sees half a file.
         tmp = path.with_name(path.stem + ".part.zip")
         model.save(str(tmp))
@@ -575,7 +384,7 @@ def evaluate_and_record(model, run: Run, evaluator: Evaluator, tb_formats) -> di
 def build_parser() -> argparse.ArgumentParser:
     doc = __doc__.split("\n\n")
     ap = argparse.ArgumentParser(
-        description="\n\n".join(doc[:3]),
+        prog="bge-train", description="\n\n".join(doc[:3]),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="\n\n".join(doc[3:]) + f"""
 
@@ -608,10 +417,10 @@ a saved replay buffer (--save-buffer) refills it for learning_starts steps befor
     ap.add_argument("--save-buffer", action="store_true", help="DQN: also save the replay buffer with each checkpoint")
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in OUT")
     ap.add_argument("--init-from", type=Path, metavar="MODEL.zip",
-                    help="start from this SB3 model's network weights (e.g. a tools/distill.py student)")
+                    help="start from this SB3 model's network weights (e.g. a bge-distill student)")
     ap.add_argument("--obs", choices=("pixels", "state"), default=None,
                     help="observation: pixels (default; an engine policy, exported to ONNX) or the "
-                         "privileged state vector (a teacher for tools/distill.py --teacher; MlpPolicy)")
+                         "privileged state vector (a teacher for bge-distill --teacher; MlpPolicy)")
     ap.add_argument("--state-view", choices=("full", "seen"), default=None,
                     help="--obs state: the whole state vector (full, default), or only what the agent's view "
                          "shows (seen: bodies outside it read as zeros; a teacher a pixel student can imitate)")
@@ -623,7 +432,7 @@ a saved replay buffer (--save-buffer) refills it for learning_starts steps befor
                     help="training only: subtract this from the reward of a step that ends in failure (default 0)")
     ap.add_argument("--demo-starts", type=Path, metavar="DEMOS.npz",
                     help="start a share of the training episodes from states of demonstrations "
-                         "(tools/demo_starts.py) instead of fresh layouts")
+                         "(python -m research.demo_starts) instead of fresh layouts")
     ap.add_argument("--demo-start-prob", type=float, default=0.5,
                     help="the share of episodes --demo-starts starts (default 0.5)")
     ap.add_argument("--no-export", action="store_true", help="do not export best.onnx")
@@ -674,7 +483,7 @@ def resolve_config(a) -> tuple[dict, Path]:
             raise TrainError(f"--{name.replace('_', '-')} {v} must be a number >= 0")
     if not 0.0 <= a.demo_start_prob <= 1.0:
         raise TrainError(f"--demo-start-prob {a.demo_start_prob} must lie in [0, 1]")
-    level = resolve_level(a.level or str(REPO / "levels" / "default.ron"))
+    level = resolve_level(a.level or "default")
     seed = 0 if a.seed is None else a.seed
     n_envs = a.n_envs or (1 if algo == "dqn" else 8)
     arch = a.arch or "spec"
@@ -747,7 +556,7 @@ def main(argv=None) -> int:
     try:
         return train(a)
     except TrainError as e:
-        print(f"train: error: {e}", file=sys.stderr)
+        print(f"bge-train: error: {e}", file=sys.stderr)
         return 2
 
 
@@ -929,7 +738,7 @@ def train(a) -> int:
         if not (out / "best.zip").is_file():
             run.save_model(model, out / "best.zip")  # no evaluation ran: best = final
         if obs_type != "pixels":
-            log("a state policy is a privileged teacher (tools/distill.py --teacher), not an engine "
+            log("a state policy is a privileged teacher (bge-distill --teacher), not an engine "
                 "policy: no ONNX export")
         elif not a.no_export:
             try:
@@ -964,8 +773,7 @@ def _sigterm_to_interrupt(signum, frame):
 
 
 def export_best(out: Path, algo: str, obs_meta: dict, level_name: str) -> dict:
-    sys.path.insert(0, str(TOOLS))
-    import export_onnx  # noqa: PLC0415
+    from . import export as export_onnx  # noqa: PLC0415
 
     src, dst = out / "best.zip", out / "best.onnx"
     try:

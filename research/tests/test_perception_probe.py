@@ -1,4 +1,4 @@
-"""tools/perception_probe.py: the canonical seen state, and both probes at tiny sizes."""
+"""research/perception_probe.py: the canonical seen state, and both probes at tiny sizes."""
 
 import json
 import subprocess
@@ -6,10 +6,9 @@ import sys
 
 import numpy as np
 
-from conftest import ROOT
+from tests.python.conftest import ROOT
 
-sys.path.insert(0, str(ROOT / "tools"))
-import perception_probe as pp  # noqa: E402
+from research import perception_probe as pp
 
 LEVEL = str(ROOT / "levels/exp3.ron")
 TEACHER = str(ROOT / "models/teachers/exp3_seen_teacher.zip")
@@ -73,7 +72,7 @@ def test_decode_inverts_encode_on_canonical_states():
 
 def test_both_probes_run_and_report(tmp_path):
     out = tmp_path / "t.json"
-    r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), "teacher", "--level", LEVEL,
+    r = subprocess.run([sys.executable, "-m", "research.perception_probe", "teacher", "--level", LEVEL,
                         "--teacher", TEACHER, "--episodes", "3", "--vel-noise", "0.1", "--json", str(out)],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
@@ -82,7 +81,7 @@ def test_both_probes_run_and_report(tmp_path):
     assert all(abs(x["success"] + x["failure"] + x["truncation"] - 1) < 1e-9 for x in rows)
     for arch in ("nature", "ssm", "values"):
         out = tmp_path / f"l-{arch}.json"
-        r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), "localize", "--level", LEVEL,
+        r = subprocess.run([sys.executable, "-m", "research.perception_probe", "localize", "--level", LEVEL,
                             "--teacher", TEACHER, "--samples", "320", "--steps", "2", "--eval-every", "1",
                             "--batch-size", "16", "--n-envs", "16", "--arch", arch, "--json", str(out)],
                            capture_output=True, text=True, timeout=600)
@@ -112,7 +111,7 @@ def test_bad_arguments_are_refused_with_a_message():
     for args, text in ((["teacher", "--episodes", "0"], "--episodes"),
                        (["teacher", "--vel-noise", "nan"], "noise"),
                        (["localize", "--steps", "0"], "--steps")):
-        r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), args[0], "--level", LEVEL,
+        r = subprocess.run([sys.executable, "-m", "research.perception_probe", args[0], "--level", LEVEL,
                             "--teacher", TEACHER, *args[1:]], capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and text in r.stderr, (args, r.stderr)
 
@@ -151,10 +150,10 @@ def test_the_engine_form_of_a_student_is_the_same_function():
 
 
 def test_a_tiny_student_trains_and_exports_a_model_the_engine_accepts(tmp_path):
-    from conftest import run_bge
+    from tests.python.conftest import run_bge
 
     out = tmp_path / "st"
-    r = subprocess.run([sys.executable, str(ROOT / "tools/perception_probe.py"), "student", "--level", LEVEL,
+    r = subprocess.run([sys.executable, "-m", "research.perception_probe", "student", "--level", LEVEL,
                         "--teacher", TEACHER, "--out", str(out), "--bc-steps", "320", "--dagger-steps", "160",
                         "--rounds", "1", "--epochs", "0.2", "--eval-episodes", "0", "--n-envs", "16",
                         "--json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=900)

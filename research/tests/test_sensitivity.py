@@ -1,4 +1,4 @@
-"""tools/sensitivity.py: how often a tiny nudge of the goal changes a policy's outcome."""
+"""research/sensitivity.py: how often a tiny nudge of the goal changes a policy's outcome."""
 
 import json
 import subprocess
@@ -6,17 +6,16 @@ import sys
 
 import numpy as np
 
-from conftest import ROOT
+from tests.python.conftest import ROOT
 
-sys.path.insert(0, str(ROOT / "tools"))
-import sensitivity  # noqa: E402
+from research import sensitivity
 
 LEVEL = str(ROOT / "levels/exp3.ron")
 
 
 def test_the_expert_cli_reports_rates_and_the_unchanged_copy_ends_as_the_original(tmp_path):
     out = tmp_path / "s.json"
-    r = subprocess.run([sys.executable, str(ROOT / "tools/sensitivity.py"), "--level", LEVEL, "--policy", "expert",
+    r = subprocess.run([sys.executable, "-m", "research.sensitivity", "--level", LEVEL, "--policy", "expert",
                         "--episodes", "4", "--warmup", "2", "--nudge", "0", "--nudge", "5", "--json", str(out)],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
@@ -41,6 +40,6 @@ def test_a_state_policy_is_measured_on_the_episodes_running_after_the_warmup():
 def test_bad_arguments_are_refused_with_a_message():
     for args, text in ((["--episodes", "0"], "--episodes"), (["--nudge", "nan"], "--nudge"),
                        (["--warmup", "-1"], "--warmup")):
-        r = subprocess.run([sys.executable, str(ROOT / "tools/sensitivity.py"), "--level", LEVEL, "--policy", "expert",
+        r = subprocess.run([sys.executable, "-m", "research.sensitivity", "--level", LEVEL, "--policy", "expert",
                             *args], capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and text in r.stderr, (args, r.stderr)

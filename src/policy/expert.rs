@@ -1,6 +1,6 @@
 //! The privileged expert: a controller that reads the world (every pose and velocity,
 //! through [`crate::state::Snapshot`]) instead of the pixels. It is the upper reference in
-//! every evaluation table and the teacher that pixel students imitate (`tools/distill.py`:
+//! every evaluation table and the teacher that pixel students imitate (`bge-distill`:
 //! behaviour cloning, then DAgger), so it must be able to label any state a student visits.
 //!
 //! Two layers:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import bge
-from conftest import run_bge
+from tests.python.conftest import run_bge
 
 
 def test_gymnasium_check_env_passes():

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from conftest import run_bge
+from tests.python.conftest import run_bge
 
 MODEL = "tests/fixtures/ppo_gray.onnx"
 

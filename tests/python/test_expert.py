@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import bge
-from conftest import ROOT, run_bge
+from tests.python.conftest import ROOT, run_bge
 
 
 def test_obs_types_and_their_spaces():
@@ -94,7 +94,7 @@ def test_short_distillation_trains_exports_and_evaluates(tmp_path, algo):
                 "--jobs", "1", "--record", rec)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "run"
-    cmd = [sys.executable, "tools/distill.py", "--level", "levels/exp2.ron", "--out", str(out), "--algo", algo,
+    cmd = [sys.executable, "-m", "bge.distill", "--level", "levels/exp2.ron", "--out", str(out), "--algo", algo,
            "--rounds", "1", "--bc-steps", "256", "--dagger-steps", "128", "--epochs", "1", "--n-envs", "4",
            "--batch-size", "32", "--eval-episodes", "2", "--final-episodes", "3", "--torch-threads", "1",
            "--demos", str(rec)]
@@ -105,8 +105,7 @@ def test_short_distillation_trains_exports_and_evaluates(tmp_path, algo):
     run = json.loads((out / "run.json").read_text())
     assert run["algo"] == algo and run["samples"] > 384
     # bf16 autocast follows the CPU unless told (emulated bf16 is 13x slower than float32).
-    sys.path.insert(0, str(ROOT / "tools"))
-    from distill import cpu_has_bf16
+    from bge.distill import cpu_has_bf16
     assert run["bf16"] is cpu_has_bf16() and f"bf16 autocast {'on' if run['bf16'] else 'off'} (the CPU" in r.stdout
     ev = json.loads((out / "eval.json").read_text())
     assert [a["name"] for a in ev["agents"]] == ["model", "expert", "random"]
@@ -133,7 +132,7 @@ def test_distillation_resumes_from_its_recorded_actions(tmp_path):
     resumed rounds are those of an uninterrupted run, bit for bit (one thread each)."""
     level = tmp_path / "exp2.ron"
     level.write_text((ROOT / "levels/exp2.ron").read_text())
-    base = [sys.executable, "tools/distill.py", "--level", str(level), "--bc-steps", "128", "--dagger-steps", "64",
+    base = [sys.executable, "-m", "bge.distill", "--level", str(level), "--bc-steps", "128", "--dagger-steps", "64",
             "--epochs", "1", "--n-envs", "4", "--batch-size", "32", "--eval-episodes", "1", "--final-episodes", "0",
             "--torch-threads", "1", "--threads", "1"]
 
@@ -159,7 +158,7 @@ def test_distillation_resumes_from_its_recorded_actions(tmp_path):
     assert r.returncode != 0 and "already holds a distill run" in text, text
     r, text = distill("--out", str(cut), "--rounds", "2", "--resume", "--lr", "0.01")
     assert r.returncode != 0 and "--lr 0.01 differs from the run's 0.0003" in text, text
-    resume = [sys.executable, "tools/distill.py", "--out", str(cut), "--resume", "--rounds", "2",
+    resume = [sys.executable, "-m", "bge.distill", "--out", str(cut), "--resume", "--rounds", "2",
               "--torch-threads", "1", "--threads", "1"]
     r = subprocess.run(resume, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
@@ -196,11 +195,11 @@ def test_vector_expert_scores():
 
 
 def test_state_teacher_trains_and_distils_into_a_pixel_student(tmp_path):
-    """tools/train.py --obs state makes a teacher over the state vector (no ONNX: it is no
-    engine policy); tools/distill.py --teacher distils its action distribution into a pixel
+    """bge-train --obs state makes a teacher over the state vector (no ONNX: it is no
+    engine policy); bge-distill --teacher distils its action distribution into a pixel
     student that bge eval runs."""
     teacher = tmp_path / "teacher"
-    cmd = [sys.executable, "tools/train.py", "--obs", "state", "--level", "levels/exp2.ron", "--timesteps", "512",
+    cmd = [sys.executable, "-m", "bge.train", "--obs", "state", "--level", "levels/exp2.ron", "--timesteps", "512",
            "--n-envs", "2", "--hp", "n_steps=128", "--hp", "n_epochs=1", "--eval-every", "256",
            "--eval-episodes", "2", "--checkpoint-every", "0", "--reward-scale", "0.01", "--device", "cpu",
            "--torch-threads", "1", "--out", str(teacher)]
@@ -210,7 +209,7 @@ def test_state_teacher_trains_and_distils_into_a_pixel_student(tmp_path):
     assert cfg["policy"] == "MlpPolicy" and cfg["obs_type"] == "state" and cfg["reward_scale"] == 0.01
     assert (teacher / "best.zip").exists() and not (teacher / "best.onnx").exists()
     out = tmp_path / "student"
-    cmd = [sys.executable, "tools/distill.py", "--level", "levels/exp2.ron", "--out", str(out),
+    cmd = [sys.executable, "-m", "bge.distill", "--level", "levels/exp2.ron", "--out", str(out),
            "--teacher", str(teacher / "best.zip"), "--rounds", "1", "--bc-steps", "128", "--dagger-steps", "64",
            "--epochs", "1", "--n-envs", "4", "--batch-size", "32", "--eval-episodes", "1", "--final-episodes", "2",
            "--torch-threads", "1", "--aux", "1", "--teacher-reload"]
@@ -223,18 +222,19 @@ def test_state_teacher_trains_and_distils_into_a_pixel_student(tmp_path):
     ev = json.loads((out / "eval.json").read_text())
     assert [a["name"] for a in ev["agents"]] == ["model", "expert", "random"]
     # A teacher that observes something else is refused, naming the file.
-    r = subprocess.run([sys.executable, "tools/distill.py", "--level", "levels/exp3.ron", "--out", str(tmp_path / "x"),
+    r = subprocess.run([sys.executable, "-m", "bge.distill", "--level", "levels/exp3.ron", "--out", str(tmp_path / "x"),
                         "--teacher", str(teacher / "best.zip"), "--rounds", "0", "--bc-steps", "8"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and "not this level's state vector" in r.stderr, r.stderr
 
 
+@pytest.mark.research  # research.demo_starts / research.state_dagger
 def test_demo_starts_collect_and_start_episodes_from_demonstrations(tmp_path):
-    """tools/demo_starts.py keeps the states of the expert's successful episodes; BgeVecEnv
-    (and tools/train.py --demo-starts) starts episodes from them; bad rows are refused."""
+    """research/demo_starts.py keeps the states of the expert's successful episodes; BgeVecEnv
+    (and bge-train --demo-starts) starts episodes from them; bad rows are refused."""
     from bge.sb3 import BgeVecEnv
     out = tmp_path / "demos.npz"
-    r = subprocess.run([sys.executable, "tools/demo_starts.py", "--level", "levels/exp3.ron", "--episodes", "2",
+    r = subprocess.run([sys.executable, "-m", "research.demo_starts", "--level", "levels/exp3.ron", "--episodes", "2",
                         "--envs", "2", "--threads", "1", "--out", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
@@ -268,12 +268,13 @@ def test_demo_starts_collect_and_start_episodes_from_demonstrations(tmp_path):
         BgeVecEnv(2, "exp2", obs_type="state", demo_starts=snaps)  # exp2 has one clutter slot
 
 
+@pytest.mark.research  # research.demo_starts / research.state_dagger
 def test_state_dagger_clones_aggregates_and_resumes(tmp_path):
-    """tools/state_dagger.py: round 0 clones expert-driven states, round 1 labels the
+    """research/state_dagger.py: round 0 clones expert-driven states, round 1 labels the
     student's own states; the model is an SB3 PPO MlpPolicy over the state vector (a
     distill.py teacher), and --resume continues from the saved data."""
     out = tmp_path / "sd"
-    cmd = [sys.executable, "tools/state_dagger.py", "--level", "exp3", "--out", str(out), "--rounds", "1",
+    cmd = [sys.executable, "-m", "research.state_dagger", "--level", "exp3", "--out", str(out), "--rounds", "1",
            "--bc-states", "96", "--round-states", "64", "--envs", "4", "--eval-episodes", "1", "--threads", "1",
            "--net", "32,32"]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -328,8 +329,7 @@ def test_a_state_teacher_relabels_the_data_when_its_file_changes(tmp_path):
     rewritten (a PPO run still improving it) labels every stored sample again."""
     import os
 
-    sys.path.insert(0, str(ROOT / "tools"))
-    import distill
+    from bge import distill
 
     teacher_zip = ROOT / "models/teachers/exp3_state_teacher.zip"
     path = tmp_path / "teacher.zip"
@@ -356,8 +356,7 @@ def test_init_from_widens_a_version_1_state_policy_exactly():
     import stable_baselines3 as sb3
     import torch
 
-    sys.path.insert(0, str(ROOT / "tools"))
-    import train
+    from bge import train
 
     class Box(gym.Env):
         def __init__(self, n):
@@ -395,8 +394,7 @@ def test_a_shipped_onnx_model_is_a_starting_point_for_distillation():
     import onnxruntime as ort
     import torch
 
-    sys.path.insert(0, str(ROOT / "tools"))
-    import distill
+    from bge import distill
 
     model, _env = distill.make_student("ppo", ROOT / "levels/exp3.ron", {}, 1e-4, 0)
     path = ROOT / "models/exp3_distilled.onnx"

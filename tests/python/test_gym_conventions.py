@@ -8,23 +8,74 @@ import numpy as np
 import pytest
 
 import bge
+from tests.python.conftest import ROOT
 
 
 def test_make_vec_returns_the_native_vector_env():
-    v = gym.make_vec("BGE-v0", num_envs=8, level="exp3")
+    v = gym.make_vec(bge.ENV_ID, num_envs=8, level="exp3")
     assert isinstance(v.unwrapped, bge.VectorEnv)
     assert v.num_envs == 8
-    assert v.unwrapped.config["max_timesteps"] == 300  # the spec's max_episode_steps, one parameter
+    assert v.unwrapped.config["max_timesteps"] == bge.DEFAULT_MAX_TIMESTEPS  # exp3 does not set it
     obs, _ = v.reset(seed=0)
     assert obs.shape == (8, 4, 84, 84)
 
 
-def test_spec_has_max_episode_steps_and_it_sets_max_timesteps():
-    assert gym.spec("BGE-v0").max_episode_steps == 300
-    v = gym.make_vec("BGE-v0", num_envs=2, level="exp3", max_episode_steps=40)
-    assert v.unwrapped.config["max_timesteps"] == 40
+def test_the_id_is_namespaced_and_the_old_one_is_an_alias():
+    assert bge.ENV_ID == "bge/Gripper-v1" and gym.spec(bge.ENV_ID).namespace == "bge"
+    for env_id in (bge.ENV_ID, *bge.ENV_ALIASES):
+        spec = gym.spec(env_id)
+        assert (spec.entry_point, spec.vector_entry_point) == ("bge:GripperEnv", "bge:VectorEnv")
+        # The env truncates at its level's own max_timesteps: no registered TimeLimit.
+        assert spec.max_episode_steps is None
+
+
+def level_with_max_timesteps(tmp_path, n: int) -> str:
+    """exp3 with `max_timesteps: n` in its config."""
+    text = (ROOT / "levels/exp3.ron").read_text().replace("clutter_items: 3,", f"clutter_items: 3,\n        max_timesteps: {n},")
+    assert f"max_timesteps: {n}" in text
+    path = tmp_path / "long.ron"
+    path.write_text(text)
+    return str(path)
+
+
+def test_the_level_files_max_timesteps_wins_unless_the_caller_overrides_it(tmp_path):
+    level = level_with_max_timesteps(tmp_path, 420)
+    assert gym.make_vec(bge.ENV_ID, num_envs=2, level=level).unwrapped.config["max_timesteps"] == 420
+    assert gym.make(bge.ENV_ID, level=level).unwrapped.config["max_timesteps"] == 420
+    assert gym.make_vec("BGE-v0", num_envs=2, level=level).unwrapped.config["max_timesteps"] == 420
+    # Every SPEC §7 key is a keyword of make_vec too, max_timesteps included; Gymnasium's own
+    # max_episode_steps is the same parameter.
+    v = gym.make_vec(bge.ENV_ID, num_envs=2, level=level, max_timesteps=5, obs_type="state")
+    assert v.unwrapped.config["max_timesteps"] == 5
+    v.reset(seed=1)
+    for t in range(1, 6):
+        _, _, term, trunc, _ = v.step(np.zeros(2, np.int64))
+        assert not term.any(), "exp3 ended in 5 forward steps: pick another seed"
+        assert trunc.all() == (t == 5)
+    assert gym.make_vec(bge.ENV_ID, num_envs=2, level=level, max_episode_steps=40).unwrapped.config["max_timesteps"] == 40
+    assert gym.make(bge.ENV_ID, level=level, max_timesteps=7).unwrapped.config["max_timesteps"] == 7
     with pytest.raises(ValueError, match="disagree"):
         bge.VectorEnv(2, "exp3", max_episode_steps=40, max_timesteps=50)
+
+
+def test_the_binding_defines_the_actions_the_rate_and_the_state_layout():
+    env = bge.GripperEnv("exp3", obs_type="state")
+    assert env.action_space.n == bge.ACTIONS
+    assert env.metadata["render_fps"] == bge.PHYSICS_HZ / env.config["agent_act_repeat"]
+    lay = env.state_layout()
+    assert lay == bge.state_layout(env.config["clutter_items"])
+    assert lay["len"] == env.observation_space.shape[0] == lay["head_len"] + lay["slot_len"] * lay["clutter_items"]
+    # The head's fields tile it in order, as the slot's tile a slot.
+    for table, n in ((lay["head"], lay["head_len"]), (lay["slot"], lay["slot_len"])):
+        edges = [0] + [stop for _start, stop in table.values()]
+        assert [start for start, _stop in table.values()] == edges[:-1] and edges[-1] == n
+    # A field read by name is the value it names: the goal's world position is the body's.
+    obs, _ = env.reset(seed=3)
+    start, stop = lay["head"]["goal_world"]
+    goal = [b for b in env.body_states() if b[0] == "goal"][0]
+    assert np.allclose(obs[start:stop] * 800.0, goal[1][:2], atol=1e-3)
+    with pytest.raises(ValueError, match="clutter_items"):
+        bge.state_layout(10_000)
 
 
 def test_unseeded_vector_env_gives_distinct_layouts():

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import bge
-from conftest import ROOT, bge_bin
+from tests.python.conftest import ROOT, bge_bin
 
 
 def test_a_killed_recorders_file_reads(tmp_path):

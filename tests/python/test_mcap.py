@@ -17,7 +17,7 @@ from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from conftest import ROOT, run_bge
+from tests.python.conftest import ROOT, run_bge
 
 OFFICIAL = {"foxglove.RawImage": RawImage, "foxglove.SceneUpdate": SceneUpdate, "foxglove.FrameTransforms": FrameTransforms}
 

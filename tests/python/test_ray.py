@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, run_bge
+from tests.python.conftest import ROOT, run_bge
 
 import ray  # noqa: E402,F401  (tools/requirements.txt pins it: a missing Ray fails, not skips)
 
@@ -250,7 +250,7 @@ def test_record_writes_one_recording_per_task_that_verify_accepts(cluster, tmp_p
 
 
 def test_rllib_env_runners_sample_on_both_nodes(cluster, tmp_path):
-    r = subprocess.run([sys.executable, "tools/rllib_train.py", "--level", "exp1", "--out", str(tmp_path / "rl"),
+    r = subprocess.run([sys.executable, "-m", "bge.rllib_train", "--level", "exp1", "--out", str(tmp_path / "rl"),
                         "--address", str(cluster), "--env-runners", "2", "--num-envs", "2", "--iterations", "1",
                         "--train-batch", "128", "--minibatch", "64", "--epochs", "1"],
                        cwd=ROOT, capture_output=True, text=True, timeout=900)

@@ -8,13 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_bge
+from tests.python.conftest import ROOT, run_bge
 
 SHIPPED = "models/exp3_distilled.onnx"
 
 
 def _train(*args):
-    return subprocess.run([sys.executable, "tools/rllib_train.py", *map(str, args)], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "bge.rllib_train", *map(str, args)], cwd=ROOT, capture_output=True,
                           text=True, timeout=900)
 
 

@@ -1,4 +1,4 @@
-"""The seen state (`bge.sb3.SeenState`, `tools/train.py --state-view seen`): a state policy
+"""The seen state (`bge.sb3.SeenState`, `bge-train --state-view seen`): a state policy
 that observes only what the agent's view shows, so that a pixel student can imitate it."""
 
 import json
@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from tests.python.conftest import ROOT
 
 
 def states_with_bodies_out_of_view(n_wanted=8):
@@ -64,7 +64,7 @@ def test_train_state_view_seen_keeps_the_view_in_the_saved_model(tmp_path):
     from bge.sb3 import SeenState
 
     out = tmp_path / "seen"
-    cmd = [sys.executable, "tools/train.py", "--obs", "state", "--state-view", "seen", "--level", "levels/exp3.ron",
+    cmd = [sys.executable, "-m", "bge.train", "--obs", "state", "--state-view", "seen", "--level", "levels/exp3.ron",
            "--timesteps", "256", "--n-envs", "2", "--hp", "n_steps=128", "--hp", "n_epochs=1",
            "--eval-every", "0", "--checkpoint-every", "0", "--reward-scale", "0.01", "--device", "cpu",
            "--torch-threads", "1", "--init-from", "models/teachers/exp3_state_teacher.zip", "--out", str(out)]
@@ -97,6 +97,6 @@ def test_train_state_view_seen_keeps_the_view_in_the_saved_model(tmp_path):
         d = full.policy.get_distribution(torch.as_tensor(scrambled)).distribution.logits
     assert not np.array_equal(c.numpy(), d.numpy())
     # --state-view seen is about the state vector: refused for pixels.
-    r = subprocess.run([sys.executable, "tools/train.py", "--level", "levels/exp3.ron", "--state-view", "seen",
+    r = subprocess.run([sys.executable, "-m", "bge.train", "--level", "levels/exp3.ron", "--state-view", "seen",
                         "--out", str(tmp_path / "x")], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode != 0 and "--state-view seen needs --obs state" in r.stderr, r.stderr

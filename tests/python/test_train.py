@@ -4,13 +4,13 @@ import json
 import subprocess
 import sys
 
-from conftest import ROOT, run_bge
+from tests.python.conftest import ROOT, run_bge
 
 
 def test_short_ppo_run_trains_exports_and_evaluates(tmp_path):
     out = tmp_path / "run"
     cmd = [
-        sys.executable, "tools/train.py", "--algo", "ppo", "--level", "levels/exp2.ron",
+        sys.executable, "-m", "bge.train", "--algo", "ppo", "--level", "levels/exp2.ron",
         "--timesteps", "1024", "--n-envs", "2", "--hp", "n_steps=256", "--hp", "n_epochs=1",
         "--eval-every", "512", "--eval-episodes", "2", "--checkpoint-every", "512",
         "--device", "cpu", "--torch-threads", "1", "--out", str(out),
@@ -31,7 +31,7 @@ def test_short_ppo_run_trains_exports_and_evaluates(tmp_path):
     assert "| metric | best | expert | random |" in r.stdout
     # The model card: the model copied beside it, the evaluation table, the commands.
     models = tmp_path / "models"
-    r = subprocess.run([sys.executable, "tools/model_card.py", str(out), "exp2-ppo-test", "--episodes", "5",
+    r = subprocess.run([sys.executable, "-m", "bge.cards", str(out), "exp2-ppo-test", "--episodes", "5",
                         "--models-dir", str(models)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     card = (models / "exp2-ppo-test.md").read_text()
@@ -42,7 +42,7 @@ def test_short_ppo_run_trains_exports_and_evaluates(tmp_path):
 
 
 def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
-    """tools/finetune.py from the shipped exp3 student: PPO updates change the actor's
+    """bge-finetune from the shipped exp3 student: PPO updates change the actor's
     head but not its frozen convolutions, the best network is exported to the contract
     (bge eval runs it), the facts for the card are written, and --resume continues."""
     import numpy as np
@@ -50,7 +50,7 @@ def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
     from onnx import numpy_helper
 
     out = tmp_path / "ft"
-    base = [sys.executable, "tools/finetune.py", "--level", "levels/exp3.ron",
+    base = [sys.executable, "-m", "bge.finetune", "--level", "levels/exp3.ron",
             "--teacher", "models/teachers/exp3_state_teacher.zip", "--out", str(out), "--n-envs", "8",
             "--n-steps", "32", "--epochs", "1", "--minibatch", "128", "--eval-every", "256",
             "--eval-episodes", "2", "--temperature", "0.5", "--torch-threads", "1", "--threads", "1"]
@@ -63,11 +63,7 @@ def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["level"] == "exp3" and cfg["hyperparameters"]["temperature"] == 0.5
     # bf16 autocast follows the CPU unless told, as in distill.py (emulated bf16 is 13x slower).
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        from distill import cpu_has_bf16
-    finally:
-        sys.path.pop(0)
+    from bge.distill import cpu_has_bf16
     assert cfg["hyperparameters"]["bf16"] is cpu_has_bf16()
     assert f"bf16 autocast {'on' if cpu_has_bf16() else 'off'} (the CPU" in r.stdout + r.stderr
 
@@ -84,7 +80,7 @@ def test_short_finetune_run_improves_in_place_and_exports(tmp_path):
     assert r.returncode == 0, r.stderr
     # --resume continues from the run's own model and step count, with the run's settings
     # (the teacher, the sizes, the temperature) when the flags are left out.
-    resume = [sys.executable, "tools/finetune.py", "--level", "levels/exp3.ron", "--out", str(out), "--resume",
+    resume = [sys.executable, "-m", "bge.finetune", "--level", "levels/exp3.ron", "--out", str(out), "--resume",
               "--steps", "768", "--torch-threads", "1", "--threads", "1"]
     r = subprocess.run(resume, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -103,7 +99,7 @@ def test_finetune_trains_the_trunk_under_bf16(tmp_path):
     from onnx import numpy_helper
 
     out = tmp_path / "ft"
-    cmd = [sys.executable, "tools/finetune.py", "--level", "levels/exp3.ron", "--init-from", "models/exp3_distilled.onnx",
+    cmd = [sys.executable, "-m", "bge.finetune", "--level", "levels/exp3.ron", "--init-from", "models/exp3_distilled.onnx",
            "--teacher", "models/teachers/exp3_state_teacher.zip", "--out", str(out), "--n-envs", "8",
            "--n-steps", "32", "--epochs", "1", "--minibatch", "128", "--steps", "256", "--eval-every", "256",
            "--eval-episodes", "2", "--lr", "1e-3", "--train-trunk", "--bf16", "--torch-threads", "1", "--threads", "1"]
@@ -127,11 +123,7 @@ def test_training_reward_terms_cost_steps_and_failures_only(tmp_path):
     pays the failure cost too, and the result is scaled; the episode statistics (VecMonitor,
     inside the wrapper) keep the level's own rewards."""
     import numpy as np
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import train
-    finally:
-        sys.path.pop(0)
+    from bge import train
     from stable_baselines3.common.vec_env import VecEnv
 
     class Fixed(VecEnv):
@@ -163,17 +155,17 @@ def test_training_reward_terms_cost_steps_and_failures_only(tmp_path):
     _, rew, _, _ = venv.step(np.zeros(4, np.int64))
     assert np.allclose(rew, [(1.0 - 0.2) * 0.5, (100.0 - 0.2) * 0.5, (-100.0 - 0.2 - 50.0) * 0.5, (5.0 - 0.2) * 0.5])
     assert train.shape_rewards(Fixed(), 1.0).__class__.__name__ == "Fixed"
-    r = subprocess.run([sys.executable, "tools/train.py", "--level", "levels/exp2.ron", "--out", str(tmp_path / "x"),
+    r = subprocess.run([sys.executable, "-m", "bge.train", "--level", "levels/exp2.ron", "--out", str(tmp_path / "x"),
                         "--failure-cost", "-1"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode != 0 and "--failure-cost -1.0 must be a number >= 0" in r.stderr
 
 
 def test_convert_model_reexports_a_student_for_another_level_and_the_dqn_contract(tmp_path):
-    """tools/convert_model.py: the shipped exp3 student as exp6's and as a DQN-contract
+    """bge-convert: the shipped exp3 student as exp6's and as a DQN-contract
     model, checked by `bge model info`; a file that is no ONNX model is refused, naming it."""
     for args, algo, level in ((["--level", "exp6"], "ppo", "exp6"), (["--algo", "dqn"], "dqn", "exp3")):
         out = tmp_path / f"{algo}-{level}.onnx"
-        r = subprocess.run([sys.executable, "tools/convert_model.py", "models/exp3_distilled.onnx", str(out), *args,
+        r = subprocess.run([sys.executable, "-m", "bge.convert", "models/exp3_distilled.onnx", str(out), *args,
                             "--check", "16"], cwd=ROOT, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         assert "the same greedy actions" in r.stdout
@@ -183,7 +175,7 @@ def test_convert_model_reexports_a_student_for_another_level_and_the_dqn_contrac
         assert not list(tmp_path.glob("*.part*"))
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"\x00junk")
-    r = subprocess.run([sys.executable, "tools/convert_model.py", str(bad), str(tmp_path / "o.onnx")], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "bge.convert", str(bad), str(tmp_path / "o.onnx")], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and str(bad) in r.stderr and "not an ONNX model" in r.stderr, r.stderr
     assert not (tmp_path / "o.onnx").exists()
