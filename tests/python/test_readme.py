@@ -12,7 +12,7 @@ import re
 import subprocess
 import sys
 
-from conftest import ROOT, bge_bin
+from tests.python.conftest import ROOT, bge_bin
 
 README = ROOT / "README.md"
 
