@@ -161,3 +161,12 @@ def shaped(rewards, scale: float, step_cost: float = 0.0, failure_cost: float = 
     if failure_cost and failed is not None:
         r = r - failure_cost * failed
     return r * scale
+
+
+def env_config(env) -> tuple[dict, dict, str]:
+    """(obs settings for export, the env's full config, where they came from): read from the
+    native environment's own config (`BgeVecEnv.config`), the one table of SPEC §7."""
+    full = dict(env.config)
+    meta = {"history_len": int(full["agent_history_len"]), "grayscale": bool(full["grayscale"]),
+            "transpose": bool(full["transpose"]), "act_repeat": int(full["agent_act_repeat"])}
+    return meta, full, "env.config"

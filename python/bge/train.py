@@ -41,7 +41,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import (TrainError, jsonable, load_bge, logger, parse_kv, resolve_level, shaped,
+from .common import (TrainError, env_config, jsonable, load_bge, logger, parse_kv, resolve_level, shaped,
                      write_json)
 from .nets import default_policy_kwargs, describe_arch
 
@@ -126,15 +126,6 @@ def make_train_env(bge, n_envs: int, level: Path, seed: int, overrides: dict, ob
     except ValueError as e:
         raise TrainError(f"--demo-starts {demo_starts}: {e}" if demo_starts else str(e)) from e
     return VecMonitor(venv), f"{cls.__module__}.{cls.__name__}({kind})"
-
-
-def env_config(env) -> tuple[dict, dict, str]:
-    """(obs settings for export, the env's full config, where they came from): read from the
-    native environment's own config (`BgeVecEnv.config`), the one table of SPEC §7."""
-    full = dict(env.config)
-    meta = {"history_len": int(full["agent_history_len"]), "grayscale": bool(full["grayscale"]),
-            "transpose": bool(full["transpose"]), "act_repeat": int(full["agent_act_repeat"])}
-    return meta, full, "env.config"
 
 
 def versions(bge) -> dict:
