@@ -2,8 +2,8 @@
 """Re-export an engine model (a `bge-export` ONNX file) for another level or
 another contract, with the same choices:
 
-    bge-convert models/exp3_distilled.onnx models/exp6_distilled.onnx --level exp6
-    bge-convert models/exp3_distilled.onnx models/exp3_dqn_distilled.onnx --algo dqn
+    bge-convert models/exp3_distilled.onnx exp6_distilled.onnx --level exp6
+    bge-convert models/exp3_distilled.onnx exp3_dqn_distilled.onnx --algo dqn
 
 The weights are loaded into a fresh SB3 student of `--algo` for `--level`'s observation
 (`bge-distill`'s `init_student`: a PPO actor becomes the DQN Q-network, its logits the

@@ -409,7 +409,7 @@ def test_a_shipped_onnx_model_is_a_starting_point_for_distillation():
     with pytest.raises(distill.DistillError, match="exp2_dqn.onnx: it has no weights for"):
         distill.init_student(model, "ppo", ROOT / "models/exp2_dqn.onnx")
     # A DQN student from the PPO-contract file computes the same function: its q_values
-    # are the actor's logits (the shipped exp3_dqn_distilled is made so).
+    # are the actor's logits (bge-convert --algo dqn makes such a copy).
     dqn, _env = distill.make_student("dqn", ROOT / "levels/exp3.ron", {}, 1e-4, 0)
     distill.init_student(dqn, "dqn", path)
     with torch.no_grad():
