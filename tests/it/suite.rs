@@ -90,10 +90,13 @@ fn the_test_seed_is_no_seed_the_tools_use() {
     // seed (defaults, fixed eval seeds): none is the suite's test seed.
     let seed = protocol()["test_seed"].as_u64().unwrap();
     let mut files: Vec<std::path::PathBuf> = Vec::new();
-    for dir in ["tools", "python/bge"] {
-        for e in std::fs::read_dir(repo(dir)).unwrap() {
+    let mut dirs: Vec<std::path::PathBuf> = ["tools", "python/bge", "research"].iter().map(|d| repo(d)).collect();
+    while let Some(dir) = dirs.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
             let p = e.unwrap().path();
-            if p.extension().is_some_and(|x| x == "py") {
+            if p.is_dir() {
+                dirs.push(p);
+            } else if p.extension().is_some_and(|x| x == "py") {
                 files.push(p);
             }
         }
