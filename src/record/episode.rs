@@ -64,48 +64,11 @@ impl EpisodeRecorder {
     /// Starts a new episode from `env`'s state after its reset (with `seed`). An episode
     /// still running is kept, cut off, as the finished one.
     pub fn after_reset(&mut self, env: &mut Env, seed: Option<u64>) {
-        let bodies = env.body_states();
-        let world = env.world_mut();
-        let mut halves: Vec<(BodyId, [f32; 2])> = Vec::new();
-        if let Some(mut q) = world.try_query::<(Has<Gripper>, Has<GoalObject>, Option<&Clutter>, &HalfExtents)>() {
-            halves = q.iter(world).filter_map(|(g, o, c, h)| Some((BodyId::of(g, o, c)?, [h.0.x, h.0.y]))).collect();
-        }
-        let infos = bodies
-            .iter()
-            .map(|b| BodyInfo {
-                name: b.name,
-                half: halves.iter().find(|(n, _)| *n == b.name).map(|(_, h)| *h).unwrap_or([25.0, 40.0]),
-            })
-            .collect();
-        let target = {
-            let mut q = world.query::<(&Transform, &Target)>();
-            q.iter(world).next().map(|(t, tg)| [t.translation.x, t.translation.y, tg.radius]).unwrap_or([0.0; 3])
-        };
-        let palette = world.get_resource::<EpisodeParams>().map(|p| p.palette).unwrap_or_default();
-        let curriculum = world.get_resource::<CurriculumState>().copied();
+        let (header, bodies) = header_at_reset(env, seed, &self.policy, self.policy_sha256.clone(), &self.attachment);
         if let Some(cut) = self.current.take() {
             self.finished = Some(cut);
         }
         let record = env.last_record();
-        let header = EpisodeMsg {
-            episode: 0,
-            seed,
-            level: env.level().name.clone(),
-            level_attachment: self.attachment.clone(),
-            config: env.config().clone(),
-            curriculum,
-            policy: self.policy.clone(),
-            policy_sha256: self.policy_sha256.clone(),
-            start_time_ns: 0,
-            steps: 0,
-            outcome: None,
-            left_world: None,
-            episode_return: 0.0,
-            palette,
-            bodies: infos,
-            target,
-            raster: Some(raster_fingerprint().to_owned()),
-        };
         let step = RecordedStep { step: StepMsg { episode: 0, record }, state: StateMsg { episode: 0, step: 0, bodies }, frame: env.newest_frame() };
         self.current = Some(RecordedEpisode { header, steps: vec![step], level_ron: self.level_ron.clone() });
     }
@@ -138,4 +101,49 @@ impl EpisodeRecorder {
     pub fn take_partial(&mut self) -> Option<RecordedEpisode> {
         self.current.take()
     }
+}
+
+/// The header of the episode `env` was just reset into (with `seed`), index and start time
+/// 0, no outcome yet, and its bodies' state at step 0: what a recording and a live view
+/// start an episode with.
+pub fn header_at_reset(env: &mut Env, seed: Option<u64>, policy: &str, policy_sha256: Option<String>, attachment: &str) -> (EpisodeMsg, Vec<crate::state::BodyState>) {
+    let bodies = env.body_states();
+    let world = env.world_mut();
+    let mut halves: Vec<(BodyId, [f32; 2])> = Vec::new();
+    if let Some(mut q) = world.try_query::<(Has<Gripper>, Has<GoalObject>, Option<&Clutter>, &HalfExtents)>() {
+        halves = q.iter(world).filter_map(|(g, o, c, h)| Some((BodyId::of(g, o, c)?, [h.0.x, h.0.y]))).collect();
+    }
+    let infos = bodies
+        .iter()
+        .map(|b| BodyInfo {
+            name: b.name,
+            half: halves.iter().find(|(n, _)| *n == b.name).map(|(_, h)| *h).unwrap_or([25.0, 40.0]),
+        })
+        .collect();
+    let target = {
+        let mut q = world.query::<(&Transform, &Target)>();
+        q.iter(world).next().map(|(t, tg)| [t.translation.x, t.translation.y, tg.radius]).unwrap_or([0.0; 3])
+    };
+    let palette = world.get_resource::<EpisodeParams>().map(|p| p.palette).unwrap_or_default();
+    let curriculum = world.get_resource::<CurriculumState>().copied();
+    let header = EpisodeMsg {
+        episode: 0,
+        seed,
+        level: env.level().name.clone(),
+        level_attachment: attachment.to_owned(),
+        config: env.config().clone(),
+        curriculum,
+        policy: policy.to_owned(),
+        policy_sha256,
+        start_time_ns: 0,
+        steps: 0,
+        outcome: None,
+        left_world: None,
+        episode_return: 0.0,
+        palette,
+        bodies: infos,
+        target,
+        raster: Some(raster_fingerprint().to_owned()),
+    };
+    (header, bodies)
 }

@@ -23,7 +23,7 @@ pub mod read;
 pub mod schemas;
 pub mod u64_text;
 
-pub use episode::EpisodeRecorder;
+pub use episode::{EpisodeRecorder, header_at_reset};
 
 use crate::config::EnvConfig;
 use crate::state::BodyState;
@@ -219,13 +219,133 @@ impl RecordedEpisode {
     }
 }
 
-struct Channels {
-    episode: u16,
-    step: u16,
-    state: u16,
-    obs: u16,
-    scene: u16,
-    tf: u16,
+/// A topic of a recording, and of a live view ([`crate::live`]): both register the same
+/// channels, in this order, with the same schemas ([`Topic::schema`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    /// `/bge/episode`.
+    Episode,
+    /// `/bge/step`.
+    Step,
+    /// `/bge/state`.
+    State,
+    /// `/bge/obs`.
+    Obs,
+    /// `/bge/scene`.
+    Scene,
+    /// `/tf`.
+    Tf,
+}
+
+impl Topic {
+    /// Every topic, in the order of registration (and of [`Topic::index`]).
+    pub const ALL: [Topic; 6] = [Topic::Episode, Topic::Step, Topic::State, Topic::Obs, Topic::Scene, Topic::Tf];
+
+    /// Its place in [`Topic::ALL`].
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The topic's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Episode => "/bge/episode",
+            Topic::Step => "/bge/step",
+            Topic::State => "/bge/state",
+            Topic::Obs => "/bge/obs",
+            Topic::Scene => "/bge/scene",
+            Topic::Tf => "/tf",
+        }
+    }
+
+    /// How its messages are encoded: `json` or `protobuf`.
+    pub fn message_encoding(self) -> &'static str {
+        match self {
+            Topic::Episode | Topic::Step | Topic::State => "json",
+            Topic::Obs | Topic::Scene | Topic::Tf => "protobuf",
+        }
+    }
+
+    /// Its schema: name, encoding (`jsonschema` or `protobuf`) and data (a JSON schema's
+    /// text, or a protobuf `FileDescriptorSet`).
+    pub fn schema(self) -> foxglove::Schema {
+        let json = |name: &str, text: String| foxglove::Schema::new(name, "jsonschema", text.into_bytes());
+        match self {
+            Topic::Episode => json("bge.Episode", schemas::episode_schema()),
+            Topic::Step => json("bge.Step", schemas::step_schema()),
+            Topic::State => json("bge.State", schemas::state_schema()),
+            Topic::Obs => schemas::foxglove_schema::<RawImage>(),
+            Topic::Scene => schemas::foxglove_schema::<SceneUpdate>(),
+            Topic::Tf => schemas::foxglove_schema::<FrameTransforms>(),
+        }
+    }
+}
+
+/// Where the messages of episodes go: an MCAP file ([`Recorder`]) or a live view
+/// ([`crate::live::LiveServer`]). [`EpisodeMessages`] makes them, the same for both.
+pub trait MessageSink {
+    /// One message on `topic` at log time `log_time_ns`.
+    fn message(&mut self, topic: Topic, log_time_ns: u64, data: &[u8]) -> Result<(), RecordError>;
+}
+
+/// The one producer of an episode's messages, for every sink: [`EpisodeMessages::start`]
+/// sends the episode's `/bge/episode` and `/bge/scene` at its start time, then
+/// [`EpisodeMessages::step`] each step's `/bge/step`, `/bge/state`, `/tf` and `/bge/obs`.
+pub struct EpisodeMessages {
+    viewer: schemas::ViewerMessages,
+    buf: Vec<u8>,
+}
+
+impl EpisodeMessages {
+    /// Sends the episode's header (as it is: its index and `start_time_ns` are the log
+    /// time's) and its scene, and returns the producer of its steps.
+    pub fn start(header: &EpisodeMsg, sink: &mut dyn MessageSink) -> Result<EpisodeMessages, RecordError> {
+        let t0 = header.start_time_ns;
+        // Serialising this plain struct cannot fail.
+        sink.message(Topic::Episode, t0, &serde_json::to_vec(header).unwrap_or_default())?;
+        let mut buf = Vec::new();
+        schemas::encode_into(&schemas::scene_update(header, t0), &mut buf);
+        sink.message(Topic::Scene, t0, &buf)?;
+        Ok(EpisodeMessages { viewer: schemas::ViewerMessages::new(header, header.config.frame_channels()), buf })
+    }
+
+    /// Sends one step at `t_ns`: its `bge.Step` and `bge.State` JSON, the bodies' poses (in
+    /// the header's order) and the observation frame.
+    pub fn step(&mut self, sink: &mut dyn MessageSink, t_ns: u64, step_json: &[u8], state_json: &[u8], poses: &[[f32; 3]], frame: Vec<u8>) -> Result<(), RecordError> {
+        sink.message(Topic::Step, t_ns, step_json)?;
+        sink.message(Topic::State, t_ns, state_json)?;
+        schemas::encode_into(self.viewer.tf(t_ns, poses), &mut self.buf);
+        sink.message(Topic::Tf, t_ns, &self.buf)?;
+        schemas::encode_into(self.viewer.obs(t_ns, frame), &mut self.buf);
+        sink.message(Topic::Obs, t_ns, &self.buf)
+    }
+}
+
+/// The log time of a step `frames` physics frames after its episode's start at `t0_ns`.
+pub fn step_time(t0_ns: u64, frames: u64) -> u64 {
+    t0_ns + frames * NS_PER_FRAME
+}
+
+/// The start time of the episode after one whose last step was at `last_ns` (after the
+/// next reset's `noops`).
+pub fn next_episode_time(last_ns: u64, noops: u32) -> u64 {
+    last_ns + (noops as u64 + 1) * NS_PER_FRAME
+}
+
+/// The MCAP file as a [`MessageSink`]: one channel per topic, sequence numbers counted.
+struct McapSink<'a> {
+    path: &'a Path,
+    w: &'a mut McapWriter,
+    channels: &'a [u16; 6],
+    sequence: &'a mut u32,
+}
+
+impl MessageSink for McapSink<'_> {
+    fn message(&mut self, topic: Topic, t: u64, data: &[u8]) -> Result<(), RecordError> {
+        *self.sequence = self.sequence.wrapping_add(1);
+        let header = mcap::records::MessageHeader { channel_id: self.channels[topic.index()], sequence: *self.sequence, log_time: t, publish_time: t };
+        self.w.write_to_known_channel(&header, data).map_err(|e| mcap_error(self.path, e))
+    }
 }
 
 /// Where a recording's bytes go: a file, or (in tests) any seekable writer.
@@ -249,7 +369,7 @@ fn mcap_error(path: &Path, e: mcap::McapError) -> RecordError {
 /// leaves a file whose every submitted episode but the one being written reads.
 pub struct Recorder {
     path: PathBuf,
-    writer: Option<(McapWriter, Channels)>,
+    writer: Option<(McapWriter, [u16; 6])>,
     /// The file is created when the first episode is written ([`Recorder::create_deferred`]).
     deferred: bool,
     time_ns: u64,
@@ -293,7 +413,7 @@ impl Recorder {
         Ok(Recorder::new(path, Some(w), false))
     }
 
-    fn new(path: &Path, writer: Option<(McapWriter, Channels)>, deferred: bool) -> Recorder {
+    fn new(path: &Path, writer: Option<(McapWriter, [u16; 6])>, deferred: bool) -> Recorder {
         Recorder {
             path: path.to_owned(),
             writer,
@@ -318,7 +438,7 @@ impl Recorder {
     }
 
     /// Writes the header, schemas and channels.
-    fn start(path: &Path, sink: Box<dyn RecordSink>) -> Result<(McapWriter, Channels), RecordError> {
+    fn start(path: &Path, sink: Box<dyn RecordSink>) -> Result<(McapWriter, [u16; 6]), RecordError> {
         let mcap_err = |e| mcap_error(path, e);
         let mut w = mcap::WriteOptions::new()
             // zstd at its default level: on a random-action exp3 evaluation (2000 episodes,
@@ -335,22 +455,12 @@ impl Recorder {
             .create(BufWriter::new(sink))
             .map_err(mcap_err)?;
         let no_meta = BTreeMap::new();
-        let json = |w: &mut McapWriter, schema: &str, topic: &str, text: String| -> Result<u16, RecordError> {
-            let sid = w.add_schema(schema, "jsonschema", text.as_bytes()).map_err(mcap_err)?;
-            w.add_channel(sid, topic, "json", &no_meta).map_err(mcap_err)
-        };
-        let proto = |w: &mut McapWriter, schema: foxglove::Schema, topic: &str| -> Result<u16, RecordError> {
+        let mut ch = [0u16; 6];
+        for topic in Topic::ALL {
+            let schema = topic.schema();
             let sid = w.add_schema(&schema.name, &schema.encoding, &schema.data).map_err(mcap_err)?;
-            w.add_channel(sid, topic, "protobuf", &no_meta).map_err(mcap_err)
-        };
-        let ch = Channels {
-            episode: json(&mut w, "bge.Episode", "/bge/episode", schemas::episode_schema())?,
-            step: json(&mut w, "bge.Step", "/bge/step", schemas::step_schema())?,
-            state: json(&mut w, "bge.State", "/bge/state", schemas::state_schema())?,
-            obs: proto(&mut w, schemas::foxglove_schema::<RawImage>(), "/bge/obs")?,
-            scene: proto(&mut w, schemas::foxglove_schema::<SceneUpdate>(), "/bge/scene")?,
-            tf: proto(&mut w, schemas::foxglove_schema::<FrameTransforms>(), "/tf")?,
-        };
+            ch[topic.index()] = w.add_channel(sid, topic.name(), topic.message_encoding(), &no_meta).map_err(mcap_err)?;
+        }
         Ok((w, ch))
     }
 
@@ -407,33 +517,19 @@ impl Recorder {
         }
         ep.header.episode = index;
         ep.header.start_time_ns = t0;
-        let mut seq = self.sequence;
-        let mut put = |w: &mut McapWriter, channel_id: u16, t: u64, data: &[u8]| -> Result<(), RecordError> {
-            seq = seq.wrapping_add(1);
-            w.write_to_known_channel(&mcap::records::MessageHeader { channel_id, sequence: seq, log_time: t, publish_time: t }, data).map_err(mcap_err)
-        };
-        put(w, ch.episode, t0, &serde_json::to_vec(&ep.header).unwrap_or_default())?;
-        let mut buf = Vec::new();
-        schemas::encode_into(&schemas::scene_update(&ep.header, t0), &mut buf);
-        put(w, ch.scene, t0, &buf)?;
-        let mut viewer = schemas::ViewerMessages::new(&ep.header, ep.header.config.frame_channels());
+        let mut sink = McapSink { path: &path, w: &mut *w, channels: &*ch, sequence: &mut self.sequence };
+        let mut messages = EpisodeMessages::start(&ep.header, &mut sink)?;
         let mut last_t = t0;
         for s in &mut ep.steps {
-            let t = t0 + s.frames * NS_PER_FRAME;
+            let t = step_time(t0, s.frames);
             last_t = t;
-            put(w, ch.step, t, &ep.json[s.step.clone()])?;
-            put(w, ch.state, t, &ep.json[s.state.clone()])?;
-            schemas::encode_into(viewer.tf(t, &ep.poses[s.poses.clone()]), &mut buf);
-            put(w, ch.tf, t, &buf)?;
-            schemas::encode_into(viewer.obs(t, std::mem::take(&mut s.frame)), &mut buf);
-            put(w, ch.obs, t, &buf)?;
+            messages.step(&mut sink, t, &ep.json[s.step.clone()], &ep.json[s.state.clone()], &ep.poses[s.poses.clone()], std::mem::take(&mut s.frame))?;
         }
         // The episode's last chunk is closed and everything handed to the file now: a kill
         // from here on loses nothing of it.
         w.flush().map_err(mcap_err)?;
-        self.sequence = seq;
         // The next episode starts after this one's last frame and the next reset's no-ops.
-        self.time_ns = last_t + (ep.header.config.noops as u64 + 1) * NS_PER_FRAME;
+        self.time_ns = next_episode_time(last_t, ep.header.config.noops);
         self.episodes += 1;
         Ok(())
     }
