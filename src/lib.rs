@@ -21,6 +21,7 @@ pub mod env;
 pub mod eval;
 pub mod level;
 pub mod limits;
+pub mod live;
 pub mod observe;
 pub mod plugin;
 pub mod policy;

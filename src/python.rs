@@ -887,7 +887,7 @@ fn eval_episodes(
             Some(p) => Some(std::sync::Mutex::new(crate::record::Recorder::create(p).map_err(|e| e.to_string())?)),
             None => None,
         };
-        let sinks = crate::eval::EvalSinks { recorder: recorder.as_ref(), stop: None };
+        let sinks = crate::eval::EvalSinks { recorder: recorder.as_ref(), stop: None, live: None };
         let res = crate::eval::evaluate_with(&level, &loaded, &opts, &|_| {}, sinks).map_err(|e| format!("evaluating {label}: {e}"))?;
         if let Some(r) = recorder {
             r.into_inner().unwrap_or_else(|p| p.into_inner()).finish().map_err(|e| e.to_string())?;

@@ -57,6 +57,19 @@ pub struct EvalArgs {
     /// finishes the file).
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Serve a live view on ADDR (default 127.0.0.1:8765; port 0 picks a free one, printed
+    /// on stderr) for Foxglove or Lichtblick (a "Foxglove WebSocket" connection): the
+    /// channels and schemas of a recording, with the episodes of the first worker's first
+    /// environment one after another. It never slows the workers: steps are skipped to keep
+    /// to --live-rate, and a viewer that falls behind loses messages. The protocol has no
+    /// authentication: an address other than loopback (e.g. 0.0.0.0:8765) lets anyone who
+    /// can reach it watch.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
+    /// The live view's most steps per second (each step one message per channel); the
+    /// newest step wins, the others are skipped.
+    #[arg(long, value_name = "STEPS", default_value_t = crate::live::DEFAULT_RATE, requires = "live")]
+    pub live_rate: f64,
     /// Config overrides, `key=value`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -93,7 +106,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         }
         None => None,
     };
-    let sinks = crate::eval::EvalSinks { recorder: recorder.as_ref(), stop: recorder.as_ref().map(|_| &STOP) };
+    let live = a.live.as_deref().map(|addr| crate::live::serve(addr, a.live_rate).map(std::sync::Arc::new)).transpose()?;
+    let sinks = crate::eval::EvalSinks { recorder: recorder.as_ref(), stop: recorder.as_ref().map(|_| &STOP), live: live.as_ref() };
     let bar = ProgressBar::new((a.episodes * specs.len()) as u64);
     bar.set_style(
         ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} episodes ({per_sec}, eta {eta})")
@@ -122,6 +136,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         agents.push(AgentReport::new(spec.label(), policy, sha256, results));
     }
     bar.finish_and_clear();
+    if let Some(server) = &live {
+        server.shutdown(std::time::Duration::from_secs(1));
+    }
     let interrupted = STOP.load(std::sync::atomic::Ordering::SeqCst);
     if let Some(r) = recorder {
         let mut r = r.into_inner().unwrap_or_else(|p| p.into_inner());

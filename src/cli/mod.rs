@@ -103,6 +103,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Render(a) => record::run_render(a),
         Command::Fuzz(a) => fuzz::run(a),
         Command::Soak(a) => soak::run(a),
+        Command::Replay(a) if a.live.is_some() => record::run_replay_live(a),
         #[cfg(feature = "window")]
         Command::Replay(a) => crate::window::replay::run(a),
         #[cfg(feature = "window")]

@@ -307,3 +307,32 @@ pub(crate) fn render_all(ep: &EpisodeRecord) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// `bge replay FILE --live [ADDR] [--speed X]`: the recording streamed to a live view,
+/// headless. It waits for a viewer to subscribe (and a second more, for the rest of its
+/// subscriptions), plays from `--episode` to the end, and waits (at most 5 s) for what it
+/// sent to be handed to the viewers' sockets.
+pub fn run_replay_live(a: super::window::ReplayArgs) -> anyhow::Result<ExitCode> {
+    let rec = crate::record::read::IndexedRecording::open(&a.file)?;
+    if let Some(cut) = &rec.cut {
+        eprintln!("warning: {}: {cut}", a.file.display());
+    }
+    if a.episode >= rec.episodes.len() {
+        bail!("{}: no episode {}: the recording has {} (0..{})", a.file.display(), a.episode, rec.episodes.len(), rec.episodes.len());
+    }
+    let server = crate::live::serve(a.live.as_deref().unwrap_or(crate::live::DEFAULT_ADDR), a.live_rate)?;
+    eprintln!("live: waiting for a viewer to subscribe");
+    while !server.watched() {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    eprintln!("live: playing {} from episode {} at {}x", a.file.display(), a.episode, a.speed);
+    let (episodes, steps) = crate::live::stream_recording(&server, &rec, a.episode, a.speed)?;
+    let t = std::time::Instant::now();
+    while !server.drained() && t.elapsed() < std::time::Duration::from_secs(5) {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    server.shutdown(std::time::Duration::from_secs(1));
+    eprintln!("live: sent {steps} steps of {episodes} episodes");
+    Ok(ExitCode::SUCCESS)
+}

@@ -25,6 +25,27 @@ pub struct ReplayArgs {
     /// Drive the window from a script of input events (see `bge::window::script`).
     #[arg(long)]
     pub script: Option<PathBuf>,
+    /// Stream the recording to a live view on ADDR (default 127.0.0.1:8765) instead of
+    /// opening a window, for Foxglove or Lichtblick (a "Foxglove WebSocket" connection):
+    /// from --episode on, in real time times --speed, starting when a viewer subscribes.
+    /// The protocol has no authentication: an address other than loopback lets anyone who
+    /// can reach it watch.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
+    /// The live view's playback speed (2: twice real time).
+    #[arg(long, default_value_t = 1.0, requires = "live", value_parser = speed)]
+    pub speed: f64,
+    /// The live view's most steps per second; the newest step wins, the others are skipped.
+    #[arg(long, value_name = "STEPS", default_value_t = crate::live::DEFAULT_RATE, requires = "live")]
+    pub live_rate: f64,
+}
+
+/// A playback speed: a number in [0.01, 1000].
+fn speed(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if (0.01..=1000.0).contains(&x) => Ok(x),
+        _ => Err(format!("{s}: a speed is a number from 0.01 to 1000")),
+    }
 }
 
 /// `bge play`'s arguments.
@@ -57,6 +78,11 @@ pub struct PlayArgs {
     /// episode running at the quit is kept, cut off).
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Also stream every episode to a live view on ADDR (default 127.0.0.1:8765), for
+    /// Foxglove or Lichtblick (a "Foxglove WebSocket" connection). The protocol has no
+    /// authentication: an address other than loopback lets anyone who can reach it watch.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
 }
 
 /// `bge edit`'s arguments.

@@ -151,6 +151,9 @@ pub struct EvalSinks<'a> {
     pub recorder: Option<&'a Mutex<crate::record::Recorder>>,
     /// Once set, no new episode starts; running ones finish.
     pub stop: Option<&'a std::sync::atomic::AtomicBool>,
+    /// The live view: the episodes of worker 0's first environment are streamed to it
+    /// ([`crate::live::LiveFeed`]), one after another as a viewer shows one episode at a time.
+    pub live: Option<&'a std::sync::Arc<crate::live::LiveServer>>,
 }
 
 /// The action RNG of an episode: a stream of its own, apart from the environment's.
@@ -169,6 +172,7 @@ struct Slot {
     memory: Memory,
     episode: Option<(usize, u64)>,
     recorder: Option<EpisodeRecorder>,
+    live: Option<crate::live::LiveFeed>,
 }
 
 /// Runs the evaluation of a policy resolved once for the run ([`crate::policy::PolicySpec::resolve`],
@@ -222,12 +226,12 @@ pub fn evaluate_with(
                 }
             });
         }
-        for _ in 0..jobs {
+        for w in 0..jobs {
             let tx = sinks.recorder.is_some().then(|| tx.clone());
             let fail = &fail;
             let (next, results) = (&next, &results);
             s.spawn(move || {
-                if let Err(e) = worker(level, policy, opts, next, results, on_done, sinks, tx) {
+                if let Err(e) = worker(w, level, policy, opts, next, results, on_done, sinks, tx) {
                     fail(e);
                 }
             });
@@ -242,7 +246,9 @@ pub fn evaluate_with(
     Ok(results)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn worker(
+    w: usize,
     level: &Level,
     spec: &LoadedPolicy,
     opts: &EvalOptions,
@@ -269,15 +275,19 @@ fn worker(
         if let Some(rec) = &mut slot.recorder {
             rec.after_reset(&mut slot.env, Some(seed));
         }
+        if let Some(live) = &mut slot.live {
+            live.after_reset(&mut slot.env, opts.record_offset + (i - opts.first) as u64, Some(seed));
+        }
         slot.rng = action_rng(seed);
         slot.episode = Some((i, seed));
         Ok(true)
     };
     let mut slots = Vec::with_capacity(opts.batch);
-    for _ in 0..opts.batch {
+    for b in 0..opts.batch {
         let env = Env::new(level.clone())?;
         let recorder = sinks.recorder.is_some().then(|| EpisodeRecorder::new(&env, &policy_name, sha.clone()));
-        let mut slot = Slot { env, rng: action_rng(0), memory: Memory::default(), episode: None, recorder };
+        let live = sinks.live.filter(|_| w == 0 && b == 0).map(|server| crate::live::LiveFeed::new(server.clone(), &env, &policy_name, sha.clone()));
+        let mut slot = Slot { env, rng: action_rng(0), memory: Memory::default(), episode: None, recorder, live };
         if take(&mut slot)? {
             slots.push(slot);
         }
@@ -298,6 +308,9 @@ fn worker(
             let r = slot.env.step(a as i64)?;
             if let Some(rec) = &mut slot.recorder {
                 rec.after_step(&mut slot.env, &r.record);
+            }
+            if let Some(live) = &mut slot.live {
+                live.after_step(&mut slot.env, &r.record);
             }
             if r.record.done() {
                 finished.push(k);

@@ -48,6 +48,7 @@ pub struct Live {
     stack_tex: Vec<Option<egui::TextureHandle>>,
     error: Option<String>,
     recording: Option<LiveRecording>,
+    feed: Option<crate::live::LiveFeed>,
 }
 
 /// A loaded policy and its names.
@@ -120,6 +121,7 @@ impl Live {
             stack_tex: Vec::new(),
             error: None,
             recording: None,
+            feed: None,
         };
         live.reset()?;
         Ok(live)
@@ -132,6 +134,14 @@ impl Live {
         let (name, sha) = self.driver();
         let episodes = EpisodeRecorder::new(&self.env, &name, sha);
         self.recording = Some(LiveRecording { episodes, file, written: 0 });
+        self.reset()
+    }
+
+    /// Streams every episode from the current one on to a live view (`bge play --live`);
+    /// the running episode restarts so that the view has it whole.
+    pub fn live_to(&mut self, server: std::sync::Arc<crate::live::LiveServer>) -> anyhow::Result<()> {
+        let (name, sha) = self.driver();
+        self.feed = Some(crate::live::LiveFeed::new(server, &self.env, &name, sha).always());
         self.reset()
     }
 
@@ -167,9 +177,13 @@ impl Live {
         let info = self.env.reset(Some(seed))?;
         let (name, sha) = self.driver();
         if let Some(rec) = &mut self.recording {
-            rec.episodes.set_policy(&name, sha);
+            rec.episodes.set_policy(&name, sha.clone());
             rec.episodes.after_reset(&mut self.env, Some(seed));
             rec.flush()?;
+        }
+        if let Some(feed) = &mut self.feed {
+            feed.set_policy(&name, sha);
+            feed.after_reset(&mut self.env, self.episode, Some(seed));
         }
         self.rng = action_rng(seed);
         self.last = None;
@@ -192,6 +206,9 @@ impl Live {
     fn step(&mut self, action: u8) {
         match self.env.step(action as i64) {
             Ok(r) => {
+                if let Some(feed) = &mut self.feed {
+                    feed.after_step(&mut self.env, &r.record);
+                }
                 if let Some(rec) = &mut self.recording {
                     rec.episodes.after_step(&mut self.env, &r.record);
                     if let Err(e) = rec.flush() {

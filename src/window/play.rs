@@ -37,6 +37,9 @@ pub fn run(a: PlayArgs) -> anyhow::Result<ExitCode> {
     if let Some(path) = &a.record {
         live.record_to(path)?;
     }
+    if let Some(addr) = &a.live {
+        live.live_to(std::sync::Arc::new(crate::live::serve(addr, crate::live::DEFAULT_RATE)?))?;
+    }
     live.paused = a.paused;
     app.insert_resource(Playing(std::sync::Mutex::new(live)));
     app.world_mut().resource_mut::<TableScene>().agent_view = a.agent_view;
