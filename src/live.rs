@@ -264,6 +264,12 @@ impl LiveServer {
     }
 }
 
+impl std::fmt::Debug for LiveServer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveServer").field("addr", &self.addr).field("rate", &self.rate).field("viewers", &self.viewers()).finish()
+    }
+}
+
 impl LiveServer {
     /// Closes every connection (a WebSocket close each viewer sees) and waits for them to be
     /// closed, at most `wait`.
