@@ -79,15 +79,28 @@ pub fn main() -> ExitCode {
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
-            // Messages quote what files hold (a level's name, a model's metadata): control
-            // characters are escaped so that none reaches the terminal raw.
-            eprintln!("error: {}", crate::util::printable(&e.to_string()));
-            for cause in e.chain().skip(1) {
-                eprintln!("  caused by: {}", crate::util::printable(&cause.to_string()));
-            }
+            eprint!("{}", error_text(&e));
             ExitCode::from(1)
         }
     }
+}
+
+/// An error as the CLI prints it: the error, then each cause in its chain on a line of its
+/// own, each printed once: a cause whose words the lines above already say (a library error
+/// keeps its cause's text in its message and the cause itself as its `source`) is left out.
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut said = e.to_string();
+    // Messages quote what files hold (a level's name, a model's metadata): control
+    // characters are escaped so that none reaches the terminal raw.
+    let mut out = format!("error: {}\n", crate::util::printable(&said));
+    for cause in e.chain().skip(1) {
+        let text = cause.to_string();
+        if !said.contains(&text) {
+            out += &format!("  caused by: {}\n", crate::util::printable(&text));
+            said += &text;
+        }
+    }
+    out
 }
 
 /// Runs a parsed command.
@@ -140,5 +153,19 @@ mod tests {
         }
         assert!(Cli::try_parse_from(["bge", "eval"]).is_err());
         assert!(Cli::try_parse_from(["bge", "eval", "x.ron", "--episodes", "many"]).is_err());
+    }
+
+    #[test]
+    fn an_error_prints_each_cause_once() {
+        // A library error that says its cause and keeps it as its source: one line.
+        let io = std::io::Error::new(std::io::ErrorKind::InvalidData, "bad magic");
+        let e = anyhow::Error::new(crate::record::RecordError::format_from(std::path::Path::new("a.mcap"), "not an MCAP file", io));
+        assert_eq!(error_text(&e), "error: a.mcap: not an MCAP file: bad magic\n");
+        assert!(std::error::Error::source(e.downcast_ref::<crate::record::RecordError>().unwrap()).is_some(), "the cause is kept");
+        // A context above it adds a line; a cause not yet said gets its own.
+        let e = e.context("replaying");
+        assert_eq!(error_text(&e), "error: replaying\n  caused by: a.mcap: not an MCAP file: bad magic\n");
+        let e = anyhow::Error::new(std::io::Error::other("disk on fire")).context("writing x");
+        assert_eq!(error_text(&e), "error: writing x\n  caused by: disk on fire\n");
     }
 }

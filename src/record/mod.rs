@@ -44,24 +44,41 @@ pub enum RecordError {
         /// The file.
         path: PathBuf,
         /// The cause.
+        #[source]
         error: std::io::Error,
     },
     /// The MCAP layer refused.
-    #[error("{path}: MCAP: {message}")]
+    #[error("{path}: MCAP: {error}")]
     Mcap {
         /// The file.
         path: PathBuf,
         /// What the mcap crate said.
-        message: String,
+        #[source]
+        error: mcap::McapError,
     },
     /// The file is MCAP but not a BGE recording, or a message does not decode.
     #[error("{path}: {message}")]
     Format {
         /// The file.
         path: PathBuf,
-        /// What is wrong.
+        /// What is wrong (with the cause's words, when there is one).
         message: String,
+        /// The decoder's error behind it, if one is.
+        #[source]
+        cause: Option<Box<dyn std::error::Error + Send + Sync>>,
     },
+}
+
+impl RecordError {
+    /// A [`RecordError::Format`] of `path` with no other error behind it.
+    pub fn format(path: &Path, message: impl Into<String>) -> RecordError {
+        RecordError::Format { path: path.to_owned(), message: message.into(), cause: None }
+    }
+
+    /// A [`RecordError::Format`] of `path` caused by `cause`: the message is `what: cause`.
+    pub fn format_from(path: &Path, what: impl std::fmt::Display, cause: impl std::error::Error + Send + Sync + 'static) -> RecordError {
+        RecordError::Format { path: path.to_owned(), message: format!("{what}: {cause}"), cause: Some(Box::new(cause)) }
+    }
 }
 
 /// A body of the scene, as the episode header lists it.
@@ -359,7 +376,7 @@ type McapWriter = mcap::Writer<BufWriter<Box<dyn RecordSink>>>;
 fn mcap_error(path: &Path, e: mcap::McapError) -> RecordError {
     match e {
         mcap::McapError::Io(error) => RecordError::Io { path: path.to_owned(), error },
-        e => RecordError::Mcap { path: path.to_owned(), message: e.to_string() },
+        error => RecordError::Mcap { path: path.to_owned(), error },
     }
 }
 
@@ -501,7 +518,7 @@ impl Recorder {
         self.open()?;
         let path = self.path.clone();
         let mcap_err = |e| mcap_error(&path, e);
-        let (w, ch) = self.writer.as_mut().ok_or_else(|| RecordError::Format { path: path.clone(), message: "the recording is finished".into() })?;
+        let (w, ch) = self.writer.as_mut().ok_or_else(|| RecordError::format(&path, "the recording is finished"))?;
         let index = self.episodes;
         let t0 = self.time_ns;
         if !self.attached.contains_key(&ep.header.level_attachment) {

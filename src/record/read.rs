@@ -55,7 +55,7 @@ impl Recording {
 
     /// Reads every message of recording bytes; `path` names it in messages.
     pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Recording, RecordError> {
-        let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
+        let fmt = |message: String| RecordError::format(path, message);
         let mut attachments = BTreeMap::new();
         let mut truncated = false;
         if !bytes.starts_with(mcap::MAGIC) {
@@ -67,7 +67,7 @@ impl Recording {
         // A file that stops mid-record was cut off (a killed recorder): what precedes the
         // cut is read. Any other error is corruption and fails the read, which is what
         // the chunk CRCs are for: a flipped byte must not pass for an early end.
-        let records = mcap::read::LinearReader::new(bytes).map_err(|e| fmt(format!("not an MCAP file: {e}")))?;
+        let records = mcap::read::LinearReader::new(bytes).map_err(|e| RecordError::format_from(path, "not an MCAP file", e))?;
         for (n, rec) in records.enumerate() {
             match rec {
                 Ok(mcap::records::Record::Attachment { header, data, .. }) => {
@@ -78,7 +78,7 @@ impl Recording {
                     truncated = true;
                     break;
                 }
-                Err(e) => return Err(fmt(format!("corrupt: record {n} of the file: {e}"))),
+                Err(e) => return Err(RecordError::format_from(path, format_args!("corrupt: record {n} of the file"), e)),
             }
         }
         // Messages (in chunks) through the message stream, which decompresses them and
@@ -111,10 +111,7 @@ impl Recording {
 
     /// Episode `k`, or an error naming the range.
     pub fn episode(&self, k: usize) -> Result<&EpisodeRecord, RecordError> {
-        self.episodes.get(k).ok_or_else(|| RecordError::Format {
-            path: self.path.clone(),
-            message: format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len()),
-        })
+        self.episodes.get(k).ok_or_else(|| RecordError::format(&self.path, format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len())))
     }
 }
 
@@ -232,7 +229,7 @@ fn each_streamed_message(path: &Path, bytes: &[u8], mut f: impl FnMut(&str, &str
                 n += 1;
             }
             Err(e) if is_cut_off(&e) => return Ok(true),
-            Err(e) => return Err(RecordError::Format { path: path.to_owned(), message: format!("corrupt: after message {n}: {e}") }),
+            Err(e) => return Err(RecordError::format_from(path, format_args!("corrupt: after message {n}"), e)),
         }
     }
     Ok(false)
@@ -295,6 +292,7 @@ impl Accumulator {
         if self.held > self.budget {
             return Err(RecordError::Format {
                 path: path.to_owned(),
+                cause: None,
                 message: format!(
                     "its messages decode to more than {} MB, the most a file of {} KB may hold ({}× its size, at least {} MB): refused as a decompression bomb (BGE's own recordings decode to about 19× their size)",
                     self.budget >> 20,
@@ -314,8 +312,8 @@ impl Accumulator {
     }
 
     fn add(&mut self, path: &Path, topic: &str, encoding: &str, data: &[u8]) -> Result<(), RecordError> {
-        let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
-        let bad = |what: &str, e: serde_json::Error| fmt(format!("a {what} message does not decode: {e}"));
+        let fmt = |message: String| RecordError::format(path, message);
+        let bad = |what: &str, e: serde_json::Error| RecordError::format_from(path, format_args!("a {what} message does not decode"), e);
         // Each message's size is bounded by what its schema can hold, before it is decoded.
         let limit = match topic {
             "/bge/step" => MAX_STEP_MESSAGE,
@@ -383,14 +381,14 @@ impl Accumulator {
                 let bytes = match encoding {
                     "protobuf" => {
                         use prost::Message;
-                        let img = foxglove::messages::RawImage::decode(data).map_err(|e| fmt(format!("a foxglove.RawImage message does not decode: {e}")))?;
+                        let img = foxglove::messages::RawImage::decode(data).map_err(|e| RecordError::format_from(path, "a foxglove.RawImage message does not decode", e))?;
                         img.data.to_vec()
                     }
                     "json" => {
                         let img: JsonRawImage = serde_json::from_slice(data).map_err(|e| bad("foxglove.RawImage", e))?;
                         base64::engine::general_purpose::STANDARD
                             .decode(img.data.as_bytes())
-                            .map_err(|e| fmt(format!("an observation's data is not base64: {e}")))?
+                            .map_err(|e| RecordError::format_from(path, "an observation's data is not base64", e))?
                     }
                     other => return Err(fmt(format!("/bge/obs has message encoding {other:?}; BGE writes protobuf (and JSON before 0.2)"))),
                 };
@@ -491,7 +489,7 @@ impl IndexedRecording {
     /// Opens a recording: reads the summary and the episode headers.
     pub fn open(path: &Path) -> Result<IndexedRecording, RecordError> {
         let bytes = crate::util::read_bounded(path, crate::limits::MAX_DATA_BYTES).map_err(|error| RecordError::Io { path: path.to_owned(), error })?;
-        let fmt = |message: String| RecordError::Format { path: path.to_owned(), message };
+        let fmt = |message: String| RecordError::format(path, message);
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(fmt("not an MCAP file (no MCAP magic at the start)".into()));
         }
@@ -543,7 +541,7 @@ impl IndexedRecording {
     /// Episode `k` and how its messages are laid out wrong (steps of another episode in its
     /// time range, more messages than its header allows), for a reader to warn of.
     pub fn load_checked(&self, k: usize) -> Result<(EpisodeRecord, Vec<String>), RecordError> {
-        let fmt = |message: String| RecordError::Format { path: self.path.clone(), message };
+        let fmt = |message: String| RecordError::format(&self.path, message);
         let header = self
             .episodes
             .get(k)
@@ -584,7 +582,7 @@ fn each_message<'a>(
     which: impl Fn(&mcap::records::ChunkIndex) -> bool,
     mut f: impl FnMut(&mcap::Message<'a>) -> Result<(), RecordError>,
 ) -> Result<(), RecordError> {
-    let bad = |c: &mcap::records::ChunkIndex, e: mcap::McapError| RecordError::Format { path: path.to_owned(), message: format!("MCAP chunk at byte {}: {e}", c.chunk_start_offset) };
+    let bad = |c: &mcap::records::ChunkIndex, e: mcap::McapError| RecordError::format_from(path, format_args!("MCAP chunk at byte {}", c.chunk_start_offset), e);
     for c in summary.chunk_indexes.iter().filter(|c| which(c)) {
         // The index's offsets are the file's word: in bounds before they slice anything.
         let fits = c.chunk_start_offset.checked_add(c.chunk_length).is_some_and(|end| end <= bytes.len() as u64) && c.chunk_length >= 9;
