@@ -127,6 +127,7 @@ pub enum LevelError {
         /// The file.
         path: PathBuf,
         /// The cause.
+        #[source]
         error: std::io::Error,
     },
     /// The RON does not parse, or has an unknown key or a value of the wrong type.
@@ -169,8 +170,11 @@ pub enum LevelError {
     Write {
         /// The file.
         path: PathBuf,
-        /// The cause.
+        /// Why (with the cause's words, when there is one).
         message: String,
+        /// The error behind it, if one is.
+        #[source]
+        cause: Option<Box<dyn std::error::Error + Send + Sync>>,
     },
 }
 
@@ -470,8 +474,9 @@ impl Level {
     /// Writes the level atomically: a temp file beside `path`, then a rename.
     pub fn save(&self, path: &Path) -> Result<(), LevelError> {
         let text = self.to_ron();
-        Level::parse(&text, path).map_err(|e| LevelError::Write { path: path.to_owned(), message: format!("refusing to write a level that does not read back: {e}") })?;
-        crate::util::write_atomic(path, text.as_bytes()).map_err(|e| LevelError::Write { path: path.to_owned(), message: e.to_string() })
+        Level::parse(&text, path)
+            .map_err(|e| LevelError::Write { path: path.to_owned(), message: format!("refusing to write a level that does not read back: {e}"), cause: Some(Box::new(e)) })?;
+        crate::util::write_atomic(path, text.as_bytes()).map_err(|e| LevelError::Write { path: path.to_owned(), message: e.to_string(), cause: Some(Box::new(e)) })
     }
 }
 
