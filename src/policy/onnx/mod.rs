@@ -23,17 +23,19 @@ use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Something wrong with a model file, or with running it.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum PolicyError {
     /// The file could not be read.
-    #[error("{path}: cannot read the model: {message}")]
+    #[error("{path}: cannot read the model: {error}")]
     Io {
         /// The model.
         path: PathBuf,
-        /// The cause.
-        message: String,
+        /// The cause (shared, so that the error stays `Clone`).
+        #[source]
+        error: Arc<std::io::Error>,
     },
     /// Not an ONNX model (or a truncated one).
     #[error("{path}: not a valid ONNX model ({message})")]
@@ -53,14 +55,15 @@ pub enum PolicyError {
         problem: String,
     },
     /// The inference backend refused the model or failed to run it.
-    #[error("{path}: {backend}: {message}")]
+    #[error("{path}: {backend}: {error}")]
     Backend {
         /// The model.
         path: PathBuf,
         /// tract or onnxruntime.
         backend: String,
-        /// What it said.
-        message: String,
+        /// What it said (shared, so that the error stays `Clone`).
+        #[source]
+        error: Arc<ort::Error>,
     },
     /// The backend itself could not be set up (e.g. a bad `ORT_DYLIB_PATH`).
     #[error("cannot set up the inference backend: {0}")]
@@ -182,7 +185,7 @@ fn describe(v: &ValueType) -> String {
 
 /// A model file's bytes, read within the size bound.
 pub fn read_model(path: &Path) -> Result<Vec<u8>, PolicyError> {
-    crate::util::read_bounded(path, crate::limits::MAX_MODEL_BYTES).map_err(|e| PolicyError::Io { path: path.to_owned(), message: e.to_string() })
+    crate::util::read_bounded(path, crate::limits::MAX_MODEL_BYTES).map_err(|e| PolicyError::Io { path: path.to_owned(), error: Arc::new(e) })
 }
 
 impl OnnxPolicy {
@@ -201,15 +204,15 @@ impl OnnxPolicy {
         let meta = meta_of(path, &model)?;
         crate::policy::onnx_check::check_model(path, &model)?;
         let backend = backend()?.name.clone();
-        let be = |message: String| PolicyError::Backend { path: path.to_owned(), backend: backend.clone(), message };
+        let be = |e: ort::Error| PolicyError::Backend { path: path.to_owned(), backend: backend.clone(), error: Arc::new(e) };
         let session = Session::builder(environment()?)
-            .map_err(|e| be(e.to_string()))?
+            .map_err(be)?
             .with_intra_threads(1)
-            .map_err(|e| be(e.to_string()))?
+            .map_err(|e| be(e.into()))?
             .with_inter_threads(1)
-            .map_err(|e| be(e.to_string()))?
+            .map_err(|e| be(e.into()))?
             .commit_from_memory(bytes)
-            .map_err(|e| be(e.to_string()))?;
+            .map_err(be)?;
         let inputs = session.inputs();
         let expected = "one tensor of uint8 or float32 shaped [batch, C, 84, 84]".to_owned();
         if inputs.len() != 1 {
@@ -363,7 +366,7 @@ impl OnnxPolicy {
             }
         }
         let (path, backend) = (self.path.clone(), self.backend.clone());
-        let be = |message: String| PolicyError::Backend { path: path.clone(), backend: backend.clone(), message };
+        let be = |e: ort::Error| PolicyError::Backend { path: path.clone(), backend: backend.clone(), error: Arc::new(e) };
         let shape = [b, self.channels, 84, 84];
         let outputs = match &mut self.input {
             InputBuf::U8(buf) => {
@@ -371,7 +374,7 @@ impl OnnxPolicy {
                 for o in obs {
                     buf.extend_from_slice(o);
                 }
-                let t = TensorRef::from_array_view((shape, buf.as_slice())).map_err(|e| be(e.to_string()))?;
+                let t = TensorRef::from_array_view((shape, buf.as_slice())).map_err(be)?;
                 self.session.run(ort::inputs![self.input_name.as_str() => t])
             }
             InputBuf::F32(buf) => {
@@ -379,11 +382,11 @@ impl OnnxPolicy {
                 for o in obs {
                     buf.extend(o.iter().map(|&v| v as f32));
                 }
-                let t = TensorRef::from_array_view((shape, buf.as_slice())).map_err(|e| be(e.to_string()))?;
+                let t = TensorRef::from_array_view((shape, buf.as_slice())).map_err(be)?;
                 self.session.run(ort::inputs![self.input_name.as_str() => t])
             }
         }
-        .map_err(|e| be(e.to_string()))?;
+        .map_err(be)?;
         let mut out = Vec::with_capacity(names.len());
         for name in names {
             let Some(value) = outputs.get(*name) else {
