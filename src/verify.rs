@@ -11,8 +11,63 @@ use crate::level::Level;
 use crate::policy::{LoadedPolicy, Memory, Member, Policy};
 use crate::record::read::Recording;
 use crate::record::{EpisodeMsg, EpisodeRecorder};
-use anyhow::Context;
 use std::path::PathBuf;
+
+/// A recording that could not be re-simulated at all (a difference found is not an error:
+/// it is [`resimulate_with`]'s `Ok(Err(..))`).
+#[derive(Debug, thiserror::Error)]
+pub enum VerifyError {
+    /// A header names a level attachment the file does not have.
+    #[error("{file}: episode {episode}: the level attachment {name} is missing")]
+    MissingAttachment {
+        /// The recording.
+        file: PathBuf,
+        /// The episode.
+        episode: u64,
+        /// The attachment's name.
+        name: String,
+    },
+    /// A step after the reset has no action.
+    #[error("{file}: episode {episode}: step {step} has no action")]
+    NoAction {
+        /// The recording.
+        file: PathBuf,
+        /// The episode.
+        episode: u64,
+        /// The step.
+        step: usize,
+    },
+    /// The level attachment does not read.
+    #[error(transparent)]
+    Level(#[from] crate::level::LevelError),
+    /// The environment could not be made, reset or stepped (`at`: `""`, `": reset"` or
+    /// `": step N"`).
+    #[error("{file}: episode {episode}{at}: {error}")]
+    Env {
+        /// The recording.
+        file: PathBuf,
+        /// The episode.
+        episode: u64,
+        /// Where in it.
+        at: String,
+        /// The cause.
+        #[source]
+        error: crate::env::EnvError,
+    },
+    /// The policy checked against the actions failed to run.
+    #[error("{file}: episode {episode}: step {step}: the policy: {error}")]
+    Policy {
+        /// The recording.
+        file: PathBuf,
+        /// The episode.
+        episode: u64,
+        /// The step.
+        step: usize,
+        /// The cause.
+        #[source]
+        error: crate::policy::PolicyError,
+    },
+}
 
 /// What [`resimulate`] re-simulated.
 #[derive(Debug, Default)]
@@ -73,7 +128,7 @@ impl PolicyCheck {
 }
 
 /// [`resimulate_with`] without a policy: the actions are taken as recorded.
-pub fn resimulate(rec: &Recording) -> anyhow::Result<Result<Checked, String>> {
+pub fn resimulate(rec: &Recording) -> Result<Result<Checked, String>, VerifyError> {
     resimulate_with(rec, None)
 }
 
@@ -90,7 +145,7 @@ fn json<T: serde::Serialize>(v: &T) -> String {
 /// thing that keeps a claim from being checked (no steps, steps without states, a gap in the
 /// step numbers, an episode that stops before it ends in a complete file, a header out of
 /// place): it never says "identical" about what it did not re-simulate.
-pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) -> anyhow::Result<Result<Checked, String>> {
+pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) -> Result<Result<Checked, String>, VerifyError> {
     if let Some(p) = rec.problems.first() {
         return Ok(Err(p.clone()));
     }
@@ -130,8 +185,8 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
         }
         // The level: the attachment the header names, named by its own text's hash, of the
         // header's level and with the header's config.
-        let file = rec.path.display();
-        let text = rec.attachments.get(&h.level_attachment).with_context(|| format!("{file}: episode {k}: the level attachment {} is missing", h.level_attachment))?;
+        let file = || rec.path.clone();
+        let text = rec.attachments.get(&h.level_attachment).ok_or_else(|| VerifyError::MissingAttachment { file: file(), episode: k, name: h.level_attachment.clone() })?;
         let level = Level::parse(text, &PathBuf::from(format!("{}#{}", rec.path.display(), h.level_attachment)))?;
         let want_name = crate::record::level_attachment_name(&level.name, text);
         if h.level_attachment != want_name {
@@ -149,11 +204,12 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
         let Some(seed) = h.seed else {
             return Ok(Err(format!("episode {k}: reset without a seed; it cannot be re-simulated")));
         };
-        let mut env = Env::new(level).with_context(|| format!("{file}: episode {k}"))?;
+        let env_error = |at: String| move |error| VerifyError::Env { file: file(), episode: k, at, error };
+        let mut env = Env::new(level).map_err(env_error(String::new()))?;
         if let Some(c) = h.curriculum {
             env.set_curriculum_state(c);
         }
-        env.reset(Some(seed)).map_err(|e| anyhow::anyhow!("{file}: episode {k}: reset: {e}"))?;
+        env.reset(Some(seed)).map_err(env_error(": reset".into()))?;
         // The header the recorder would write for the re-simulated episode.
         let mut again = EpisodeRecorder::new(&env, &h.policy, h.policy_sha256.clone());
         again.after_reset(&mut env, Some(seed));
@@ -176,16 +232,16 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
                     return Ok(Err(differs(&env.last_record())));
                 }
             } else {
-                let a = step.record.action.with_context(|| format!("{file}: episode {k}: step {i} has no action"))?;
+                let a = step.record.action.ok_or_else(|| VerifyError::NoAction { file: file(), episode: k, step: i })?;
                 if let Some(p) = policy.as_deref_mut() {
                     let mut batch = [Member { env: &env, rng: &mut rng, memory: &mut memory }];
-                    p.policy.act(&mut batch, &mut actions).with_context(|| format!("{file}: episode {k}: step {i}: the policy"))?;
+                    p.policy.act(&mut batch, &mut actions).map_err(|error| VerifyError::Policy { file: file(), episode: k, step: i, error })?;
                     if actions.first().map(|&x| x as i64) != Some(a as i64) {
                         return Ok(Err(format!("episode {k}: step {i}: the recorded action is {a}; the policy chooses {:?}", actions.first())));
                     }
                     checked.actions += 1;
                 }
-                let r = env.step(a as i64).map_err(|e| anyhow::anyhow!("{file}: episode {k}: step {i}: {e}"))?;
+                let r = env.step(a as i64).map_err(env_error(format!(": step {i}")))?;
                 // The whole record, bit for bit: reward, flags, distances, frames.
                 if !r.record.same_bits(&step.record) {
                     return Ok(Err(differs(&r.record)));
