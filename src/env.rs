@@ -510,18 +510,18 @@ impl Env {
         let world = &self.world;
         let episode = self.entities.as_ref().zip(self.episode_layout.as_ref()).map(|(ents, layout)| {
             let ctx = world.entity(ents.context);
-            let sim = ctx.get::<RapierContextSimulation>().expect("the episode's rapier context");
-            let bodies = ctx.get::<RapierRigidBodySet>().expect("the episode's rapier context");
-            let colliders = ctx.get::<RapierContextColliders>().expect("the episode's rapier context");
-            let joints = ctx.get::<RapierContextJoints>().expect("the episode's rapier context");
+            let sim = ctx.get::<RapierContextSimulation>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let bodies = ctx.get::<RapierRigidBodySet>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let colliders = ctx.get::<RapierContextColliders>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let joints = ctx.get::<RapierContextJoints>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
             let outcome = *world.resource::<FrameOutcome>();
             let handles = ents
                 .bodies
                 .iter()
                 .map(|&b| {
                     let b = world.entity(b);
-                    let rb = b.get::<RapierRigidBodyHandle>().expect("a spawned body's handle");
-                    let co = b.get::<RapierColliderHandle>().expect("a spawned body's collider");
+                    let rb = b.get::<RapierRigidBodyHandle>().expect("spawn_episode syncs each body right after spawning it, which makes its rigid-body handle");
+                    let co = b.get::<RapierColliderHandle>().expect("spawn_episode syncs each body right after spawning it, which makes its collider handle");
                     (rb.0, co.0)
                 })
                 .collect();
@@ -598,10 +598,10 @@ impl Env {
             world.insert_resource(PendingAction(None));
             world.run_schedule(StepStart);
         }
-        let ents = self.entities.as_ref().expect("spawned above");
+        let ents = self.entities.as_ref().expect("either kept (same layout, checked above) or spawned just above");
         let mut ctx = world.entity_mut(ents.context);
         {
-            let mut sim = ctx.get_mut::<RapierContextSimulation>().expect("the episode's rapier context");
+            let mut sim = ctx.get_mut::<RapierContextSimulation>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
             sim.islands.clone_from(&p.islands);
             sim.broad_phase.clone_from(&p.broad_phase);
             sim.narrow_phase.clone_from(&p.narrow_phase);
@@ -610,10 +610,10 @@ impl Env {
             // Workspace only, but its caches were filled for the physics replaced here.
             sim.pipeline = bevy_rapier2d::rapier::pipeline::PhysicsPipeline::new();
         }
-        ctx.get_mut::<RapierRigidBodySet>().expect("the episode's rapier context").bodies.clone_from(&p.bodies);
-        ctx.get_mut::<RapierContextColliders>().expect("the episode's rapier context").colliders.clone_from(&p.colliders);
+        ctx.get_mut::<RapierRigidBodySet>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts").bodies.clone_from(&p.bodies);
+        ctx.get_mut::<RapierContextColliders>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts").colliders.clone_from(&p.colliders);
         {
-            let mut joints = ctx.get_mut::<RapierContextJoints>().expect("the episode's rapier context");
+            let mut joints = ctx.get_mut::<RapierContextJoints>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
             joints.impulse_joints.clone_from(&p.impulse_joints);
             joints.multibody_joints.clone_from(&p.multibody_joints);
         }
