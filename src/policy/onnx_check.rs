@@ -149,11 +149,11 @@ pub(crate) mod pb {
 /// Decodes a model file's protobuf; a file that is not ONNX (or is truncated) is an error.
 pub fn decode(path: &Path, bytes: &[u8]) -> Result<pb::ModelProto, PolicyError> {
     use prost::Message;
-    let not = |message: String| PolicyError::NotOnnx { path: path.to_owned(), message };
+    let not = |message: String| PolicyError::NotOnnx { path: path.to_owned(), message, cause: None };
     if bytes.is_empty() {
         return Err(not("the file is empty".into()));
     }
-    let m = pb::ModelProto::decode(bytes).map_err(|e| not(format!("protobuf: {e}; is the file truncated?")))?;
+    let m = pb::ModelProto::decode(bytes).map_err(|e| PolicyError::NotOnnx { path: path.to_owned(), message: format!("protobuf: {e}; is the file truncated?"), cause: Some(std::sync::Arc::new(e)) })?;
     if m.ir_version <= 0 {
         return Err(not("no ONNX IR version".into()));
     }

@@ -42,8 +42,11 @@ pub enum PolicyError {
     NotOnnx {
         /// The model.
         path: PathBuf,
-        /// What the decoder said.
+        /// What is wrong (with the decoder's words, when it refused).
         message: String,
+        /// The protobuf decoder's error, when it refused the bytes.
+        #[source]
+        cause: Option<Arc<prost::DecodeError>>,
     },
     /// The model is outside what a policy network needs (checked before the backend
     /// sees it: see [`super::onnx_check`]).
