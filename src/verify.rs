@@ -39,7 +39,7 @@ pub enum VerifyError {
     },
     /// The level attachment does not read.
     #[error(transparent)]
-    Level(#[from] crate::level::LevelError),
+    Level(Box<crate::level::LevelError>),
     /// The environment could not be made, reset or stepped (`at`: `""`, `": reset"` or
     /// `": step N"`).
     #[error("{file}: episode {episode}{at}: {error}")]
@@ -52,7 +52,7 @@ pub enum VerifyError {
         at: String,
         /// The cause.
         #[source]
-        error: crate::env::EnvError,
+        error: Box<crate::env::EnvError>,
     },
     /// The policy checked against the actions failed to run.
     #[error("{file}: episode {episode}: step {step}: the policy: {error}")]
@@ -65,7 +65,7 @@ pub enum VerifyError {
         step: usize,
         /// The cause.
         #[source]
-        error: crate::policy::PolicyError,
+        error: Box<crate::policy::PolicyError>,
     },
 }
 
@@ -187,7 +187,7 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
         // header's level and with the header's config.
         let file = || rec.path.clone();
         let text = rec.attachments.get(&h.level_attachment).ok_or_else(|| VerifyError::MissingAttachment { file: file(), episode: k, name: h.level_attachment.clone() })?;
-        let level = Level::parse(text, &PathBuf::from(format!("{}#{}", rec.path.display(), h.level_attachment)))?;
+        let level = Level::parse(text, &PathBuf::from(format!("{}#{}", rec.path.display(), h.level_attachment))).map_err(|e| VerifyError::Level(Box::new(e)))?;
         let want_name = crate::record::level_attachment_name(&level.name, text);
         if h.level_attachment != want_name {
             return Ok(Err(format!("episode {k}: the attachment {} holds a level whose name and text make {want_name}", h.level_attachment)));
@@ -204,7 +204,7 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
         let Some(seed) = h.seed else {
             return Ok(Err(format!("episode {k}: reset without a seed; it cannot be re-simulated")));
         };
-        let env_error = |at: String| move |error| VerifyError::Env { file: file(), episode: k, at, error };
+        let env_error = |at: String| move |error| VerifyError::Env { file: file(), episode: k, at, error: Box::new(error) };
         let mut env = Env::new(level).map_err(env_error(String::new()))?;
         if let Some(c) = h.curriculum {
             env.set_curriculum_state(c);
@@ -235,7 +235,7 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
                 let a = step.record.action.ok_or_else(|| VerifyError::NoAction { file: file(), episode: k, step: i })?;
                 if let Some(p) = policy.as_deref_mut() {
                     let mut batch = [Member { env: &env, rng: &mut rng, memory: &mut memory }];
-                    p.policy.act(&mut batch, &mut actions).map_err(|error| VerifyError::Policy { file: file(), episode: k, step: i, error })?;
+                    p.policy.act(&mut batch, &mut actions).map_err(|error| VerifyError::Policy { file: file(), episode: k, step: i, error: Box::new(error) })?;
                     if actions.first().map(|&x| x as i64) != Some(a as i64) {
                         return Ok(Err(format!("episode {k}: step {i}: the recorded action is {a}; the policy chooses {:?}", actions.first())));
                     }

@@ -27,7 +27,7 @@ pub const PATTERN: &str = "^(0|[1-9][0-9]*)$";
 
 /// The schema description of such a field.
 pub const DESCRIPTION: &str =
-    "A u64 written as its decimal string, so that a JSON reader with f64 numbers (JSON.parse) keeps it exact; readers also accept a plain JSON integer (recordings before 0.3).";
+    "A u64 written as its decimal string, so that a JSON reader with f64 numbers (JSON.parse) keeps it exact; readers also accept a plain JSON integer, as earlier recordings wrote it.";
 
 /// Parses `s` as [`PATTERN`] text.
 pub fn parse(s: &str) -> Result<u64, String> {
@@ -179,8 +179,7 @@ mod tests {
             #[serde(with = "config")]
             c: crate::config::EnvConfig,
         }
-        let mut c = crate::config::EnvConfig::default();
-        c.seed = u64::MAX - 2;
+        let c = crate::config::EnvConfig { seed: u64::MAX - 2, ..Default::default() };
         let v = serde_json::to_value(W { c: c.clone() }).unwrap();
         assert_eq!(v["c"]["seed"], "18446744073709551613");
         assert_eq!(v["c"]["max_timesteps"], serde_json::to_value(&c).unwrap()["max_timesteps"]);
