@@ -18,7 +18,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 from websockets.sync.client import connect
 
-from conftest import ROOT, bge_bin, run_bge
+from tests.python.conftest import ROOT, bge_bin, run_bge
 
 TOPICS = {
     "/bge/episode": ("json", "bge.Episode", "jsonschema"),
