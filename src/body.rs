@@ -64,4 +64,3 @@ impl<'de> Deserialize<'de> for BodyId {
         text.parse().map_err(serde::de::Error::custom)
     }
 }
-

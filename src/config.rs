@@ -48,13 +48,7 @@ pub trait Named: Copy + Sized + 'static {
 }
 
 impl Named for RewardFunc {
-    const ALL: &'static [Self] = &[
-        RewardFunc::Sparse,
-        RewardFunc::SparseStep,
-        RewardFunc::ShapedNaive,
-        RewardFunc::ShapedBudget,
-        RewardFunc::ShapedComplex,
-    ];
+    const ALL: &'static [Self] = &[RewardFunc::Sparse, RewardFunc::SparseStep, RewardFunc::ShapedNaive, RewardFunc::ShapedBudget, RewardFunc::ShapedComplex];
     const NAMES: &'static [&'static str] = &["sparse", "sparse_step", "shaped_naive", "shaped_budget", "shaped_complex"];
     const WHAT: &'static str = "reward function";
     fn position(self) -> usize {
@@ -184,7 +178,9 @@ macro_rules! unsigned_param {
                 match *kind {
                     Kind::Int { lo, hi, over } => {
                         let x = *self as u64;
-                        if x > hi && let Some(why) = over {
+                        if x > hi
+                            && let Some(why) = over
+                        {
                             Err(ConfigError::new(key, format!("{x} {why} (at most {hi})")))
                         } else if x < lo || x > hi {
                             Err(out_of_range(key, x, kind))
@@ -232,8 +228,7 @@ impl<T: Named> ParamType for T {
             Value::Str(s) => s.as_str(),
             other => return Err(ConfigError::new(key, format!("expected a {} name, found {other}", T::WHAT))),
         };
-        T::from_name(name)
-            .ok_or_else(|| ConfigError::new(key, format!("unknown {} `{name}` (expected one of {})", T::WHAT, T::NAMES.join(", "))))
+        T::from_name(name).ok_or_else(|| ConfigError::new(key, format!("unknown {} `{name}` (expected one of {})", T::WHAT, T::NAMES.join(", "))))
     }
     fn to_value(&self) -> Value {
         Value::Str(self.name().to_owned())
@@ -438,9 +433,7 @@ impl EnvConfig {
 
 /// Parses a `key=value` override as given on the command line.
 pub fn parse_override(text: &str) -> Result<(String, Value), ConfigError> {
-    let (k, v) = text
-        .split_once('=')
-        .ok_or_else(|| ConfigError::new(text, "an override is written key=value"))?;
+    let (k, v) = text.split_once('=').ok_or_else(|| ConfigError::new(text, "an override is written key=value"))?;
     Ok((k.trim().to_owned(), Value::parse(v)))
 }
 

@@ -159,7 +159,6 @@ pub struct Env {
     replayable: bool,
 }
 
-
 impl Env {
     /// An environment for a level (already validated by [`Level::load`] or
     /// [`Level::with_overrides`]; validated again here).
@@ -309,10 +308,7 @@ impl Env {
         }
         let layout = match &self.fixed_layout {
             Some(l) => l.clone(),
-            None => spawn::draw_layout(
-                &mut self.rng,
-                DrawSpec { clutter, sides: spawn::clutter_sides(c.randomise_domain), radius },
-            )?,
+            None => spawn::draw_layout(&mut self.rng, DrawSpec { clutter, sides: spawn::clutter_sides(c.randomise_domain), radius })?,
         };
         self.start_episode(layout, params);
         Ok(self.info())
@@ -442,10 +438,7 @@ impl Env {
     }
 
     /// Every body read into the kept snapshot (`None` before the first reset).
-    fn kept_snapshot<'a>(
-        world: &World,
-        kept: &'a mut Option<(crate::state::SnapshotReader, crate::state::Snapshot)>,
-    ) -> Option<&'a crate::state::Snapshot> {
+    fn kept_snapshot<'a>(world: &World, kept: &'a mut Option<(crate::state::SnapshotReader, crate::state::Snapshot)>) -> Option<&'a crate::state::Snapshot> {
         if kept.is_none() {
             *kept = crate::state::SnapshotReader::new(world).map(|r| (r, Default::default()));
         }
@@ -510,17 +503,26 @@ impl Env {
         let world = &self.world;
         let episode = self.entities.as_ref().zip(self.episode_layout.as_ref()).map(|(ents, layout)| {
             let ctx = world.entity(ents.context);
-            let sim = ctx.get::<RapierContextSimulation>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
-            let bodies = ctx.get::<RapierRigidBodySet>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
-            let colliders = ctx.get::<RapierContextColliders>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
-            let joints = ctx.get::<RapierContextJoints>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let sim = ctx
+                .get::<RapierContextSimulation>()
+                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let bodies = ctx
+                .get::<RapierRigidBodySet>()
+                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let colliders = ctx
+                .get::<RapierContextColliders>()
+                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let joints = ctx
+                .get::<RapierContextJoints>()
+                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
             let outcome = *world.resource::<FrameOutcome>();
             let handles = ents
                 .bodies
                 .iter()
                 .map(|&b| {
                     let b = world.entity(b);
-                    let rb = b.get::<RapierRigidBodyHandle>().expect("spawn_episode syncs each body right after spawning it, which makes its rigid-body handle");
+                    let rb =
+                        b.get::<RapierRigidBodyHandle>().expect("spawn_episode syncs each body right after spawning it, which makes its rigid-body handle");
                     let co = b.get::<RapierColliderHandle>().expect("spawn_episode syncs each body right after spawning it, which makes its collider handle");
                     (rb.0, co.0)
                 })
@@ -601,7 +603,9 @@ impl Env {
         let ents = self.entities.as_ref().expect("either kept (same layout, checked above) or spawned just above");
         let mut ctx = world.entity_mut(ents.context);
         {
-            let mut sim = ctx.get_mut::<RapierContextSimulation>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let mut sim = ctx
+                .get_mut::<RapierContextSimulation>()
+                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
             sim.islands.clone_from(&p.islands);
             sim.broad_phase.clone_from(&p.broad_phase);
             sim.narrow_phase.clone_from(&p.narrow_phase);
@@ -610,10 +614,18 @@ impl Env {
             // Workspace only, but its caches were filled for the physics replaced here.
             sim.pipeline = bevy_rapier2d::rapier::pipeline::PhysicsPipeline::new();
         }
-        ctx.get_mut::<RapierRigidBodySet>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts").bodies.clone_from(&p.bodies);
-        ctx.get_mut::<RapierContextColliders>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts").colliders.clone_from(&p.colliders);
+        ctx.get_mut::<RapierRigidBodySet>()
+            .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts")
+            .bodies
+            .clone_from(&p.bodies);
+        ctx.get_mut::<RapierContextColliders>()
+            .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts")
+            .colliders
+            .clone_from(&p.colliders);
         {
-            let mut joints = ctx.get_mut::<RapierContextJoints>().expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let mut joints = ctx
+                .get_mut::<RapierContextJoints>()
+                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
             joints.impulse_joints.clone_from(&p.impulse_joints);
             joints.multibody_joints.clone_from(&p.multibody_joints);
         }
@@ -659,7 +671,6 @@ impl Env {
     pub fn set_pixels(&mut self, on: bool) {
         self.world.resource_mut::<ObsStack>().pixels = on;
     }
-
 
     /// Every body's pose and velocity, read from the physics engine, in a fixed order:
     /// gripper, goal, clutter by index.

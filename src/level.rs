@@ -313,9 +313,7 @@ impl Level {
         })?;
         level.validate().map_err(|e| {
             let config_at = find_key(text, "config", 0).map(|l| offset_of(text, l)).unwrap_or(0);
-            let at = find_key(text, &e.key, config_at)
-                .or_else(|| find_key(text, &e.key, 0))
-                .unwrap_or(Location { line: 1, col: 1 });
+            let at = find_key(text, &e.key, config_at).or_else(|| find_key(text, &e.key, 0)).unwrap_or(Location { line: 1, col: 1 });
             LevelError::Invalid { path: path.to_owned(), at, key: e.key, problem: e.problem }
         })?;
         Ok(level)
@@ -377,11 +375,7 @@ impl Level {
                 if xs.iter().all(|x| x.is_finite()) { Ok(()) } else { Err(ConfigError::new(key, "coordinates must be finite numbers")) }
             };
             let inside = |key: &str, x: f32, y: f32| -> Result<(), ConfigError> {
-                if crate::inside_world(x, y) {
-                    Ok(())
-                } else {
-                    Err(ConfigError::new(key, format!("({x}, {y}) is outside the world [0, 800]²")))
-                }
+                if crate::inside_world(x, y) { Ok(()) } else { Err(ConfigError::new(key, format!("({x}, {y}) is outside the world [0, 800]²"))) }
             };
             let g = layout.gripper;
             finite("gripper", &[g.x, g.y, g.angle])?;
@@ -416,10 +410,7 @@ impl Level {
                 return Err(ConfigError::new("growth", format!("must be a finite number >= 0, found {}", cur.growth)));
             }
             if cur.start_clutter > c.clutter_items {
-                return Err(ConfigError::new(
-                    "start_clutter",
-                    format!("{} is more than `clutter_items` ({})", cur.start_clutter, c.clutter_items),
-                ));
+                return Err(ConfigError::new("start_clutter", format!("{} is more than `clutter_items` ({})", cur.start_clutter, c.clutter_items)));
             }
             if cur.clutter_every == 0 {
                 return Err(ConfigError::new("clutter_every", "must be at least 1"));
@@ -474,9 +465,16 @@ impl Level {
     /// Writes the level atomically: a temp file beside `path`, then a rename.
     pub fn save(&self, path: &Path) -> Result<(), LevelError> {
         let text = self.to_ron();
-        Level::parse(&text, path)
-            .map_err(|e| LevelError::Write { path: path.to_owned(), message: format!("refusing to write a level that does not read back: {e}"), cause: Some(Box::new(e)) })?;
-        crate::util::write_atomic(path, text.as_bytes()).map_err(|e| LevelError::Write { path: path.to_owned(), message: e.to_string(), cause: Some(Box::new(e)) })
+        Level::parse(&text, path).map_err(|e| LevelError::Write {
+            path: path.to_owned(),
+            message: format!("refusing to write a level that does not read back: {e}"),
+            cause: Some(Box::new(e)),
+        })?;
+        crate::util::write_atomic(path, text.as_bytes()).map_err(|e| LevelError::Write {
+            path: path.to_owned(),
+            message: e.to_string(),
+            cause: Some(Box::new(e)),
+        })
     }
 }
 
@@ -517,17 +515,17 @@ mod tests {
 
     #[test]
     fn out_of_range_is_named_with_its_line() {
-        let e = parse("(\n  name: \"x\",\n  // agent_act_repeat: 2 in a comment\n  config: (\n    agent_act_repeat: 0,\n  ),\n)")
-            .unwrap_err()
-            .to_string();
+        let e = parse("(\n  name: \"x\",\n  // agent_act_repeat: 2 in a comment\n  config: (\n    agent_act_repeat: 0,\n  ),\n)").unwrap_err().to_string();
         assert!(e.starts_with("t.ron:5:5: `agent_act_repeat`"), "{e}");
     }
 
     #[test]
     fn contradictions_are_rejected() {
-        let e = parse("(name: \"x\", config: (randomise: true, clutter_items: 0), layout: (gripper: (x: 100, y: 100), goal: (x: 300, y: 300), target: (x: 500, y: 500)))")
-            .unwrap_err()
-            .to_string();
+        let e = parse(
+            "(name: \"x\", config: (randomise: true, clutter_items: 0), layout: (gripper: (x: 100, y: 100), goal: (x: 300, y: 300), target: (x: 500, y: 500)))",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("`layout`") && e.contains("randomise: false"), "{e}");
         let e = parse("(name: \"x\", config: (randomise: false, clutter_items: 2), layout: (gripper: (x: 100, y: 100), goal: (x: 300, y: 300), target: (x: 500, y: 500)))")
             .unwrap_err()

@@ -15,6 +15,7 @@
 
 pub mod alloc_count;
 pub mod body;
+pub mod cli;
 pub mod config;
 pub mod editor;
 pub mod env;
@@ -25,6 +26,8 @@ pub mod live;
 pub mod observe;
 pub mod plugin;
 pub mod policy;
+#[cfg(feature = "python")]
+mod python;
 pub mod record;
 pub mod reward;
 pub mod sim;
@@ -34,9 +37,6 @@ pub mod vector;
 pub mod verify;
 #[cfg(feature = "window")]
 pub mod window;
-#[cfg(feature = "python")]
-mod python;
-pub mod cli;
 
 /// Side of the world square, px: the bounds are [0, 800]².
 pub const WORLD_SIZE: f32 = 800.0;

@@ -62,7 +62,12 @@ pub fn check_env_memory(n: u64) -> Result<Option<String>, String> {
     let need = n.saturating_mul(ENV_BYTES);
     let gb = |b: u64| b as f64 / 1e9;
     if let Some(avail) = memory_available().filter(|&a| need > a) {
-        return Err(format!("{n} environments need about {:.1} GB ({:.1} MB each), and {:.1} GB of memory is available", gb(need), ENV_BYTES as f64 / 1e6, gb(avail)));
+        return Err(format!(
+            "{n} environments need about {:.1} GB ({:.1} MB each), and {:.1} GB of memory is available",
+            gb(need),
+            ENV_BYTES as f64 / 1e6,
+            gb(avail)
+        ));
     }
     Ok((need > ENV_MEMORY_WARNING).then(|| format!("{n} environments will take about {:.1} GB of memory ({:.1} MB each)", gb(need), ENV_BYTES as f64 / 1e6)))
 }

@@ -235,7 +235,8 @@ impl LiveServer {
 
     /// Messages pushed out of viewers' queues by newer ones (slow viewers), so far.
     pub fn dropped(&self) -> u64 {
-        self.shared.dropped.load(Ordering::Relaxed) + self.shared.viewers.lock().unwrap_or_else(|p| p.into_inner()).iter().map(|v| v.lock().map(|v| v.dropped).unwrap_or(0)).sum::<u64>()
+        self.shared.dropped.load(Ordering::Relaxed)
+            + self.shared.viewers.lock().unwrap_or_else(|p| p.into_inner()).iter().map(|v| v.lock().map(|v| v.dropped).unwrap_or(0)).sum::<u64>()
     }
 
     /// Whether every viewer's queue is empty (what was sent has been handed to the sockets).
@@ -503,7 +504,10 @@ fn handle_request(ws: &mut Ws, shared: &Shared, viewer: &Mutex<Viewer>, text: &s
             v.queue.retain(|m| subs[m.topic.index()].is_some());
             Ok(())
         }
-        op => send(ws, Message::text(status(1, &format!("bge live view: {} is not supported (only subscribe and unsubscribe)", op.unwrap_or("a request without op"))))),
+        op => send(
+            ws,
+            Message::text(status(1, &format!("bge live view: {} is not supported (only subscribe and unsubscribe)", op.unwrap_or("a request without op")))),
+        ),
     }
 }
 
@@ -685,7 +689,10 @@ mod tests {
     use super::*;
     use tungstenite::client::IntoClientRequest;
 
-    fn connect(server: &LiveServer, protocol: Option<&str>) -> Result<tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>, tungstenite::Error> {
+    fn connect(
+        server: &LiveServer,
+        protocol: Option<&str>,
+    ) -> Result<tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>, tungstenite::Error> {
         let mut req = server.url().into_client_request()?;
         if let Some(p) = protocol {
             req.headers_mut().insert("sec-websocket-protocol", tungstenite::http::HeaderValue::from_str(p).unwrap());
@@ -760,7 +767,11 @@ mod tests {
         assert!(!server.watched() && !server.wants(Topic::Step) && server.wants(Topic::Scene));
         server.publish(Topic::Scene, 5, b"scene");
         let step = channel_id(Topic::Step);
-        ws.send(Message::text(serde_json::json!({ "op": "subscribe", "subscriptions": [{ "id": 7, "channelId": step }, { "id": 8, "channelId": channel_id(Topic::Scene) }] }).to_string())).unwrap();
+        ws.send(Message::text(
+            serde_json::json!({ "op": "subscribe", "subscriptions": [{ "id": 7, "channelId": step }, { "id": 8, "channelId": channel_id(Topic::Scene) }] })
+                .to_string(),
+        ))
+        .unwrap();
         let t = Instant::now();
         while !server.wants(Topic::Step) && t.elapsed() < Duration::from_secs(5) {
             std::thread::sleep(Duration::from_millis(5));

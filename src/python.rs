@@ -386,8 +386,17 @@ impl NativeVectorEnv {
 
     /// The preallocated buffers: `(obs, rewards, terminated, truncated, final_obs)`. Every
     /// `reset`/`step` overwrites them in place.
-    fn buffers<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray4<u8>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray4<u8>>) {
-        (self.obs.bind(py).clone(), self.rewards.bind(py).clone(), self.terminated.bind(py).clone(), self.truncated.bind(py).clone(), self.final_obs.bind(py).clone())
+    fn buffers<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (Bound<'py, PyArray4<u8>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray4<u8>>) {
+        (
+            self.obs.bind(py).clone(),
+            self.rewards.bind(py).clone(),
+            self.terminated.bind(py).clone(),
+            self.truncated.bind(py).clone(),
+            self.final_obs.bind(py).clone(),
+        )
     }
 
     /// Resets every environment; `seeds` is one seed (environment i gets seed + i), a list,
@@ -428,12 +437,7 @@ impl NativeVectorEnv {
     /// Steps every environment with its action (an int array of length num_envs).
     fn step(&mut self, py: Python<'_>, actions: &Bound<'_, PyAny>) -> PyResult<()> {
         let n = self.vec.len();
-        let arr = numpy::ndarray::Array1::<i64>::from(
-            actions
-                .try_iter()?
-                .map(|a| action_of(&a?))
-                .collect::<PyResult<Vec<i64>>>()?,
-        );
+        let arr = numpy::ndarray::Array1::<i64>::from(actions.try_iter()?.map(|a| action_of(&a?)).collect::<PyResult<Vec<i64>>>()?);
         if arr.len() != n {
             return Err(PyValueError::new_err(format!("expected {n} actions, one per environment, found {}", arr.len())));
         }
@@ -580,7 +584,10 @@ impl NativeVectorEnv {
             if col.iter().all(|v| v.is_boolean()) {
                 d.set_item(&key, PyArray1::from_vec(py, col.iter().map(|v| v.as_bool().unwrap_or(false)).collect()))?;
             } else if col.iter().all(|v| v.is_i64() || v.is_u64()) {
-                let ints = col.iter().map(|v| v.as_i64().ok_or_else(|| PyRuntimeError::new_err(format!("{key}: {v} does not fit int64")))).collect::<PyResult<Vec<i64>>>()?;
+                let ints = col
+                    .iter()
+                    .map(|v| v.as_i64().ok_or_else(|| PyRuntimeError::new_err(format!("{key}: {v} does not fit int64"))))
+                    .collect::<PyResult<Vec<i64>>>()?;
                 d.set_item(&key, PyArray1::from_vec(py, ints))?;
             } else if col.iter().all(|v| v.is_number()) {
                 d.set_item(&key, PyArray1::from_vec(py, col.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect()))?;
@@ -721,10 +728,7 @@ fn suite_test_seed() -> PyResult<u64> {
 fn state_layout<'py>(py: Python<'py>, clutter_items: u32) -> PyResult<Bound<'py, PyDict>> {
     use crate::state::{CLUTTER_FIELDS, HEAD_FIELDS, HEAD_LAYOUT, SLOT_LAYOUT};
     if clutter_items > crate::config::MAX_CLUTTER_ITEMS {
-        return Err(PyValueError::new_err(format!(
-            "clutter_items must be at most {}, found {clutter_items}",
-            crate::config::MAX_CLUTTER_ITEMS
-        )));
+        return Err(PyValueError::new_err(format!("clutter_items must be at most {}, found {clutter_items}", crate::config::MAX_CLUTTER_ITEMS)));
     }
     let table = |fields: &[crate::state::Field]| -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
@@ -798,7 +802,14 @@ fn level_from_text(text: &str, level_file: &str, sets: &[String]) -> PyResult<Le
 
 /// A policy resolved against the level as `bge eval` resolves it: `model` holds a model's
 /// bytes (read on the driver), `policy` its path as the user gave it.
-fn resolve_for_eval(level: &Level, policy: &str, model: Option<&[u8]>, sample: bool, epsilon: Option<f32>, any_level: bool) -> PyResult<(crate::policy::PolicySpec, crate::policy::LoadedPolicy, Vec<String>)> {
+fn resolve_for_eval(
+    level: &Level,
+    policy: &str,
+    model: Option<&[u8]>,
+    sample: bool,
+    epsilon: Option<f32>,
+    any_level: bool,
+) -> PyResult<(crate::policy::PolicySpec, crate::policy::LoadedPolicy, Vec<String>)> {
     use crate::policy::{PolicySpec, Selection};
     let selection = Selection::from_flags(sample, epsilon).map_err(PyValueError::new_err)?;
     let spec = PolicySpec::parse(policy, selection);
@@ -880,7 +891,8 @@ fn eval_episodes(
 ) -> PyResult<String> {
     let level = level_from_text(level_text, level_file, &sets)?;
     let (spec, loaded, _warnings) = resolve_for_eval(&level, policy, model.as_deref(), sample, epsilon, any_level)?;
-    let opts = crate::eval::EvalOptions { episodes, seed, jobs: jobs.max(1), batch: batch.unwrap_or(spec.default_batch()), curriculum_final, record_offset: 0, first };
+    let opts =
+        crate::eval::EvalOptions { episodes, seed, jobs: jobs.max(1), batch: batch.unwrap_or(spec.default_batch()), curriculum_final, record_offset: 0, first };
     let label = spec.label();
     let results = py.detach(|| -> Result<Vec<crate::eval::EpisodeResult>, String> {
         let recorder = match &record {
@@ -904,7 +916,15 @@ fn eval_episodes(
 /// and table as printed, the `--json` report and the `--csv` rows.
 #[pyfunction]
 #[pyo3(signature = (level_text, level_file, seed, episodes, agents, sets=Vec::new(), curriculum_final=true))]
-fn eval_report(level_text: &str, level_file: &str, seed: u64, episodes: usize, agents: Vec<(String, String, Option<String>, String)>, sets: Vec<String>, curriculum_final: bool) -> PyResult<(String, String, String)> {
+fn eval_report(
+    level_text: &str,
+    level_file: &str,
+    seed: u64,
+    episodes: usize,
+    agents: Vec<(String, String, Option<String>, String)>,
+    sets: Vec<String>,
+    curriculum_final: bool,
+) -> PyResult<(String, String, String)> {
     use crate::eval::report::{AgentReport, Report, curriculum_stage};
     let level = level_from_text(level_text, level_file, &sets)?;
     let mut cols = Vec::with_capacity(agents.len());
@@ -935,7 +955,13 @@ fn eval_report(level_text: &str, level_file: &str, seed: u64, episodes: usize, a
 #[pyfunction]
 #[pyo3(signature = (policies, quick=false, only=Vec::new(), levels=std::path::PathBuf::from("levels")))]
 #[allow(clippy::type_complexity)]
-fn suite_plan<'py>(py: Python<'py>, policies: Vec<String>, quick: bool, only: Vec<String>, levels: std::path::PathBuf) -> PyResult<(String, Vec<String>, Vec<(String, Option<Bound<'py, PyBytes>>)>)> {
+fn suite_plan<'py>(
+    py: Python<'py>,
+    policies: Vec<String>,
+    quick: bool,
+    only: Vec<String>,
+    levels: std::path::PathBuf,
+) -> PyResult<(String, Vec<String>, Vec<(String, Option<Bound<'py, PyBytes>>)>)> {
     use crate::cli::suite::{PlannedCell, plan, suite};
     let def = suite().map_err(|e| PyValueError::new_err(format!("{e:#}")))?;
     let planned = plan(&def, &policies, quick, &only, &levels).map_err(|e| PyValueError::new_err(format!("{e:#}")))?;
@@ -966,7 +992,10 @@ fn suite_report(plan: &str, results: Vec<Vec<Option<String>>>, report_dir: Optio
         let mut cells = Vec::with_capacity(row.len());
         for (k, cell) in row.into_iter().enumerate() {
             cells.push(match cell {
-                Some(js) => Some(serde_json::from_str::<Vec<crate::eval::EpisodeResult>>(&js).map_err(|e| PyValueError::new_err(format!("results of row {r}, agent {k}: {e}")))?),
+                Some(js) => Some(
+                    serde_json::from_str::<Vec<crate::eval::EpisodeResult>>(&js)
+                        .map_err(|e| PyValueError::new_err(format!("results of row {r}, agent {k}: {e}")))?,
+                ),
                 None => None,
             });
         }
@@ -1006,4 +1035,3 @@ fn _bge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULT_ACT_REPEAT", defaults.agent_act_repeat)?;
     Ok(())
 }
-

@@ -7,7 +7,7 @@
 
 use crate::config::EnvConfig;
 use crate::sim::BodyId;
-use crate::sim::{Clutter, GoalObject, Gripper, HalfExtents, Target, GOAL_HALF};
+use crate::sim::{Clutter, GOAL_HALF, GoalObject, Gripper, HalfExtents, Target};
 use bevy::prelude::*;
 use bevy_rapier2d::prelude::*;
 
@@ -160,15 +160,8 @@ pub const HEAD_LAYOUT: [Field; 12] = [
 ];
 
 /// The fields of one clutter slot, in order (offsets into the slot).
-pub const SLOT_LAYOUT: [Field; 7] = [
-    f("present", 0, 1),
-    f("position", 1, 2),
-    f("angle", 3, 2),
-    f("half_size", 5, 2),
-    f("in_view", 7, 1),
-    f("velocity", 8, 2),
-    f("world", 10, 2),
-];
+pub const SLOT_LAYOUT: [Field; 7] =
+    [f("present", 0, 1), f("position", 1, 2), f("angle", 3, 2), f("half_size", 5, 2), f("in_view", 7, 1), f("velocity", 8, 2), f("world", 10, 2)];
 
 const fn layout_len(fields: &[Field]) -> usize {
     let last = fields[fields.len() - 1];
@@ -185,8 +178,7 @@ pub const HEAD_FIELDS: usize = layout_len(&HEAD_LAYOUT);
 /// [`state_vector`]'s), derived from [`HEAD_LAYOUT`] and [`SLOT_LAYOUT`]: one entry per head
 /// field (`"0, 1"`, `"2"`, …) and the clutter slot's row (`"21 + 12k …"`).
 pub fn doc_index_column() -> Vec<String> {
-    let mut out: Vec<String> =
-        HEAD_LAYOUT.iter().map(|f| (f.start..f.start + f.len).map(|i| i.to_string()).collect::<Vec<_>>().join(", ")).collect();
+    let mut out: Vec<String> = HEAD_LAYOUT.iter().map(|f| (f.start..f.start + f.len).map(|i| i.to_string()).collect::<Vec<_>>().join(", ")).collect();
     out.push(format!("{HEAD_FIELDS} + {CLUTTER_FIELDS}k"));
     out
 }
@@ -201,11 +193,7 @@ pub fn state_len(c: &EnvConfig) -> usize {
 /// square around the gripper (agent-centric view), or the world (fixed view).
 fn in_view(c: &EnvConfig, rel: Vec2, world: Vec2) -> f32 {
     let half = crate::WORLD_SIZE / 2.0;
-    let inside = if c.transpose {
-        rel.x.abs() <= half && rel.y.abs() <= half
-    } else {
-        crate::inside_world(world.x, world.y)
-    };
+    let inside = if c.transpose { rel.x.abs() <= half && rel.y.abs() <= half } else { crate::inside_world(world.x, world.y) };
     if inside { 1.0 } else { 0.0 }
 }
 

@@ -10,7 +10,10 @@ use std::path::Path;
 const O_NONBLOCK: Option<i32> = Some(0o4000);
 #[cfg(target_os = "macos")]
 const O_NONBLOCK: Option<i32> = Some(4);
-#[cfg(not(any(all(target_os = "linux", not(any(target_arch = "mips", target_arch = "mips64", target_arch = "sparc", target_arch = "sparc64"))), target_os = "macos")))]
+#[cfg(not(any(
+    all(target_os = "linux", not(any(target_arch = "mips", target_arch = "mips64", target_arch = "sparc", target_arch = "sparc64"))),
+    target_os = "macos"
+)))]
 const O_NONBLOCK: Option<i32> = None;
 
 /// What kind of file a metadata describes, for a message ("a FIFO", "a directory").

@@ -268,9 +268,10 @@ impl VectorEnv {
     pub fn restore(&mut self, i: usize, flat: &[f32], obs: &mut [u8]) -> Result<(), EnvError> {
         let n = self.obs_len;
         let count = self.slots.len();
-        let slot = self.slots.get_mut(i).ok_or_else(|| {
-            EnvError::Config(crate::config::ConfigError::new("index", format!("no environment {i} (there are {count})")))
-        })?;
+        let slot = self
+            .slots
+            .get_mut(i)
+            .ok_or_else(|| EnvError::Config(crate::config::ConfigError::new("index", format!("no environment {i} (there are {count})"))))?;
         let (snap, friction) = crate::state::Snapshot::from_flat(flat, slot.env.config().clutter_items)
             .map_err(|e| EnvError::Config(crate::config::ConfigError::new("snapshot", e)))?;
         slot.env.restore(&snap, friction);
@@ -291,9 +292,10 @@ impl VectorEnv {
     pub fn load_state(&mut self, i: usize, state: &crate::sim::exact::SimState, obs: &mut [u8]) -> Result<(), EnvError> {
         let n = self.obs_len;
         let count = self.slots.len();
-        let slot = self.slots.get_mut(i).ok_or_else(|| {
-            EnvError::Config(crate::config::ConfigError::new("index", format!("no environment {i} (there are {count})")))
-        })?;
+        let slot = self
+            .slots
+            .get_mut(i)
+            .ok_or_else(|| EnvError::Config(crate::config::ConfigError::new("index", format!("no environment {i} (there are {count})"))))?;
         slot.env.load_state(state)?;
         obs[i * n..(i + 1) * n].copy_from_slice(slot.env.observation());
         slot.info = Some(slot.env.info());

@@ -8,7 +8,7 @@
 
 use crate::env::Env;
 use crate::level::Level;
-use crate::policy::{LoadedPolicy, Memory, Member, Policy};
+use crate::policy::{LoadedPolicy, Member, Memory, Policy};
 use crate::record::read::Recording;
 use crate::record::{EpisodeMsg, EpisodeRecorder};
 use std::path::PathBuf;
@@ -171,7 +171,10 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
         }
         for (i, (step, state)) in ep.steps.iter().zip(&ep.states).enumerate() {
             if step.record.step as usize != i || state.step as usize != i {
-                return Ok(Err(format!("episode {k}: message {i} is numbered step {} (state {}): a step is missing or repeated", step.record.step, state.step)));
+                return Ok(Err(format!(
+                    "episode {k}: message {i} is numbered step {} (state {}): a step is missing or repeated",
+                    step.record.step, state.step
+                )));
             }
         }
         if ep.frames.len() != ep.steps.len() {
@@ -186,8 +189,13 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
         // The level: the attachment the header names, named by its own text's hash, of the
         // header's level and with the header's config.
         let file = || rec.path.clone();
-        let text = rec.attachments.get(&h.level_attachment).ok_or_else(|| VerifyError::MissingAttachment { file: file(), episode: k, name: h.level_attachment.clone() })?;
-        let level = Level::parse(text, &PathBuf::from(format!("{}#{}", rec.path.display(), h.level_attachment))).map_err(|e| VerifyError::Level(Box::new(e)))?;
+        let text = rec.attachments.get(&h.level_attachment).ok_or_else(|| VerifyError::MissingAttachment {
+            file: file(),
+            episode: k,
+            name: h.level_attachment.clone(),
+        })?;
+        let level =
+            Level::parse(text, &PathBuf::from(format!("{}#{}", rec.path.display(), h.level_attachment))).map_err(|e| VerifyError::Level(Box::new(e)))?;
         let want_name = crate::record::level_attachment_name(&level.name, text);
         if h.level_attachment != want_name {
             return Ok(Err(format!("episode {k}: the attachment {} holds a level whose name and text make {want_name}", h.level_attachment)));
@@ -196,10 +204,18 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
             return Ok(Err(format!("episode {k}: the header's level is {:?}, its attachment's is {:?}", h.level, level.name)));
         }
         if json(&h.config) != json(&level.config) {
-            return Ok(Err(format!("episode {k}: the header's config differs from its level attachment's: header {}, attachment {}", json(&h.config), json(&level.config))));
+            return Ok(Err(format!(
+                "episode {k}: the header's config differs from its level attachment's: header {}, attachment {}",
+                json(&h.config),
+                json(&level.config)
+            )));
         }
         if h.curriculum.is_some() != level.curriculum.is_some() {
-            return Ok(Err(format!("episode {k}: the header {} a curriculum state, and its level {} a curriculum", if h.curriculum.is_some() { "has" } else { "has no" }, if level.curriculum.is_some() { "has" } else { "has no" })));
+            return Ok(Err(format!(
+                "episode {k}: the header {} a curriculum state, and its level {} a curriculum",
+                if h.curriculum.is_some() { "has" } else { "has no" },
+                if level.curriculum.is_some() { "has" } else { "has no" }
+            )));
         }
         let Some(seed) = h.seed else {
             return Ok(Err(format!("episode {k}: reset without a seed; it cannot be re-simulated")));
@@ -226,7 +242,9 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
             if ended {
                 return Ok(Err(format!("episode {k}: step {i} is recorded after the step that ended the episode")));
             }
-            let differs = |now: &crate::sim::StepRecord| format!("episode {k}: step {i}: the step record differs: recorded {}, re-simulated {}", json(&step.record), json(now));
+            let differs = |now: &crate::sim::StepRecord| {
+                format!("episode {k}: step {i}: the step record differs: recorded {}, re-simulated {}", json(&step.record), json(now))
+            };
             if i == 0 {
                 if !env.last_record().same_bits(&step.record) {
                     return Ok(Err(differs(&env.last_record())));
@@ -235,7 +253,12 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
                 let a = step.record.action.ok_or_else(|| VerifyError::NoAction { file: file(), episode: k, step: i })?;
                 if let Some(p) = policy.as_deref_mut() {
                     let mut batch = [Member { env: &env, rng: &mut rng, memory: &mut memory }];
-                    p.policy.act(&mut batch, &mut actions).map_err(|error| VerifyError::Policy { file: file(), episode: k, step: i, error: Box::new(error) })?;
+                    p.policy.act(&mut batch, &mut actions).map_err(|error| VerifyError::Policy {
+                        file: file(),
+                        episode: k,
+                        step: i,
+                        error: Box::new(error),
+                    })?;
                     if actions.first().map(|&x| x as i64) != Some(a as i64) {
                         return Ok(Err(format!("episode {k}: step {i}: the recorded action is {a}; the policy chooses {:?}", actions.first())));
                     }
@@ -299,7 +322,8 @@ pub fn resimulate_with(rec: &Recording, mut policy: Option<&mut PolicyCheck>) ->
             fields.push(("left_world", json(&h.left_world.as_ref().map(|l| l.to_string())), json(&m.left_world.as_ref().map(|l| l.to_string()))));
         }
         if let Some((name, said, made)) = fields.into_iter().find(|(_, a, b)| a != b) {
-            let show = |s: &str| if name == "episode_return" { s.parse::<u32>().map(|b| f32::from_bits(b).to_string()).unwrap_or_default() } else { s.to_owned() };
+            let show =
+                |s: &str| if name == "episode_return" { s.parse::<u32>().map(|b| f32::from_bits(b).to_string()).unwrap_or_default() } else { s.to_owned() };
             return Ok(Err(format!("episode {k}: the header's {name} is {}; the re-simulation's is {}", show(&said), show(&made))));
         }
         let last_frames = ep.steps.last().map_or(0, |s| s.record.frames);

@@ -115,7 +115,8 @@ fn alloc_counts(level: &crate::level::Level, pixels: bool, warmup: u64, steps: u
     let mut episode = 0u64;
     let mut state = if pixels { Vec::new() } else { vec![0f32; env.state_len()] };
     env.reset(Some(0))?;
-    let mut c = StepCosts { steps, step_counts: Counts::default(), step_time: Duration::ZERO, resets: 0, reset_counts: Counts::default(), reset_time: Duration::ZERO };
+    let mut c =
+        StepCosts { steps, step_counts: Counts::default(), step_time: Duration::ZERO, resets: 0, reset_counts: Counts::default(), reset_time: Duration::ZERO };
     for k in 0..warmup + steps {
         let counted = k >= warmup;
         if env.needs_reset() {
@@ -210,7 +211,12 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
     let one = random_steps(&level, a.seconds, 1, true)?;
     println!("  1 thread : {:>9.0} steps/s ({:.1} µs/step)", one as f64 / a.seconds, a.seconds * 1e6 / one as f64);
     let total: anyhow::Result<u64> = std::thread::scope(|s| {
-        let hs: Vec<_> = (0..jobs).map(|j| { let level = &level; s.spawn(move || random_steps(level, a.seconds, 100 + j as u64, true)) }).collect();
+        let hs: Vec<_> = (0..jobs)
+            .map(|j| {
+                let level = &level;
+                s.spawn(move || random_steps(level, a.seconds, 100 + j as u64, true))
+            })
+            .collect();
         hs.into_iter().map(|h| h.join().map_err(|_| anyhow::anyhow!("a bench thread panicked"))?).sum()
     });
     let total = total?;
@@ -280,7 +286,11 @@ pub fn run(a: BenchArgs) -> anyhow::Result<ExitCode> {
             if let (Some(a0), Some(a1), 1) = (rss0, resident_bytes(), threads) {
                 // What the binding's limits::ENV_BYTES estimates, measured: the resident
                 // memory the envs and their buffers added, after their first reset.
-                println!("  vector of {n}: {:.2} MB resident per environment after reset (limits::ENV_BYTES estimates {:.2})", a1.saturating_sub(a0) as f64 / n as f64 / 1e6, crate::limits::ENV_BYTES as f64 / 1e6);
+                println!(
+                    "  vector of {n}: {:.2} MB resident per environment after reset (limits::ENV_BYTES estimates {:.2})",
+                    a1.saturating_sub(a0) as f64 / n as f64 / 1e6,
+                    crate::limits::ENV_BYTES as f64 / 1e6
+                );
             }
             let mut rng = action_rng(3);
             let mut acts = vec![0i64; n];

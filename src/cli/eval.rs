@@ -118,7 +118,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     // at once, and every worker builds its session from these bytes.
     let mut loaded = Vec::with_capacity(specs.len());
     for spec in &specs {
-        let (l, warnings) = spec.resolve(&level.config, (!a.any_level).then_some(level.name.as_str())).with_context(|| format!("evaluating {}", spec.label()))?;
+        let (l, warnings) =
+            spec.resolve(&level.config, (!a.any_level).then_some(level.name.as_str())).with_context(|| format!("evaluating {}", spec.label()))?;
         for w in warnings {
             bar.suspend(|| eprintln!("warning: {}", crate::util::printable(&w)));
         }

@@ -56,7 +56,14 @@ fn soak_one(level: &crate::level::Level, steps: u64, seed: u64) -> anyhow::Resul
             }
             let inside = (0.0..=size).contains(&b.pose[0]) && (0.0..=size).contains(&b.pose[1]);
             if !inside && !r.record.terminated {
-                bail!("{}: step {} of episode {}: body `{}` at {:?} is outside the world and the episode goes on", level.name, r.info.steps, t.episodes, b.name, b.pose);
+                bail!(
+                    "{}: step {} of episode {}: body `{}` at {:?} is outside the world and the episode goes on",
+                    level.name,
+                    r.info.steps,
+                    t.episodes,
+                    b.name,
+                    b.pose
+                );
             }
         }
         if r.record.done() {
@@ -121,6 +128,11 @@ pub fn run(a: SoakArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let secs = t0.elapsed().as_secs_f64();
-    println!("soak: {steps} random steps, {episodes} episodes, {} configurations, {jobs} threads, {secs:.1} s ({:.0} steps/s): {}", configs.len(), steps as f64 / secs.max(1e-9), if bad == 0 { "every invariant held".to_string() } else { format!("{bad} configurations FAILED") });
+    println!(
+        "soak: {steps} random steps, {episodes} episodes, {} configurations, {jobs} threads, {secs:.1} s ({:.0} steps/s): {}",
+        configs.len(),
+        steps as f64 / secs.max(1e-9),
+        if bad == 0 { "every invariant held".to_string() } else { format!("{bad} configurations FAILED") }
+    );
     Ok(if bad == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -297,7 +297,10 @@ pub struct Planned {
 pub fn plan(def: &SuiteDef, policies: &[String], quick: bool, only: &[String], levels_dir: &std::path::Path) -> anyhow::Result<Planned> {
     let experiments: Vec<&Experiment> = def.experiments.iter().filter(|e| only.is_empty() || only.iter().any(|o| e.name.eq_ignore_ascii_case(o))).collect();
     if experiments.is_empty() {
-        anyhow::bail!("--only {only:?} matches no experiment of the suite (its experiments: {})", def.experiments.iter().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", "));
+        anyhow::bail!(
+            "--only {only:?} matches no experiment of the suite (its experiments: {})",
+            def.experiments.iter().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", ")
+        );
     }
     let specs = PolicySpec::agents(policies, Selection::Greedy, false);
     let agents: Vec<String> = specs.iter().map(|s| s.label()).collect();
@@ -373,7 +376,12 @@ impl SuitePlan {
                     (PlannedCell::Play { identity, sha256, .. }, Some(eps)) => {
                         let report = AgentReport::new(agent.clone(), identity.clone(), sha256.clone(), eps);
                         if report.episodes.len() != self.episodes || report.episodes.iter().enumerate().any(|(i, e)| e.index != i) {
-                            anyhow::bail!("{agent} on {}: the results are not episodes 0..{} once each ({} results)", r.name, self.episodes, report.episodes.len());
+                            anyhow::bail!(
+                                "{agent} on {}: the results are not episodes 0..{} once each ({} results)",
+                                r.name,
+                                self.episodes,
+                                report.episodes.len()
+                            );
                         }
                         let wins = report.episodes.iter().filter(|e| e.outcome == Outcome::Success).count();
                         let interval = wilson(wins, report.episodes.len());
@@ -418,7 +426,11 @@ impl SuiteReport {
             let published = if r.published.is_empty() {
                 "—".to_string()
             } else {
-                r.published.iter().map(|p| if p.agent == "best" { format!("{:.2}", p.success) } else { format!("{} {:.2}", p.agent, p.success) }).collect::<Vec<_>>().join(", ")
+                r.published
+                    .iter()
+                    .map(|p| if p.agent == "best" { format!("{:.2}", p.success) } else { format!("{} {:.2}", p.agent, p.success) })
+                    .collect::<Vec<_>>()
+                    .join(", ")
             };
             s += &format!("| {} | {published} |", r.name);
             for c in &r.cells {
@@ -458,11 +470,9 @@ impl SuiteReport {
     /// The kinds of ending the tables and charts show: all but `other failure`, which is
     /// shown only where some episode ended that way.
     pub fn endings(&self) -> Vec<Ending> {
-        let played: Vec<&AgentReport> = self.rows.iter().flat_map(|r| &r.cells).filter_map(|c| if let Cell::Played { report, .. } = c { Some(report) } else { None }).collect();
-        Ending::ALL
-            .into_iter()
-            .filter(|k| *k != Ending::OtherFailure || played.iter().any(|r| k.share(&r.episodes) > 0.0))
-            .collect()
+        let played: Vec<&AgentReport> =
+            self.rows.iter().flat_map(|r| &r.cells).filter_map(|c| if let Cell::Played { report, .. } = c { Some(report) } else { None }).collect();
+        Ending::ALL.into_iter().filter(|k| *k != Ending::OtherFailure || played.iter().any(|r| k.share(&r.episodes) > 0.0)).collect()
     }
 
     /// The outcome mix per cell (success, which body left, truncation) and mean length.
@@ -500,7 +510,8 @@ impl SuiteReport {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let mut md = format!("# bge suite\n\n{}", self.text());
         md += &format!("\nPublished: {}.\n\n", self.published_source);
-        md += "![Success rate per experiment and agent, with its 95% interval](success.svg)\n\n## Experiments\n\n| experiment | level | what |\n|---|---|---|\n";
+        md +=
+            "![Success rate per experiment and agent, with its 95% interval](success.svg)\n\n## Experiments\n\n| experiment | level | what |\n|---|---|---|\n";
         for r in &self.rows {
             md += &format!("| {} | `{}` | {} |\n", r.name, r.level, r.what);
         }
@@ -518,7 +529,8 @@ impl SuiteReport {
 
 pub fn run(a: SuiteArgs) -> anyhow::Result<ExitCode> {
     let def = suite()?;
-    let outputs: Vec<(&str, &std::path::Path)> = [("--json", &a.json), ("--report", &a.report)].into_iter().filter_map(|(w, p)| Some((w, p.as_deref()?))).collect();
+    let outputs: Vec<(&str, &std::path::Path)> =
+        [("--json", &a.json), ("--report", &a.report)].into_iter().filter_map(|(w, p)| Some((w, p.as_deref()?))).collect();
     let inputs: Vec<(&str, &std::path::Path)> =
         a.policy.iter().filter(|p| !matches!(p.as_str(), "random" | "expert")).map(|p| ("the policy", std::path::Path::new(p))).collect();
     crate::util::check_distinct_outputs(&inputs, &outputs).map_err(anyhow::Error::msg)?;
@@ -545,7 +557,8 @@ pub fn run(a: SuiteArgs) -> anyhow::Result<ExitCode> {
                 continue;
             };
             bar.set_message(format!("{agent} on {}", row.name));
-            let opts = EvalOptions { episodes: plan.episodes, seed: plan.seed, jobs, batch: spec.default_batch(), curriculum_final: true, record_offset: 0, first: 0 };
+            let opts =
+                EvalOptions { episodes: plan.episodes, seed: plan.seed, jobs, batch: spec.default_batch(), curriculum_final: true, record_offset: 0, first: 0 };
             got.push(Some(crate::eval::evaluate(level, loaded, &opts, &|_r| bar.inc(1)).with_context(|| format!("{agent} on {}", row.name))?));
         }
         results.push(got);
@@ -594,10 +607,18 @@ mod tests {
                 level_file: "levels/exp2.ron".into(),
                 set: vec![],
                 published: vec![],
-                cells: vec![PlannedCell::DoesNotFit { reason: "channels".into() }, PlannedCell::Play { policy: "expert".into(), identity: "expert".into(), sha256: None }],
+                cells: vec![
+                    PlannedCell::DoesNotFit { reason: "channels".into() },
+                    PlannedCell::Play { policy: "expert".into(), identity: "expert".into(), sha256: None },
+                ],
             }],
         };
-        let eps = |n: usize| (0..n).rev().map(|i| episode(i, if i == 0 { Outcome::Success } else { Outcome::Failure }, (i > 0).then_some(BodyId::Clutter(0)))).collect::<Vec<_>>();
+        let eps = |n: usize| {
+            (0..n)
+                .rev()
+                .map(|i| episode(i, if i == 0 { Outcome::Success } else { Outcome::Failure }, (i > 0).then_some(BodyId::Clutter(0))))
+                .collect::<Vec<_>>()
+        };
         let r = plan.report(vec![vec![None, Some(eps(3))]]).unwrap();
         match &r.rows[0].cells[1] {
             Cell::Played { report, interval } => {

@@ -13,8 +13,15 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 /// The agents' colours (Okabe and Ito's palette, which stays distinct for colour-blind
 /// readers), by column; more agents than colours reuse them.
-pub const AGENT_COLOURS: [RGBColor; 7] =
-    [RGBColor(0, 114, 178), RGBColor(230, 159, 0), RGBColor(0, 158, 115), RGBColor(204, 121, 167), RGBColor(86, 180, 233), RGBColor(213, 94, 0), RGBColor(120, 120, 120)];
+pub const AGENT_COLOURS: [RGBColor; 7] = [
+    RGBColor(0, 114, 178),
+    RGBColor(230, 159, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(86, 180, 233),
+    RGBColor(213, 94, 0),
+    RGBColor(120, 120, 120),
+];
 
 /// The colour of agent `k`'s bars and lines.
 pub fn agent_colour(k: usize) -> RGBColor {
@@ -186,7 +193,9 @@ pub fn success(r: &SuiteReport) -> anyhow::Result<String> {
             }
             let (band_top, band_bottom) = (bands.bar(i, 0).0 + 2.0, bands.bar(i, bands.agents - 1).1 - 2.0);
             for p in &row.published {
-                chart.draw_series(std::iter::once(PathElement::new(vec![(p.success, band_top), (p.success, band_bottom)], BLACK.stroke_width(3)))).map_err(e())?;
+                chart
+                    .draw_series(std::iter::once(PathElement::new(vec![(p.success, band_top), (p.success, band_bottom)], BLACK.stroke_width(3))))
+                    .map_err(e())?;
                 // The label right of the tick, or left of it near the right edge.
                 let (x, h) = if p.success > 0.85 { (p.success - 0.004, HPos::Right) } else { (p.success + 0.004, HPos::Left) };
                 let style = (FONT, 10).into_font().color(&BLACK).pos(Pos::new(h, VPos::Bottom));
@@ -220,7 +229,9 @@ pub fn outcomes(r: &SuiteReport) -> anyhow::Result<String> {
                         for kind in &kinds {
                             let share = kind.share(&report.episodes);
                             if share > 0.0 {
-                                chart.draw_series(std::iter::once(Rectangle::new([(x, upper), (x + share, lower)], ending_colour(*kind).filled()))).map_err(e())?;
+                                chart
+                                    .draw_series(std::iter::once(Rectangle::new([(x, upper), (x + share, lower)], ending_colour(*kind).filled())))
+                                    .map_err(e())?;
                                 x += share;
                             }
                         }
@@ -322,7 +333,13 @@ pub fn lengths(r: &SuiteReport) -> anyhow::Result<String> {
             }
             if played.len() < row.cells.len() {
                 let style = (FONT, 11).into_font().style(FontStyle::Italic).color(&RGBColor(110, 110, 110)).pos(Pos::new(HPos::Right, VPos::Top));
-                let names: Vec<String> = row.cells.iter().zip(&r.agents).filter(|(c, _)| matches!(c, Cell::DoesNotFit { .. })).map(|(_, a)| crate::util::printable(a).into_owned()).collect();
+                let names: Vec<String> = row
+                    .cells
+                    .iter()
+                    .zip(&r.agents)
+                    .filter(|(c, _)| matches!(c, Cell::DoesNotFit { .. }))
+                    .map(|(_, a)| crate::util::printable(a).into_owned())
+                    .collect();
                 chart.draw_series(std::iter::once(Text::new(format!("does not fit: {}", names.join(", ")), (top as f64, ymax), style))).map_err(e())?;
             }
         }

@@ -120,8 +120,11 @@ impl Editor {
 
     fn placeable(mut level: Level, path: &Path) -> Result<Level, LevelError> {
         if !level.config.randomise && level.layout.is_none() {
-            let layout = Self::draw(&level.config, level.config.seed)
-                .map_err(|message| LevelError::Write { path: path.to_owned(), message: format!("cannot draw the layout of seed {}: {message}", level.config.seed), cause: None })?;
+            let layout = Self::draw(&level.config, level.config.seed).map_err(|message| LevelError::Write {
+                path: path.to_owned(),
+                message: format!("cannot draw the layout of seed {}: {message}", level.config.seed),
+                cause: None,
+            })?;
             level.layout = Some(layout);
         }
         Ok(level)
@@ -281,7 +284,11 @@ impl Editor {
 
     /// Saves to the level's file (atomically; refused if the level does not validate).
     pub fn save(&mut self) -> Result<(), LevelError> {
-        let path = self.path.clone().ok_or_else(|| LevelError::Write { path: PathBuf::from("(untitled)"), message: "no file yet: use save as".into(), cause: None })?;
+        let path = self.path.clone().ok_or_else(|| LevelError::Write {
+            path: PathBuf::from("(untitled)"),
+            message: "no file yet: use save as".into(),
+            cause: None,
+        })?;
         self.save_as(&path)
     }
 

@@ -14,8 +14,8 @@ use crate::util::episode_seed;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// How to evaluate.
 #[derive(Debug, Clone)]
@@ -178,12 +178,7 @@ struct Slot {
 /// Runs the evaluation of a policy resolved once for the run ([`crate::policy::PolicySpec::resolve`],
 /// which checks it against the level before any thread starts); `on_done` is called once
 /// per finished episode (for a progress bar). Returns the episodes in index order.
-pub fn evaluate(
-    level: &Level,
-    policy: &LoadedPolicy,
-    opts: &EvalOptions,
-    on_done: &(dyn Fn(&EpisodeResult) + Sync),
-) -> Result<Vec<EpisodeResult>, EvalError> {
+pub fn evaluate(level: &Level, policy: &LoadedPolicy, opts: &EvalOptions, on_done: &(dyn Fn(&EpisodeResult) + Sync)) -> Result<Vec<EpisodeResult>, EvalError> {
     evaluate_with(level, policy, opts, on_done, EvalSinks::default())
 }
 

@@ -92,7 +92,16 @@ impl Report {
     pub fn to_csv(&self) -> Result<Vec<u8>, csv::Error> {
         let mut w = csv::Writer::from_writer(Vec::new());
         w.write_record([
-            "agent", "episodes", "mean_reward", "std_reward", "mean_length", "std_length", "efficiency", "success_rate", "failure_rate", "truncation_rate",
+            "agent",
+            "episodes",
+            "mean_reward",
+            "std_reward",
+            "mean_length",
+            "std_length",
+            "efficiency",
+            "success_rate",
+            "failure_rate",
+            "truncation_rate",
         ])?;
         for r in &self.agents {
             let m = &r.metrics;

@@ -6,8 +6,8 @@ pub mod raster;
 
 pub use raster::{Frame, Layout, Scene, SceneBox, Shape, View, render_rgb, render_with, shapes};
 
-use crate::sim::{Clutter, EpisodeParams, GoalObject, Gripper, HalfExtents, ResetEnd, SimConfig, SimSystems, StepEnd, Target};
 use crate::sim::control::pose;
+use crate::sim::{Clutter, EpisodeParams, GoalObject, Gripper, HalfExtents, ResetEnd, SimConfig, SimSystems, StepEnd, Target};
 use bevy::ecs::system::SystemState;
 use bevy::prelude::*;
 
@@ -106,11 +106,7 @@ impl ObsStack {
 pub fn frame_image(obs: &[u8], frame: usize, channels: usize) -> Vec<u8> {
     let n = OBS_SIZE * OBS_SIZE;
     let base = frame * channels * n;
-    if channels == 1 {
-        obs[base..base + n].to_vec()
-    } else {
-        (0..n).flat_map(|i| [obs[base + i], obs[base + n + i], obs[base + 2 * n + i]]).collect()
-    }
+    if channels == 1 { obs[base..base + n].to_vec() } else { (0..n).flat_map(|i| [obs[base + i], obs[base + n + i], obs[base + 2 * n + i]]).collect() }
 }
 
 /// Renders the observation frame of `scene` into `out` (`channels × 84 × 84`, planar),
@@ -181,7 +177,6 @@ pub fn scene_of(world: &mut World) -> Option<Scene> {
     fill_scene(gripper.iter().next()?, goal.iter().next()?, target.iter().next()?, &clutter, params.as_deref()?, &mut Vec::new(), &mut scene);
     Some(scene)
 }
-
 
 /// The scene as the ECS holds it, written into `out` (its clutter buffer reused; `scratch`
 /// sorts the clutter by index).

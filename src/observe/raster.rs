@@ -203,10 +203,11 @@ pub struct Frame<'a> {
 impl Frame<'_> {
     /// Bytes the frame needs.
     pub fn len(side: usize, layout: Layout) -> usize {
-        side * side * match layout {
-            Layout::Planar(p) => p,
-            Layout::Rgb => 3,
-        }
+        side * side
+            * match layout {
+                Layout::Planar(p) => p,
+                Layout::Rgb => 3,
+            }
     }
 
     /// Columns `lo..=hi` of row `r` set to `rgb`.

@@ -34,7 +34,7 @@ use crate::config::{EnvConfig, GripperControl};
 use crate::env::Env;
 use crate::sim::exact::SimState;
 use crate::sim::{Action, DT};
-use crate::state::{snapshot, to_frame, Snapshot};
+use crate::state::{Snapshot, snapshot, to_frame};
 use bevy::math::Vec2;
 use std::collections::VecDeque;
 use std::f32::consts::PI;
@@ -422,11 +422,7 @@ fn plan(c: &EnvConfig, s: &Snapshot) -> Plan {
     } else if in_mouth || (along < PUSH_AHEAD && lateral.abs() < ((-along).max(0.0) * CONE.tan()).max(PUSH_SLACK) && (facing || dist > REACH + 40.0)) {
         // Behind the goal on the shot line (a lattice direction, so the gripper can travel
         // exactly along it): close the lateral gap, then drive straight through the goal.
-        let aim = if lateral.abs() <= LINE_TOLERANCE {
-            k
-        } else {
-            angle_of(goal + u * (along + (2.0 * lateral.abs()).max(LOOKAHEAD)) - p)
-        };
+        let aim = if lateral.abs() <= LINE_TOLERANCE { k } else { angle_of(goal + u * (along + (2.0 * lateral.abs()).max(LOOKAHEAD)) - p) };
         (if in_mouth { Mode::Carry } else { Mode::LineUp }, aim)
     } else {
         // Round the goal towards its back side, on a circle.
@@ -579,7 +575,13 @@ fn steer(c: &EnvConfig, vel: Vec2, spin: f32, th: f32, aim: f32, forward_only: b
     let e_b = wrap(aim - th - PI);
     let moving = vel.length() > 1.0;
     let e_v = if moving { wrap(aim - angle_of(vel)).abs() } else { PI };
-    let spin_sign = if spin > 1e-3 { 1.0 } else if spin < -1e-3 { -1.0 } else { 0.0 };
+    let spin_sign = if spin > 1e-3 {
+        1.0
+    } else if spin < -1e-3 {
+        -1.0
+    } else {
+        0.0
+    };
     // Which way of driving is closer to the aim, and its heading error.
     let (drive, err) = if forward_only || e_f.abs() <= e_b.abs() { (Action::Forward, e_f) } else { (Action::Backward, e_b) };
     let turn_towards = if err > 0.0 { Action::TurnLeft } else { Action::TurnRight };
@@ -609,11 +611,7 @@ fn steer(c: &EnvConfig, vel: Vec2, spin: f32, th: f32, aim: f32, forward_only: b
     // better than the current velocity and the spin carries the heading on towards the aim.
     let better = err.abs() + 1e-3 < e_v;
     let spin_towards = spin_sign != 0.0 && spin_sign == err.signum();
-    if better && spin_towards {
-        drive
-    } else {
-        turn_towards
-    }
+    if better && spin_towards { drive } else { turn_towards }
 }
 
 /// Overrides an action that would, within the next two steps, take the gripper's centre

@@ -179,7 +179,9 @@ impl LoadedPolicy {
     pub fn instantiate(&self) -> Result<Box<dyn Policy>, PolicyError> {
         match (&self.spec, &self.model) {
             (PolicySpec::Onnx { path, selection }, Some(m)) => Ok(Box::new(OnnxPolicy::from_bytes(path, &m.0, m.1.clone(), *selection)?)),
-            (PolicySpec::Onnx { path, .. }, None) => Err(PolicyError::Io { path: path.clone(), error: std::sync::Arc::new(std::io::Error::other("the model was not read")) }),
+            (PolicySpec::Onnx { path, .. }, None) => {
+                Err(PolicyError::Io { path: path.clone(), error: std::sync::Arc::new(std::io::Error::other("the model was not read")) })
+            }
             (PolicySpec::Expert, _) => Ok(Box::new(ExpertPolicy)),
             (PolicySpec::Random, _) => Ok(Box::new(RandomPolicy)),
         }

@@ -14,9 +14,40 @@ use std::path::Path;
 
 /// The operators a policy may use (default ONNX domain).
 pub const ALLOWED_OPS: &[&str] = &[
-    "Add", "ArgMax", "AveragePool", "BatchNormalization", "Cast", "Clip", "Concat", "Constant", "Conv", "Div", "Elu", "Flatten", "Gemm",
-    "GlobalAveragePool", "Identity", "LeakyRelu", "LogSoftmax", "MatMul", "Max", "MaxPool", "Min", "Mul", "ReduceMax", "ReduceMean",
-    "ReduceSum", "Relu", "Reshape", "Sigmoid", "Softmax", "Squeeze", "Sub", "Tanh", "Transpose", "Unsqueeze",
+    "Add",
+    "ArgMax",
+    "AveragePool",
+    "BatchNormalization",
+    "Cast",
+    "Clip",
+    "Concat",
+    "Constant",
+    "Conv",
+    "Div",
+    "Elu",
+    "Flatten",
+    "Gemm",
+    "GlobalAveragePool",
+    "Identity",
+    "LeakyRelu",
+    "LogSoftmax",
+    "MatMul",
+    "Max",
+    "MaxPool",
+    "Min",
+    "Mul",
+    "ReduceMax",
+    "ReduceMean",
+    "ReduceSum",
+    "Relu",
+    "Reshape",
+    "Sigmoid",
+    "Softmax",
+    "Squeeze",
+    "Sub",
+    "Tanh",
+    "Transpose",
+    "Unsqueeze",
 ];
 /// Nodes in the graph.
 pub const MAX_NODES: usize = 10_000;
@@ -153,7 +184,11 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<pb::ModelProto, PolicyError> 
     if bytes.is_empty() {
         return Err(not("the file is empty".into()));
     }
-    let m = pb::ModelProto::decode(bytes).map_err(|e| PolicyError::NotOnnx { path: path.to_owned(), message: format!("protobuf: {e}; is the file truncated?"), cause: Some(std::sync::Arc::new(e)) })?;
+    let m = pb::ModelProto::decode(bytes).map_err(|e| PolicyError::NotOnnx {
+        path: path.to_owned(),
+        message: format!("protobuf: {e}; is the file truncated?"),
+        cause: Some(std::sync::Arc::new(e)),
+    })?;
     if m.ir_version <= 0 {
         return Err(not("no ONNX IR version".into()));
     }
@@ -243,7 +278,11 @@ fn bound_activations(g: &pb::GraphProto) -> Result<(), String> {
         if t.data_type != 7 {
             return Vec::new();
         }
-        if t.raw_data.is_empty() { t.int64_data.clone() } else { t.raw_data.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect() }
+        if t.raw_data.is_empty() {
+            t.int64_data.clone()
+        } else {
+            t.raw_data.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect()
+        }
     };
     for t in &g.initializer {
         shapes.insert(&t.name, t.dims.iter().map(|&d| d.max(0) as u64).collect());
@@ -276,7 +315,9 @@ fn bound_activations(g: &pb::GraphProto) -> Result<(), String> {
             attr("axes").map(|a| a.ints.clone()).or_else(|| n.input.get(k).filter(|s| !s.is_empty()).and_then(|s| values.get(s.as_str()).cloned()))
         };
         let out: Shape = match n.op_type.as_str() {
-            "Identity" | "Cast" | "Relu" | "Sigmoid" | "Tanh" | "LeakyRelu" | "Elu" | "Clip" | "Softmax" | "LogSoftmax" | "BatchNormalization" => input(0)?.clone(),
+            "Identity" | "Cast" | "Relu" | "Sigmoid" | "Tanh" | "LeakyRelu" | "Elu" | "Clip" | "Softmax" | "LogSoftmax" | "BatchNormalization" => {
+                input(0)?.clone()
+            }
             "Add" | "Sub" | "Mul" | "Div" | "Max" | "Min" => {
                 let mut out: Shape = Vec::new();
                 for i in 0..n.input.len() {
@@ -286,7 +327,13 @@ fn bound_activations(g: &pb::GraphProto) -> Result<(), String> {
                     for j in 0..rank {
                         let x = if j + out.len() >= rank { out[j + out.len() - rank] } else { 1 };
                         let y = if j + s.len() >= rank { s[j + s.len() - rank] } else { 1 };
-                        b[j] = if x == y || y == 1 { x } else if x == 1 { y } else { return Err(format!("{label}: shapes {out:?} and {s:?} do not broadcast")) };
+                        b[j] = if x == y || y == 1 {
+                            x
+                        } else if x == 1 {
+                            y
+                        } else {
+                            return Err(format!("{label}: shapes {out:?} and {s:?} do not broadcast"));
+                        };
                     }
                     out = b;
                 }
@@ -355,7 +402,12 @@ fn bound_activations(g: &pb::GraphProto) -> Result<(), String> {
             "Reshape" => {
                 let x = input(0)?;
                 let total = volume(x).ok_or_else(|| format!("{label}: input too large"))?;
-                let want = n.input.get(1).and_then(|s| values.get(s.as_str())).filter(|v| !v.is_empty()).ok_or_else(|| format!("{label}: the target shape is not a constant"))?;
+                let want = n
+                    .input
+                    .get(1)
+                    .and_then(|s| values.get(s.as_str()))
+                    .filter(|v| !v.is_empty())
+                    .ok_or_else(|| format!("{label}: the target shape is not a constant"))?;
                 let mut out: Shape = Vec::new();
                 let mut infer = None;
                 for (i, &d) in want.iter().enumerate() {

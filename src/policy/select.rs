@@ -35,7 +35,11 @@ impl Selection {
             Selection::Greedy => argmax(row),
             Selection::Sample => sample_softmax(row, rng),
             Selection::Epsilon(e) => {
-                if rng.random::<f32>() < e { rng.random_range(0..4) } else { argmax(row) }
+                if rng.random::<f32>() < e {
+                    rng.random_range(0..4)
+                } else {
+                    argmax(row)
+                }
             }
         }
     }

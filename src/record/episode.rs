@@ -106,20 +106,21 @@ impl EpisodeRecorder {
 /// The header of the episode `env` was just reset into (with `seed`), index and start time
 /// 0, no outcome yet, and its bodies' state at step 0: what a recording and a live view
 /// start an episode with.
-pub fn header_at_reset(env: &mut Env, seed: Option<u64>, policy: &str, policy_sha256: Option<String>, attachment: &str) -> (EpisodeMsg, Vec<crate::state::BodyState>) {
+pub fn header_at_reset(
+    env: &mut Env,
+    seed: Option<u64>,
+    policy: &str,
+    policy_sha256: Option<String>,
+    attachment: &str,
+) -> (EpisodeMsg, Vec<crate::state::BodyState>) {
     let bodies = env.body_states();
     let world = env.world_mut();
     let mut halves: Vec<(BodyId, [f32; 2])> = Vec::new();
     if let Some(mut q) = world.try_query::<(Has<Gripper>, Has<GoalObject>, Option<&Clutter>, &HalfExtents)>() {
         halves = q.iter(world).filter_map(|(g, o, c, h)| Some((BodyId::of(g, o, c)?, [h.0.x, h.0.y]))).collect();
     }
-    let infos = bodies
-        .iter()
-        .map(|b| BodyInfo {
-            name: b.name,
-            half: halves.iter().find(|(n, _)| *n == b.name).map(|(_, h)| *h).unwrap_or([25.0, 40.0]),
-        })
-        .collect();
+    let infos =
+        bodies.iter().map(|b| BodyInfo { name: b.name, half: halves.iter().find(|(n, _)| *n == b.name).map(|(_, h)| *h).unwrap_or([25.0, 40.0]) }).collect();
     let target = {
         let mut q = world.query::<(&Transform, &Target)>();
         q.iter(world).next().map(|(t, tg)| [t.translation.x, t.translation.y, tg.radius]).unwrap_or([0.0; 3])

@@ -26,10 +26,10 @@ pub mod u64_text;
 pub use episode::{EpisodeRecorder, header_at_reset};
 
 use crate::config::EnvConfig;
-use crate::state::BodyState;
 use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette, StepRecord};
-use serde::{Deserialize, Serialize};
+use crate::state::BodyState;
 use foxglove::messages::{FrameTransforms, RawImage, SceneUpdate};
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -328,7 +328,15 @@ impl EpisodeMessages {
 
     /// Sends one step at `t_ns`: its `bge.Step` and `bge.State` JSON, the bodies' poses (in
     /// the header's order) and the observation frame.
-    pub fn step(&mut self, sink: &mut dyn MessageSink, t_ns: u64, step_json: &[u8], state_json: &[u8], poses: &[[f32; 3]], frame: Vec<u8>) -> Result<(), RecordError> {
+    pub fn step(
+        &mut self,
+        sink: &mut dyn MessageSink,
+        t_ns: u64,
+        step_json: &[u8],
+        state_json: &[u8],
+        poses: &[[f32; 3]],
+        frame: Vec<u8>,
+    ) -> Result<(), RecordError> {
         sink.message(Topic::Step, t_ns, step_json)?;
         sink.message(Topic::State, t_ns, state_json)?;
         schemas::encode_into(self.viewer.tf(t_ns, poses), &mut self.buf);
@@ -431,17 +439,7 @@ impl Recorder {
     }
 
     fn new(path: &Path, writer: Option<(McapWriter, [u16; 6])>, deferred: bool) -> Recorder {
-        Recorder {
-            path: path.to_owned(),
-            writer,
-            deferred,
-            time_ns: 0,
-            episodes: 0,
-            sequence: 0,
-            attached: BTreeMap::new(),
-            pending: BTreeMap::new(),
-            next: 0,
-        }
+        Recorder { path: path.to_owned(), writer, deferred, time_ns: 0, episodes: 0, sequence: 0, attached: BTreeMap::new(), pending: BTreeMap::new(), next: 0 }
     }
 
     /// Creates the file, if it is not yet.

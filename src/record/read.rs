@@ -111,7 +111,9 @@ impl Recording {
 
     /// Episode `k`, or an error naming the range.
     pub fn episode(&self, k: usize) -> Result<&EpisodeRecord, RecordError> {
-        self.episodes.get(k).ok_or_else(|| RecordError::format(&self.path, format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len())))
+        self.episodes
+            .get(k)
+            .ok_or_else(|| RecordError::format(&self.path, format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len())))
     }
 }
 
@@ -210,10 +212,8 @@ impl Unfinished {
 /// record's length bounded. Returns whether the file stops early; damage is an error.
 fn each_streamed_message(path: &Path, bytes: &[u8], mut f: impl FnMut(&str, &str, &[u8]) -> Result<(), RecordError>) -> Result<bool, RecordError> {
     use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
-    let options = LinearReaderOptions::default()
-        .with_prevalidate_chunk_crcs(true)
-        .with_validate_data_section_crc(true)
-        .with_record_length_limit(MAX_RECORD_BYTES);
+    let options =
+        LinearReaderOptions::default().with_prevalidate_chunk_crcs(true).with_validate_data_section_crc(true).with_record_length_limit(MAX_RECORD_BYTES);
     let mut reader = MessageReader::new_with_options(options);
     let (mut n, mut rest) = (0usize, bytes);
     while let Some(event) = reader.next_event() {
@@ -347,7 +347,10 @@ impl Accumulator {
                 let s: StepMsg = serde_json::from_slice(data).map_err(|e| bad("bge.Step", e))?;
                 if self.current != Some(s.episode) {
                     let after = self.current.map_or("before any episode header".to_owned(), |c| format!("after the header of episode {c}"));
-                    self.problem(format!("a bge.Step of episode {} (step {}) comes {after}: every step belongs to the header before it", s.episode, s.record.step));
+                    self.problem(format!(
+                        "a bge.Step of episode {} (step {}) comes {after}: every step belongs to the header before it",
+                        s.episode, s.record.step
+                    ));
                 }
                 let (cap, e) = (self.cap, s.episode);
                 if self.steps.get(&e).map_or(0, Vec::len) >= cap {
@@ -381,7 +384,8 @@ impl Accumulator {
                 let bytes = match encoding {
                     "protobuf" => {
                         use prost::Message;
-                        let img = foxglove::messages::RawImage::decode(data).map_err(|e| RecordError::format_from(path, "a foxglove.RawImage message does not decode", e))?;
+                        let img = foxglove::messages::RawImage::decode(data)
+                            .map_err(|e| RecordError::format_from(path, "a foxglove.RawImage message does not decode", e))?;
                         img.data.to_vec()
                     }
                     "json" => {
@@ -399,7 +403,11 @@ impl Accumulator {
                 let want = self.headers.get(&e).map(|h| crate::observe::OBS_SIZE * crate::observe::OBS_SIZE * h.config.frame_channels());
                 if want.is_some_and(|w| w != bytes.len()) {
                     let n = self.frames.get(&e).map_or(0, |f| f.len());
-                    self.problem(format!("episode {e}: observation frame {n} has {} bytes; its config makes {} (84 × 84 × channels)", bytes.len(), want.unwrap_or(0)));
+                    self.problem(format!(
+                        "episode {e}: observation frame {n} has {} bytes; its config makes {} (84 × 84 × channels)",
+                        bytes.len(),
+                        want.unwrap_or(0)
+                    ));
                 }
                 if self.frames.get(&e).map_or(0, Vec::len) >= cap {
                     // Not kept (what a file can make the reader hold stays bounded); verify
@@ -542,16 +550,19 @@ impl IndexedRecording {
     /// time range, more messages than its header allows), for a reader to warn of.
     pub fn load_checked(&self, k: usize) -> Result<(EpisodeRecord, Vec<String>), RecordError> {
         let fmt = |message: String| RecordError::format(&self.path, message);
-        let header = self
-            .episodes
-            .get(k)
-            .ok_or_else(|| fmt(format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len())))?;
+        let header =
+            self.episodes.get(k).ok_or_else(|| fmt(format!("no episode {k}: the recording has {} (0..{})", self.episodes.len(), self.episodes.len())))?;
         match &self.source {
             Source::Whole(rec) => rec.episode(k).map(|ep| (ep.clone(), Vec::new())),
             Source::Indexed { bytes, summary } => {
                 let t0 = header.start_time_ns;
                 let t1 = self.episodes.get(k + 1).map_or(u64::MAX, |h| h.start_time_ns);
-                let mut acc = Accumulator { current_obs_episode: header.episode, current: Some(header.episode), cap: header.config.max_timesteps as usize + 1, ..Accumulator::new(bytes.len()) };
+                let mut acc = Accumulator {
+                    current_obs_episode: header.episode,
+                    current: Some(header.episode),
+                    cap: header.config.max_timesteps as usize + 1,
+                    ..Accumulator::new(bytes.len())
+                };
                 let overlaps = |c: &mcap::records::ChunkIndex| c.message_start_time < t1 && c.message_end_time >= t0;
                 each_message(&self.path, bytes, summary, overlaps, |m| {
                     if (t0..t1).contains(&m.log_time) && m.channel.topic != "/bge/episode" {
@@ -582,7 +593,8 @@ fn each_message<'a>(
     which: impl Fn(&mcap::records::ChunkIndex) -> bool,
     mut f: impl FnMut(&mcap::Message<'a>) -> Result<(), RecordError>,
 ) -> Result<(), RecordError> {
-    let bad = |c: &mcap::records::ChunkIndex, e: mcap::McapError| RecordError::format_from(path, format_args!("MCAP chunk at byte {}", c.chunk_start_offset), e);
+    let bad =
+        |c: &mcap::records::ChunkIndex, e: mcap::McapError| RecordError::format_from(path, format_args!("MCAP chunk at byte {}", c.chunk_start_offset), e);
     for c in summary.chunk_indexes.iter().filter(|c| which(c)) {
         // The index's offsets are the file's word: in bounds before they slice anything.
         let fits = c.chunk_start_offset.checked_add(c.chunk_length).is_some_and(|end| end <= bytes.len() as u64) && c.chunk_length >= 9;

@@ -12,8 +12,8 @@
 
 use super::{BodyInfo, EpisodeMsg, StateMsg, StepMsg};
 use crate::config::EnvConfig;
-use crate::state::BodyState;
 use crate::sim::{CurriculumState, LeftWorld, Outcome, Palette, StepRecord};
+use crate::state::BodyState;
 use foxglove::Encode;
 use foxglove::messages::{
     Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, FrameTransforms, Pose, Quaternion, RawImage, SceneEntity, SceneEntityDeletion,

@@ -17,8 +17,8 @@
 //! reports wrote (a u64 number parses exactly in serde_json). A string must be canonical
 //! decimal ([`PATTERN`]), what the JSON schemas say of these fields.
 
-use serde::de::{self, Deserializer, Visitor};
 use serde::Serializer;
+use serde::de::{self, Deserializer, Visitor};
 use std::fmt;
 
 /// The JSON schema `pattern` of a u64 written as text: canonical decimal, no sign, no
@@ -26,8 +26,7 @@ use std::fmt;
 pub const PATTERN: &str = "^(0|[1-9][0-9]*)$";
 
 /// The schema description of such a field.
-pub const DESCRIPTION: &str =
-    "A u64 written as its decimal string, so that a JSON reader with f64 numbers (JSON.parse) keeps it exact; readers also accept a plain JSON integer, as earlier recordings wrote it.";
+pub const DESCRIPTION: &str = "A u64 written as its decimal string, so that a JSON reader with f64 numbers (JSON.parse) keeps it exact; readers also accept a plain JSON integer, as earlier recordings wrote it.";
 
 /// Parses `s` as [`PATTERN`] text.
 pub fn parse(s: &str) -> Result<u64, String> {

@@ -37,9 +37,9 @@ pub const CONTACT_FRICTION: f32 = 0.5;
 
 /// The gripper's three parts in its own frame: (centre x, centre y, half width, half height).
 pub const GRIPPER_PARTS: [(f32, f32, f32, f32); 3] = [
-    (-25.0, 0.0, 5.0, 40.0),  // palm: x ∈ [−30, −20], y ∈ [−40, 40]
-    (0.0, -35.0, 20.0, 5.0),  // finger: x ∈ [−20, 20], y ∈ [−40, −30]
-    (0.0, 35.0, 20.0, 5.0),   // finger: x ∈ [−20, 20], y ∈ [30, 40]
+    (-25.0, 0.0, 5.0, 40.0), // palm: x ∈ [−30, −20], y ∈ [−40, 40]
+    (0.0, -35.0, 20.0, 5.0), // finger: x ∈ [−20, 20], y ∈ [−40, −30]
+    (0.0, 35.0, 20.0, 5.0),  // finger: x ∈ [−20, 20], y ∈ [30, 40]
 ];
 
 /// The gripper's parts placed in the world for a gripper at `pose` (mouth centre, heading):
@@ -538,17 +538,12 @@ pub fn plugin(app: &mut App) {
     app.add_systems(
         PhysicsFrame,
         (
-            (friction::ground_friction, RapierPhysicsPlugin::<NoUserData>::get_systems(PhysicsSet::StepSimulation))
-                .chain()
-                .in_set(SimSystems::Physics),
+            (friction::ground_friction, RapierPhysicsPlugin::<NoUserData>::get_systems(PhysicsSet::StepSimulation)).chain().in_set(SimSystems::Physics),
             outcome::check_outcome.in_set(SimSystems::Outcome),
         ),
     );
     for label in [StepEnd.intern(), ResetEnd.intern()] {
-        app.add_systems(
-            label,
-            bevy_rapier2d::plugin::systems::writeback_rigid_bodies.in_set(PhysicsSet::Writeback).before(SimSystems::Measure),
-        );
+        app.add_systems(label, bevy_rapier2d::plugin::systems::writeback_rigid_bodies.in_set(PhysicsSet::Writeback).before(SimSystems::Measure));
     }
     app.add_systems(StateSync, bevy_rapier2d::plugin::systems::writeback_rigid_bodies);
     app.add_systems(StepEnd, outcome::measure.in_set(SimSystems::Measure));

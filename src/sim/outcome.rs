@@ -46,7 +46,6 @@ pub fn check_outcome(
     *outcome = FrameOutcome { success, left_world: left.map(|(_, w)| w) };
 }
 
-
 fn distances(gripper: &Transform, goal: &Transform, target: &Transform) -> (f32, f32) {
     let g = gripper.translation.truncate();
     let o = goal.translation.truncate();

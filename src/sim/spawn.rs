@@ -127,26 +127,14 @@ fn try_layout(rng: &mut ChaCha8Rng, spec: DrawSpec, goal_r: f32) -> Option<Layou
         placed.circles.push((p, r));
         clutter.push(ClutterItem { x: p.x, y: p.y, angle, w, h, mass: None });
     }
-    Some(Layout {
-        gripper: Pose { x: g.x, y: g.y, angle: g_angle },
-        goal: Pose { x: o.x, y: o.y, angle: o_angle },
-        target: Point { x: t.x, y: t.y },
-        clutter,
-    })
+    Some(Layout { gripper: Pose { x: g.x, y: g.y, angle: g_angle }, goal: Pose { x: o.x, y: o.y, angle: o_angle }, target: Point { x: t.x, y: t.y }, clutter })
 }
 
 /// Draws the per-episode domain: colours, friction, clutter count (SPEC §6).
 pub fn draw_domain(rng: &mut ChaCha8Rng, clutter_items: u32) -> (EpisodeParams, u32) {
     let mut colour = || [rng.random::<u8>(), rng.random::<u8>(), rng.random::<u8>()];
-    let palette = Palette {
-        background: colour(),
-        target: colour(),
-        goal: colour(),
-        clutter: colour(),
-        gripper: colour(),
-        border: colour(),
-        out_of_world: colour(),
-    };
+    let palette =
+        Palette { background: colour(), target: colour(), goal: colour(), clutter: colour(), gripper: colour(), border: colour(), out_of_world: colour() };
     let friction_coeff = rng.random_range(0.1..=0.4);
     let clutter = if clutter_items == 0 { 0 } else { rng.random_range(1..=clutter_items) };
     (EpisodeParams { friction_coeff, palette }, clutter)

@@ -410,7 +410,6 @@ impl Live {
     }
 }
 
-
 impl Drop for Live {
     fn drop(&mut self) {
         if let Some(Err(e)) = self.finish_recording() {

@@ -17,8 +17,8 @@ pub mod table;
 
 use bevy::camera::visibility::RenderLayers;
 use bevy::camera::{CameraOutputMode, ClearColorConfig};
-use bevy::prelude::*;
 use bevy::ecs::system::SystemParam;
+use bevy::prelude::*;
 use bevy::render::render_resource::BlendState;
 use bevy::window::{PrimaryWindow, WindowCloseRequested};
 use bevy_egui::{EguiContexts, EguiGlobalSettings, EguiPlugin, PrimaryEguiContext, egui};
@@ -73,7 +73,9 @@ impl UiPass<'_, '_> {
 /// (winit would otherwise panic while the app is built).
 pub fn check_display() -> anyhow::Result<()> {
     if cfg!(target_os = "linux") && ["DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"].iter().all(|v| std::env::var_os(v).is_none_or(|s| s.is_empty())) {
-        anyhow::bail!("no display to open a window on (DISPLAY and WAYLAND_DISPLAY are unset): run it in a desktop session, or headless under Xvfb: `xvfb-run -a bge …`");
+        anyhow::bail!(
+            "no display to open a window on (DISPLAY and WAYLAND_DISPLAY are unset): run it in a desktop session, or headless under Xvfb: `xvfb-run -a bge …`"
+        );
     }
     Ok(())
 }

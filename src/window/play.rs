@@ -5,11 +5,11 @@ use super::live::Live;
 use super::script::{QuitRequested, Script};
 use super::table::TableScene;
 use super::{UiFocus, UiPass, base_app, run_app};
+use crate::cli::window::PlayArgs;
 use crate::level::Level;
 use crate::policy::{PolicySpec, Selection};
 use bevy::prelude::*;
 use bevy_egui::{EguiPrimaryContextPass, egui};
-use crate::cli::window::PlayArgs;
 use std::process::ExitCode;
 
 /// The live session of `bge play` (behind a mutex: a policy may be `Send` without
@@ -48,7 +48,14 @@ pub fn run(a: PlayArgs) -> anyhow::Result<ExitCode> {
     Ok(run_app(app))
 }
 
-fn advance(time: Res<Time>, keys: Res<ButtonInput<KeyCode>>, focus: Res<UiFocus>, mut p: ResMut<Playing>, mut table: ResMut<TableScene>, mut quit: ResMut<QuitRequested>) {
+fn advance(
+    time: Res<Time>,
+    keys: Res<ButtonInput<KeyCode>>,
+    focus: Res<UiFocus>,
+    mut p: ResMut<Playing>,
+    mut table: ResMut<TableScene>,
+    mut quit: ResMut<QuitRequested>,
+) {
     if !focus.keyboard {
         if keys.just_pressed(KeyCode::KeyV) {
             table.agent_view = !table.agent_view;
@@ -74,11 +81,7 @@ fn finish_recording_on_quit(quit: Res<QuitRequested>, mut p: ResMut<Playing>) {
     }
 }
 
-fn ui(
-    mut p: ResMut<Playing>,
-    mut table: ResMut<TableScene>,
-    mut pass: UiPass,
-) -> Result {
+fn ui(mut p: ResMut<Playing>, mut table: ResMut<TableScene>, mut pass: UiPass) -> Result {
     let (ctx, mut root) = pass.begin("play")?;
     let mut agent_view = table.agent_view;
     let right = egui::Panel::right("live")

@@ -9,10 +9,10 @@
 use super::script::{QuitRequested, Script};
 use super::table::TableScene;
 use super::{UiFocus, UiPass, base_app, plot, run_app, show_frame};
+use crate::cli::window::ReplayArgs;
 use crate::record::read::{EpisodeRecord, IndexedRecording};
 use bevy::prelude::*;
 use bevy_egui::{EguiPrimaryContextPass, egui};
-use crate::cli::window::ReplayArgs;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -44,7 +44,21 @@ impl Replay {
         let (data, problems) = rec.load_checked(episode)?;
         warn_layout(&rec.path, &problems);
         let load_ms = t.elapsed().as_secs_f64() * 1e3;
-        let mut r = Replay { rec, episode, data, step: 0, playing: false, speed: 3, accum: 0.0, load_ms, error: None, obs_tex: None, stack_tex: Vec::new(), rewards: Vec::new(), returns: Vec::new() };
+        let mut r = Replay {
+            rec,
+            episode,
+            data,
+            step: 0,
+            playing: false,
+            speed: 3,
+            accum: 0.0,
+            load_ms,
+            error: None,
+            obs_tex: None,
+            stack_tex: Vec::new(),
+            rewards: Vec::new(),
+            returns: Vec::new(),
+        };
         r.series();
         r.step = step.min(r.last());
         Ok(r)
@@ -112,7 +126,13 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<ExitCode> {
     let script = a.script.as_deref().map(Script::load).transpose()?;
     let replay = Replay::new(rec, a.episode, a.step)?;
     super::check_display()?;
-    eprintln!("{}: {} episodes, opened in {open_ms:.1} ms; episode {} read in {:.1} ms", a.file.display(), replay.rec.episodes.len(), a.episode, replay.load_ms);
+    eprintln!(
+        "{}: {} episodes, opened in {open_ms:.1} ms; episode {} read in {:.1} ms",
+        a.file.display(),
+        replay.rec.episodes.len(),
+        a.episode,
+        replay.load_ms
+    );
     let mut app = base_app(&format!("bge replay — {}", a.file.display()), script);
     app.insert_resource(Replay { playing: a.play, ..replay });
     app.world_mut().resource_mut::<TableScene>().agent_view = a.agent_view;
@@ -197,11 +217,7 @@ fn outcome_text(h: &crate::record::EpisodeMsg) -> String {
     crate::sim::Outcome::describe(h.outcome, h.left_world)
 }
 
-fn ui(
-    mut r: ResMut<Replay>,
-    mut table: ResMut<TableScene>,
-    mut pass: UiPass,
-) -> Result {
+fn ui(mut r: ResMut<Replay>, mut table: ResMut<TableScene>, mut pass: UiPass) -> Result {
     let (ctx, mut root) = pass.begin("replay")?;
     let r = &mut *r;
 

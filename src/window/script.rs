@@ -140,8 +140,8 @@ fn key_code(name: &str) -> Option<KeyCode> {
 fn letter(c: char) -> Option<KeyCode> {
     use KeyCode::*;
     const L: [KeyCode; 26] = [
-        KeyA, KeyB, KeyC, KeyD, KeyE, KeyF, KeyG, KeyH, KeyI, KeyJ, KeyK, KeyL, KeyM, KeyN, KeyO, KeyP, KeyQ, KeyR, KeyS, KeyT, KeyU, KeyV, KeyW, KeyX,
-        KeyY, KeyZ,
+        KeyA, KeyB, KeyC, KeyD, KeyE, KeyF, KeyG, KeyH, KeyI, KeyJ, KeyK, KeyL, KeyM, KeyN, KeyO, KeyP, KeyQ, KeyR, KeyS, KeyT, KeyU, KeyV, KeyW, KeyX, KeyY,
+        KeyZ,
     ];
     let c = c.to_ascii_uppercase();
     c.is_ascii_uppercase().then(|| L[(c as u8 - b'A') as usize])

@@ -16,7 +16,8 @@ fn eval_prints_the_table_and_writes_json_and_csv() {
     let dir = crate::scratch("cli-eval");
     let json = dir.join("r.json");
     let csv = dir.join("r.csv");
-    let o = bge(&["eval", "levels/exp5.ron", "--episodes", "6", "--seed", "2", "--jobs", "2", "--json", json.to_str().unwrap(), "--csv", csv.to_str().unwrap()]);
+    let o =
+        bge(&["eval", "levels/exp5.ron", "--episodes", "6", "--seed", "2", "--jobs", "2", "--json", json.to_str().unwrap(), "--csv", csv.to_str().unwrap()]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     for row in ["| metric | random |", "| reward |", "| length |", "| efficiency |", "| success rate |", "| failure rate |", "| truncation rate |"] {
@@ -36,7 +37,17 @@ fn eval_prints_the_table_and_writes_json_and_csv() {
 
 #[test]
 fn eval_with_models_has_a_column_per_agent() {
-    let o = bge(&["eval", "levels/exp3.ron", "--episodes", "4", "--policy", "tests/fixtures/ppo_gray.onnx", "--policy", "tests/fixtures/dqn_gray.onnx", "--any-level"]);
+    let o = bge(&[
+        "eval",
+        "levels/exp3.ron",
+        "--episodes",
+        "4",
+        "--policy",
+        "tests/fixtures/ppo_gray.onnx",
+        "--policy",
+        "tests/fixtures/dqn_gray.onnx",
+        "--any-level",
+    ]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(out.contains("| metric | ppo_gray | dqn_gray | expert | random |"), "{out}");

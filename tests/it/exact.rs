@@ -184,7 +184,6 @@ fn an_episode_after_a_thousand_others_is_the_first() {
     assert_eq!(episodes(&mut env, [42].into_iter()), first);
 }
 
-
 /// Save + load with 10 clutter items costs about one step (the aim: under 20 µs together).
 /// Medians of many, so a busy machine does not decide; printed for the benchmark notes.
 #[test]

@@ -21,11 +21,9 @@ fn expert_solves_hand_made_levels() {
     // Under momentum (the reference scenarios' mode) the detour (go round the goal to its
     // far side, then push it back past the start) and the corner; under direct, the
     // straight push. The expert's direct-mode behaviour is weaker (docs/research-log.md; 0.92-1.00 on the shipped levels since the exact-state rollouts).
-    for (level, control) in [
-        ("tests/levels/expert_detour.ron", "momentum"),
-        ("tests/levels/push_straight.ron", "momentum"),
-        ("tests/levels/push_straight.ron", "direct"),
-    ] {
+    for (level, control) in
+        [("tests/levels/expert_detour.ron", "momentum"), ("tests/levels/push_straight.ron", "momentum"), ("tests/levels/push_straight.ron", "direct")]
+    {
         let set = format!("gripper_control={control}");
         let mut env = env_for(level, &[&set, "max_timesteps=300"]);
         let (outcome, steps) = run_expert(&mut env, 0);
@@ -306,7 +304,7 @@ fn doc_table_indices(text: &str, what: &str) -> Vec<String> {
 
 #[test]
 fn state_layout_is_one_table_and_the_doc_tables_follow_it() {
-    use bge::state::{doc_index_column, CLUTTER_FIELDS, HEAD_FIELDS, HEAD_LAYOUT, SLOT_LAYOUT};
+    use bge::state::{CLUTTER_FIELDS, HEAD_FIELDS, HEAD_LAYOUT, SLOT_LAYOUT, doc_index_column};
     // The fields tile the head and the slot without gaps or overlaps.
     for (fields, len) in [(&HEAD_LAYOUT[..], HEAD_FIELDS), (&SLOT_LAYOUT[..], CLUTTER_FIELDS)] {
         let mut next = 0;

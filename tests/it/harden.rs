@@ -268,7 +268,11 @@ fn a_failed_run_leaves_every_file_as_it_was() {
         }
         texts(&o).1
     };
-    for (what, policy) in [("a missing model", "no/such.onnx"), ("a refused model", "tests/fixtures/wrong_shape.onnx"), ("a model for another level", "models/exp2_distilled.onnx")] {
+    for (what, policy) in [
+        ("a missing model", "no/such.onnx"),
+        ("a refused model", "tests/fixtures/wrong_shape.onnx"),
+        ("a model for another level", "models/exp2_distilled.onnx"),
+    ] {
         std::fs::write(&rec, keep).unwrap();
         let o = bge(&["eval", s(&level), "--policy", policy, "--episodes", "2", "--no-baseline", "--record", s(&rec)]);
         check(what, o, &[(&rec, keep)]);
@@ -578,7 +582,12 @@ fn six_logits_model() -> Vec<u8> {
     };
     let ints = |name: &str, v: &[i64]| Attr { name: name.into(), i: 0, ints: v.to_vec(), r#type: 7 };
     let int = |name: &str, v: i64| Attr { name: name.into(), i: v, ints: vec![], r#type: 2 };
-    let node = |op: &str, i: &[&str], o: &str, attribute: Vec<Attr>| Node { input: i.iter().map(|s| s.to_string()).collect(), output: vec![o.into()], op_type: op.into(), attribute };
+    let node = |op: &str, i: &[&str], o: &str, attribute: Vec<Attr>| Node {
+        input: i.iter().map(|s| s.to_string()).collect(),
+        output: vec![o.into()],
+        op_type: op.into(),
+        attribute,
+    };
     let w: Vec<u8> = (0..24).flat_map(|k| (k as f32 * 0.01).to_le_bytes()).collect();
     let graph = Graph {
         node: vec![
@@ -591,10 +600,7 @@ fn six_logits_model() -> Vec<u8> {
         input: vec![value("obs", 2, &[-1, 4, 84, 84])],
         output: vec![value("logits", 1, &[-1, 6])],
     };
-    let meta = [
-        ("bge.algo", "ppo"),
-        ("bge.obs", r#"{"history_len":4,"grayscale":true,"transpose":true,"act_repeat":4}"#),
-    ];
+    let meta = [("bge.algo", "ppo"), ("bge.obs", r#"{"history_len":4,"grayscale":true,"transpose":true,"act_repeat":4}"#)];
     Model {
         ir_version: 8,
         opset_import: vec![Opset { domain: String::new(), version: 13 }],
@@ -610,18 +616,32 @@ fn six_logits_model() -> Vec<u8> {
 /// file format, not damage.
 pub(crate) fn forge(from: &Path, to: &Path, mut edit: impl FnMut(&str, &[u8]) -> Option<Vec<u8>>, mut attach: impl FnMut(&str, &[u8]) -> (String, Vec<u8>)) {
     let bytes = std::fs::read(from).unwrap();
-    let mut w = mcap::WriteOptions::new().compression(Some(mcap::Compression::Zstd)).create(std::io::BufWriter::new(std::fs::File::create(to).unwrap())).unwrap();
+    let mut w =
+        mcap::WriteOptions::new().compression(Some(mcap::Compression::Zstd)).create(std::io::BufWriter::new(std::fs::File::create(to).unwrap())).unwrap();
     for rec in mcap::read::LinearReader::new(&bytes).unwrap() {
         if let mcap::records::Record::Attachment { header, data, .. } = rec.unwrap() {
             let (name, data) = attach(&header.name, &data);
-            let a = mcap::Attachment { log_time: header.log_time, create_time: header.create_time, name, media_type: header.media_type.clone(), data: std::borrow::Cow::Owned(data) };
+            let a = mcap::Attachment {
+                log_time: header.log_time,
+                create_time: header.create_time,
+                name,
+                media_type: header.media_type.clone(),
+                data: std::borrow::Cow::Owned(data),
+            };
             w.attach(&a).unwrap();
         }
     }
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         if let Some(data) = edit(&m.channel.topic, &m.data) {
-            w.write(&mcap::Message { channel: m.channel.clone(), sequence: m.sequence, log_time: m.log_time, publish_time: m.publish_time, data: std::borrow::Cow::Owned(data) }).unwrap();
+            w.write(&mcap::Message {
+                channel: m.channel.clone(),
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+                data: std::borrow::Cow::Owned(data),
+            })
+            .unwrap();
         }
     }
     w.finish().unwrap();
@@ -650,7 +670,8 @@ pub(crate) fn keep_attachments(name: &str, data: &[u8]) -> (String, Vec<u8>) {
 fn verify_refuses_every_forgery_of_a_good_recording() {
     let dir = crate::scratch("harden-forge");
     let good = dir.join("good.mcap");
-    let o = bge(&["eval", "levels/exp3.ron", "--episodes", "3", "--seed", "5", "--no-baseline", "--jobs", "1", "--set", "max_timesteps=120", "--record", s(&good)]);
+    let o =
+        bge(&["eval", "levels/exp3.ron", "--episodes", "3", "--seed", "5", "--no-baseline", "--jobs", "1", "--set", "max_timesteps=120", "--record", s(&good)]);
     assert!(o.status.success(), "{}", texts(&o).1);
     let o = bge(&["verify", s(&good), "--policy", "random"]);
     let (out, err) = texts(&o);
@@ -663,7 +684,11 @@ fn verify_refuses_every_forgery_of_a_good_recording() {
     let exp1 = std::fs::read(repo("levels/exp1.ron")).unwrap();
     let header = |f: fn(&mut serde_json::Value)| json_edit("/bge/episode", Some(1), f);
     let mut n = 0;
-    let mut case = |name: &str, edit: &mut dyn FnMut(&str, &[u8]) -> Option<Vec<u8>>, attach: &mut dyn FnMut(&str, &[u8]) -> (String, Vec<u8>), policy: Option<&str>, want: &str| {
+    let mut case = |name: &str,
+                    edit: &mut dyn FnMut(&str, &[u8]) -> Option<Vec<u8>>,
+                    attach: &mut dyn FnMut(&str, &[u8]) -> (String, Vec<u8>),
+                    policy: Option<&str>,
+                    want: &str| {
         n += 1;
         let path = dir.join(format!("forged{n}.mcap"));
         forge(&good, &path, edit, attach);
@@ -679,29 +704,97 @@ fn verify_refuses_every_forgery_of_a_good_recording() {
     };
     let mut keep = keep_attachments;
     // The layout: headers deleted, numbered twice, numbered out of order; a step moved.
-    case("a header deleted", &mut |t: &str, d: &[u8]| {
-        let v: serde_json::Value = if t == "/bge/episode" { serde_json::from_slice(d).unwrap() } else { serde_json::Value::Null };
-        (v["episode"] != 1).then(|| d.to_vec())
-    }, &mut keep, None, "comes after the header of episode 0");
+    case(
+        "a header deleted",
+        &mut |t: &str, d: &[u8]| {
+            let v: serde_json::Value = if t == "/bge/episode" { serde_json::from_slice(d).unwrap() } else { serde_json::Value::Null };
+            (v["episode"] != 1).then(|| d.to_vec())
+        },
+        &mut keep,
+        None,
+        "comes after the header of episode 0",
+    );
     case("every header numbered 0", &mut json_edit("/bge/episode", None, |v| v["episode"] = 0.into()), &mut keep, None, "episode header 1 is numbered 0");
     case("headers renumbered", &mut json_edit("/bge/episode", Some(2), |v| v["episode"] = 7.into()), &mut keep, None, "episode header 2 is numbered 7");
-    case("a step under another header", &mut json_edit("/bge/step", Some(1), |v| if v["step"] == 3 { v["episode"] = 2.into() }), &mut keep, None, "a bge.Step of episode 2 (step 3) comes after the header of episode 1");
-    case("a state under another header", &mut json_edit("/bge/state", Some(0), |v| if v["step"] == 9 { v["episode"] = 1.into() }), &mut keep, None, "a bge.State of episode 1 (step 9) comes after the header of episode 0");
+    case(
+        "a step under another header",
+        &mut json_edit("/bge/step", Some(1), |v| {
+            if v["step"] == 3 {
+                v["episode"] = 2.into()
+            }
+        }),
+        &mut keep,
+        None,
+        "a bge.Step of episode 2 (step 3) comes after the header of episode 1",
+    );
+    case(
+        "a state under another header",
+        &mut json_edit("/bge/state", Some(0), |v| {
+            if v["step"] == 9 {
+                v["episode"] = 1.into()
+            }
+        }),
+        &mut keep,
+        None,
+        "a bge.State of episode 1 (step 9) comes after the header of episode 0",
+    );
     // Each claim of a header.
-    case("outcome", &mut header(|v| v["outcome"] = if v["outcome"] == "success" { "failure".into() } else { "success".into() }), &mut keep, None, "the header's outcome is");
-    case("return", &mut header(|v| v["episode_return"] = (v["episode_return"].as_f64().unwrap() + 1.0).into()), &mut keep, None, "the header's episode_return is");
+    case(
+        "outcome",
+        &mut header(|v| v["outcome"] = if v["outcome"] == "success" { "failure".into() } else { "success".into() }),
+        &mut keep,
+        None,
+        "the header's outcome is",
+    );
+    case(
+        "return",
+        &mut header(|v| v["episode_return"] = (v["episode_return"].as_f64().unwrap() + 1.0).into()),
+        &mut keep,
+        None,
+        "the header's episode_return is",
+    );
     case("step count", &mut header(|v| v["steps"] = (v["steps"].as_u64().unwrap() + 5).into()), &mut keep, None, "the header's steps is");
     case("body sizes", &mut header(|v| v["bodies"][1]["half"] = serde_json::json!([1e9, 1e9])), &mut keep, None, "the header's bodies is");
     case("target", &mut header(|v| v["target"][2] = (v["target"][2].as_f64().unwrap() * 3.0).into()), &mut keep, None, "the header's target is");
-    case("palette", &mut header(|v| v["palette"]["background"][0] = (v["palette"]["background"][0].as_u64().unwrap() ^ 1).into()), &mut keep, None, "the header's palette");
+    case(
+        "palette",
+        &mut header(|v| v["palette"]["background"][0] = (v["palette"]["background"][0].as_u64().unwrap() ^ 1).into()),
+        &mut keep,
+        None,
+        "the header's palette",
+    );
     case("start time", &mut header(|v| v["start_time_ns"] = (v["start_time_ns"].as_u64().unwrap() + 20_000_000).into()), &mut keep, None, "start time");
     case("level name", &mut header(|v| v["level"] = "exp1".into()), &mut keep, None, "the header's level is \"exp1\"");
-    case("config", &mut header(|v| v["config"]["seed"] = (v["config"]["seed"].as_str().unwrap().parse::<u64>().unwrap() + 1).to_string().into()), &mut keep, None, "the header's config differs from its level attachment's");
-    case("max_timesteps below the steps", &mut header(|v| v["config"]["max_timesteps"] = 10.into()), &mut keep, None, "episode 1 has more bge.Step messages than its header's max_timesteps allows (11 with the reset's)");
-    case("seed", &mut header(|v| v["seed"] = (v["seed"].as_str().unwrap().parse::<u64>().unwrap() ^ 1).to_string().into()), &mut keep, None, "episode 1: step 0");
+    case(
+        "config",
+        &mut header(|v| v["config"]["seed"] = (v["config"]["seed"].as_str().unwrap().parse::<u64>().unwrap() + 1).to_string().into()),
+        &mut keep,
+        None,
+        "the header's config differs from its level attachment's",
+    );
+    case(
+        "max_timesteps below the steps",
+        &mut header(|v| v["config"]["max_timesteps"] = 10.into()),
+        &mut keep,
+        None,
+        "episode 1 has more bge.Step messages than its header's max_timesteps allows (11 with the reset's)",
+    );
+    case(
+        "seed",
+        &mut header(|v| v["seed"] = (v["seed"].as_str().unwrap().parse::<u64>().unwrap() ^ 1).to_string().into()),
+        &mut keep,
+        None,
+        "episode 1: step 0",
+    );
     // The level attachment: swapped for another level under the same name, or the
     // attachment's config changed and renamed to match its text.
-    case("attachment swapped", &mut |_: &str, d: &[u8]| Some(d.to_vec()), &mut |name: &str, _: &[u8]| (name.to_owned(), exp1.clone()), None, "holds a level whose name and text make");
+    case(
+        "attachment swapped",
+        &mut |_: &str, d: &[u8]| Some(d.to_vec()),
+        &mut |name: &str, _: &[u8]| (name.to_owned(), exp1.clone()),
+        None,
+        "holds a level whose name and text make",
+    );
     let mut renamed = String::new();
     let good_rec = Recording::open(&good).unwrap();
     let att_text = good_rec.attachments.values().next().unwrap().clone();
@@ -717,30 +810,57 @@ fn verify_refuses_every_forgery_of_a_good_recording() {
         "the header's config differs from its level attachment's",
     );
     // Steps and frames.
-    case("step 0 record", &mut json_edit("/bge/step", Some(0), |v| if v["step"] == 0 { v["d_gg"] = (v["d_gg"].as_f64().unwrap() + 1.0).into() }), &mut keep, None, "episode 0: step 0: the step record differs");
-    case("a frame", &mut |t: &str, d: &[u8]| {
-        if t != "/bge/obs" {
-            return Some(d.to_vec());
-        }
-        use prost::Message;
-        let mut img = foxglove::messages::RawImage::decode(d).unwrap();
-        let mut px = img.data.to_vec();
-        if img.timestamp.as_ref().is_some_and(|t| t.nsec() != 0 || t.sec() != 0) {
-            px[100] ^= 0x40;
-        }
-        img.data = px.into();
-        Some(img.encode_to_vec())
-    }, &mut keep, None, "the observation frame differs");
+    case(
+        "step 0 record",
+        &mut json_edit("/bge/step", Some(0), |v| {
+            if v["step"] == 0 {
+                v["d_gg"] = (v["d_gg"].as_f64().unwrap() + 1.0).into()
+            }
+        }),
+        &mut keep,
+        None,
+        "episode 0: step 0: the step record differs",
+    );
+    case(
+        "a frame",
+        &mut |t: &str, d: &[u8]| {
+            if t != "/bge/obs" {
+                return Some(d.to_vec());
+            }
+            use prost::Message;
+            let mut img = foxglove::messages::RawImage::decode(d).unwrap();
+            let mut px = img.data.to_vec();
+            if img.timestamp.as_ref().is_some_and(|t| t.nsec() != 0 || t.sec() != 0) {
+                px[100] ^= 0x40;
+            }
+            img.data = px.into();
+            Some(img.encode_to_vec())
+        },
+        &mut keep,
+        None,
+        "the observation frame differs",
+    );
     // The policy: its identity, and with --policy every action.
     case("policy name", &mut header(|v| v["policy"] = "expert".into()), &mut keep, Some("random"), "the header says the policy is expert; --policy is random");
     case("actions not the policy's", &mut json_edit("/bge/episode", None, |v| v["policy"] = "expert".into()), &mut keep, Some("expert"), "the policy chooses");
-    case("policy sha256", &mut header(|v| v["policy_sha256"] = "00".repeat(32).into()), &mut keep, Some("random"), "the header says the policy is random (sha256 0000");
+    case(
+        "policy sha256",
+        &mut header(|v| v["policy_sha256"] = "00".repeat(32).into()),
+        &mut keep,
+        Some("random"),
+        "the header says the policy is random (sha256 0000",
+    );
     // Frames drawn by another raster (or a header without the stamp, as before stamps) are
     // not compared, and verify says so rather than calling them checked.
     let unstamped = dir.join("unstamped.mcap");
-    forge(&good, &unstamped, json_edit("/bge/episode", Some(1), |v| {
-        v.as_object_mut().unwrap().remove("raster");
-    }), keep_attachments);
+    forge(
+        &good,
+        &unstamped,
+        json_edit("/bge/episode", Some(1), |v| {
+            v.as_object_mut().unwrap().remove("raster");
+        }),
+        keep_attachments,
+    );
     let (out, err) = texts(&bge(&["verify", s(&unstamped)]));
     assert!(out.contains("identical: 3 episodes") && out.contains("the observation frames of 1 of the episodes were not compared"), "{out}{err}");
     assert!(!texts(&bge(&["verify", s(&good)])).0.contains("not compared"));
@@ -768,7 +888,20 @@ fn verify_checks_a_models_sha256_and_actions() {
     assert!(texts(&o).0.contains("episode 0: the header says the policy is"), "{}", texts(&o).0);
     // A sampled run verified as greedy: an action the greedy policy does not choose.
     let sampled = dir.join("sampled.mcap");
-    let o = bge(&["eval", "levels/exp3.ron", "--policy", model, "--sample", "--episodes", "2", "--no-baseline", "--set", "max_timesteps=60", "--record", s(&sampled)]);
+    let o = bge(&[
+        "eval",
+        "levels/exp3.ron",
+        "--policy",
+        model,
+        "--sample",
+        "--episodes",
+        "2",
+        "--no-baseline",
+        "--set",
+        "max_timesteps=60",
+        "--record",
+        s(&sampled),
+    ]);
     assert!(o.status.success(), "{}", texts(&o).1);
     let o = bge(&["verify", s(&sampled), "--policy", model]);
     assert!(texts(&o).0.contains("the policy chooses"), "{}", texts(&o).0);
@@ -795,15 +928,20 @@ fn a_message_larger_than_its_schema_allows_is_refused_before_decoding() {
     let with_frame = |name: &str, px: usize| {
         let path = dir.join(name);
         let mut first = true;
-        forge(&good, &path, |t, d| {
-            if t != "/bge/obs" || !std::mem::take(&mut first) {
-                return Some(d.to_vec());
-            }
-            use prost::Message;
-            let mut img = foxglove::messages::RawImage::decode(d).unwrap();
-            img.data = vec![7u8; px].into();
-            Some(img.encode_to_vec())
-        }, keep_attachments);
+        forge(
+            &good,
+            &path,
+            |t, d| {
+                if t != "/bge/obs" || !std::mem::take(&mut first) {
+                    return Some(d.to_vec());
+                }
+                use prost::Message;
+                let mut img = foxglove::messages::RawImage::decode(d).unwrap();
+                img.data = vec![7u8; px].into();
+                Some(img.encode_to_vec())
+            },
+            keep_attachments,
+        );
         path
     };
     let huge = with_frame("huge.mcap", 16 << 20);
@@ -828,7 +966,8 @@ fn a_message_larger_than_its_schema_allows_is_refused_before_decoding() {
 #[allow(clippy::zombie_processes, reason = "wait4 reaps the child by its pid")]
 fn bge_peak_rss(args: &[&str]) -> (Output, u64) {
     use std::io::Read;
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bge")).args(args).current_dir(repo("")).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("run bge");
+    let mut child =
+        Command::new(env!("CARGO_BIN_EXE_bge")).args(args).current_dir(repo("")).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("run bge");
     // Drained on threads, so a full pipe never blocks the child.
     let (mut so, mut se) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
     let out = std::thread::spawn(move || {
@@ -862,7 +1001,13 @@ fn bomb(good: &Path, to: &Path, topic: &str, extra: usize, edit_header: impl Fn(
     let mut w = opts.create(std::io::BufWriter::new(std::fs::File::create(to).unwrap())).unwrap();
     for rec in mcap::read::LinearReader::new(&bytes).unwrap() {
         if let mcap::records::Record::Attachment { header, data, .. } = rec.unwrap() {
-            let a = mcap::Attachment { log_time: header.log_time, create_time: header.create_time, name: header.name.clone(), media_type: header.media_type.clone(), data };
+            let a = mcap::Attachment {
+                log_time: header.log_time,
+                create_time: header.create_time,
+                name: header.name.clone(),
+                media_type: header.media_type.clone(),
+                data,
+            };
             w.attach(&a).unwrap();
         }
     }
@@ -883,7 +1028,14 @@ fn bomb(good: &Path, to: &Path, topic: &str, extra: usize, edit_header: impl Fn(
                 v["episode"] = i.into();
                 data = serde_json::to_vec(&v).unwrap();
             }
-            w.write(&mcap::Message { channel: m.channel.clone(), sequence: m.sequence, log_time: m.log_time, publish_time: m.publish_time, data: std::borrow::Cow::Borrowed(&data) }).unwrap();
+            w.write(&mcap::Message {
+                channel: m.channel.clone(),
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+                data: std::borrow::Cow::Borrowed(&data),
+            })
+            .unwrap();
         }
     }
     w.finish().unwrap();
@@ -937,7 +1089,11 @@ fn a_recording_bge_writes_decodes_to_well_under_the_readers_bound() {
         let ratio = decoded as f64 / bytes.len() as f64;
         eprintln!("{level} {policy}: {} bytes decode to {decoded} ({ratio:.1}×)", bytes.len());
         // The reader's count is at most twice the decoded bytes; a margin of 3× beyond.
-        assert!(2.0 * ratio * 3.0 < bge::limits::MAX_DECODED_RATIO as f64, "{level}: {ratio:.1}× leaves too little margin under {}×", bge::limits::MAX_DECODED_RATIO);
+        assert!(
+            2.0 * ratio * 3.0 < bge::limits::MAX_DECODED_RATIO as f64,
+            "{level}: {ratio:.1}× leaves too little margin under {}×",
+            bge::limits::MAX_DECODED_RATIO
+        );
         Recording::open(&path).unwrap();
     }
 }

@@ -63,9 +63,13 @@ fn bad_levels_name_file_line_column_and_key() {
     assert!(e.starts_with("bad.ron:4:9: `clutter_items`") && e.contains("more clutter than fits"), "{e}");
     let e = err("(\n    name: \"x\",\n    config: (reward_func: dense),\n)\n");
     assert!(e.starts_with("bad.ron:3:") && e.contains("reward_func"), "{e}");
-    let e = err("(\n    name: \"x\",\n    config: (randomise: false, clutter_items: 0),\n    curriculum: (start_radius: 150, growth: 1, start_clutter: 0, clutter_every: 1),\n)\n");
+    let e = err(
+        "(\n    name: \"x\",\n    config: (randomise: false, clutter_items: 0),\n    curriculum: (start_radius: 150, growth: 1, start_clutter: 0, clutter_every: 1),\n)\n",
+    );
     assert!(e.contains("`curriculum`") && e.contains("randomise: true"), "{e}");
-    let e = err("(name: \"x\", config: (randomise: false, clutter_items: 0), layout: (gripper: (x: 900, y: 100), goal: (x: 300, y: 300), target: (x: 500, y: 500)))");
+    let e = err(
+        "(name: \"x\", config: (randomise: false, clutter_items: 0), layout: (gripper: (x: 900, y: 100), goal: (x: 300, y: 300), target: (x: 500, y: 500)))",
+    );
     assert!(e.contains("`gripper`") && e.contains("outside the world"), "{e}");
     let e = err("(name: \"x\"");
     assert!(e.starts_with("bad.ron:1:"), "{e}");

@@ -57,8 +57,7 @@ fn in_process_backend_matches_python_onnxruntime_within_1e_5() {
 fn verify_reference_models(ort: Option<&std::path::Path>, backend: &str) {
     for m in MODELS {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_bge"));
-        cmd.args(["model", "verify", &format!("tests/fixtures/{m}.onnx"), "--reference", &format!("tests/fixtures/{m}.ref.json")])
-            .current_dir(repo(""));
+        cmd.args(["model", "verify", &format!("tests/fixtures/{m}.onnx"), "--reference", &format!("tests/fixtures/{m}.ref.json")]).current_dir(repo(""));
         match ort {
             Some(lib) => cmd.env("ORT_DYLIB_PATH", lib),
             None => cmd.env_remove("ORT_DYLIB_PATH"),
@@ -262,7 +261,9 @@ fn hostile_models_are_refused_before_the_backend_sees_them() {
 /// The onnxruntime wheel's library in the venv of tools/venv.sh ($BGE_CACHE/venv-py, by
 /// default ~/.cache/bge/venv-py), if there is one.
 fn venv_onnxruntime() -> Option<std::path::PathBuf> {
-    let cache = std::env::var_os("BGE_CACHE").map(std::path::PathBuf::from).or_else(|| std::env::var_os("HOME").map(|h| std::path::Path::new(&h).join(".cache/bge")))?;
+    let cache = std::env::var_os("BGE_CACHE")
+        .map(std::path::PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| std::path::Path::new(&h).join(".cache/bge")))?;
     ["venv-py", "venv-ort"].iter().find_map(|v| onnxruntime_in(&cache.join(v).join("lib")))
 }
 
@@ -270,7 +271,8 @@ fn onnxruntime_in(lib: &std::path::Path) -> Option<std::path::PathBuf> {
     for py in std::fs::read_dir(lib).ok()?.flatten() {
         let capi = py.path().join("site-packages/onnxruntime/capi");
         let Ok(entries) = std::fs::read_dir(&capi) else { continue };
-        let mut found: Vec<_> = entries.flatten().map(|e| e.path()).filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("libonnxruntime.so."))).collect();
+        let mut found: Vec<_> =
+            entries.flatten().map(|e| e.path()).filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("libonnxruntime.so."))).collect();
         found.sort();
         if let Some(p) = found.pop() {
             return Some(p);

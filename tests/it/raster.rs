@@ -158,7 +158,14 @@ fn the_span_filler_paints_exactly_what_the_rule_paints() {
 
 /// A scene of the default palette with one clutter box, the target elsewhere.
 fn one_box(b: SceneBox, target: [f32; 2], radius: f32) -> Scene {
-    Scene { gripper: [-500.0, -500.0, 0.0], goal: SceneBox { pose: [-900.0, -900.0, 0.0], half: [20.0; 2] }, target, target_radius: radius, clutter: vec![b], palette: Palette::default() }
+    Scene {
+        gripper: [-500.0, -500.0, 0.0],
+        goal: SceneBox { pose: [-900.0, -900.0, 0.0], half: [20.0; 2] },
+        target,
+        target_radius: radius,
+        clutter: vec![b],
+        palette: Palette::default(),
+    }
 }
 
 /// Columns of row `r` in colour `rgb` (RGB frame of side `side`).

@@ -113,7 +113,20 @@ fn any_level_records_the_level_it_ran() {
     let dir = crate::scratch("record-any-level");
     let path = dir.join("any.mcap");
     let p = path.to_str().unwrap();
-    let o = bge(&["eval", "levels/exp1.ron", "--policy", "models/exp2_distilled.onnx", "--any-level", "--episodes", "2", "--jobs", "1", "--no-baseline", "--record", p]);
+    let o = bge(&[
+        "eval",
+        "levels/exp1.ron",
+        "--policy",
+        "models/exp2_distilled.onnx",
+        "--any-level",
+        "--episodes",
+        "2",
+        "--jobs",
+        "1",
+        "--no-baseline",
+        "--record",
+        p,
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let rec = bge::record::read::Recording::open(&path).unwrap();
     assert_eq!(rec.episodes.len(), 2);
@@ -412,7 +425,15 @@ fn seeds_above_2_pow_53_survive_a_json_reader_with_f64_numbers() {
     assert!(code == Some(0) && out.contains("identical: 2 episodes"), "{out}");
     // ... but through an f64 reader they are other seeds: another layout, refused.
     let old_js = dir.join("old-js.mcap");
-    crate::harden::forge(&good, &old_js, every_json(|t, v| { as_number(t, v); through_f64(v) }), crate::harden::keep_attachments);
+    crate::harden::forge(
+        &good,
+        &old_js,
+        every_json(|t, v| {
+            as_number(t, v);
+            through_f64(v)
+        }),
+        crate::harden::keep_attachments,
+    );
     let (code, out) = verify(&old_js);
     assert_eq!(code, Some(1), "{out}");
 }

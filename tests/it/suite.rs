@@ -27,7 +27,16 @@ fn a_suite_cell_is_bge_eval_on_the_same_level_and_seed() {
     let p = protocol();
     let (seed, episodes) = (p["test_seed"].as_u64().unwrap().to_string(), p["quick_episodes"].as_u64().unwrap().to_string());
     let o = bge(&[
-        "eval", "levels/exp2.ron", "--policy", "models/exp3_distilled.onnx", "--any-level", "--episodes", &episodes, "--seed", &seed, "--json",
+        "eval",
+        "levels/exp2.ron",
+        "--policy",
+        "models/exp3_distilled.onnx",
+        "--any-level",
+        "--episodes",
+        &episodes,
+        "--seed",
+        &seed,
+        "--json",
         eval.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -143,7 +152,8 @@ fn the_readme_results_are_what_the_suite_prints() {
             args.extend(["--only", r]);
         }
         // The header and the table's head, then the rows (and notes) of README_ROWS.
-        let ours = |line: &str| README_ROWS.iter().any(|r| line.starts_with(&format!("| {r} |")) || (line.starts_with("- ") && line.contains(&format!(" on {r}: "))));
+        let ours =
+            |line: &str| README_ROWS.iter().any(|r| line.starts_with(&format!("| {r} |")) || (line.starts_with("- ") && line.contains(&format!(" on {r}: "))));
         let lines: Vec<&str> = shown.lines().collect();
         let head = lines.iter().position(|l| l.starts_with("|---")).expect("the block has a table") + 1;
         let mut e: String = lines[..head].iter().map(|l| format!("{l}\n")).collect();
@@ -202,7 +212,17 @@ fn the_report_draws_every_cell_in_its_charts() {
     // A policy that does not fit (RGB on gray levels), one that wins Exp II and loses Exp III,
     // the expert and random.
     let o = bge(&[
-        "suite", "--policy", "tests/fixtures/ppo_rgb.onnx", "--policy", "models/exp2_distilled.onnx", "--quick", "--only", "Exp II", "--only", "Exp III", "--report",
+        "suite",
+        "--policy",
+        "tests/fixtures/ppo_rgb.onnx",
+        "--policy",
+        "models/exp2_distilled.onnx",
+        "--quick",
+        "--only",
+        "Exp II",
+        "--only",
+        "Exp III",
+        "--report",
         report.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -150,7 +150,11 @@ fn replay_opens_a_recording_seeks_and_shows_the_scene() {
     let scene = ep.scene(k).unwrap();
     let tol = 4.0;
     let (goal, n) = img.centroid([0, 200, 0], b).expect("the goal's green is on screen");
-    assert!(near(goal, map([scene.goal.pose[0], scene.goal.pose[1]]), tol), "goal at {goal:?}, expected {:?} ({n} px)", map([scene.goal.pose[0], scene.goal.pose[1]]));
+    assert!(
+        near(goal, map([scene.goal.pose[0], scene.goal.pose[1]]), tol),
+        "goal at {goal:?}, expected {:?} ({n} px)",
+        map([scene.goal.pose[0], scene.goal.pose[1]])
+    );
     let (target, _) = img.centroid([255, 255, 0], b).expect("the target's yellow is on screen");
     assert!(near(target, map(scene.target), tol + 2.0), "target at {target:?}, expected {:?}", map(scene.target));
     // The U's centroid sits 12.5 px behind the mouth's centre, along the heading.
@@ -289,7 +293,10 @@ fn play_shows_a_policy_acting_live() {
     let shot = dir.join("play.png");
     let sc = script(&dir, "play.txt", &format!("wait 40\nkey KeyV\nwait 5\nscreenshot {}\nexit\n", shot.display()));
     let mcap = dir.join("play.mcap");
-    let out = bge_x(&dir, &["play", "levels/exp3.ron", "--policy", "tests/fixtures/ppo_gray.onnx", "--script", sc.to_str().unwrap(), "--record", mcap.to_str().unwrap()]);
+    let out = bge_x(
+        &dir,
+        &["play", "levels/exp3.ron", "--policy", "tests/fixtures/ppo_gray.onnx", "--script", sc.to_str().unwrap(), "--record", mcap.to_str().unwrap()],
+    );
     let img = Shot::load(&shot);
     // The agent view (V): the gripper is on screen, drawn by the live environment.
     let all = (0.0, img.w as f32, 0.0, img.h as f32);

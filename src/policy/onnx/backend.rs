@@ -72,8 +72,8 @@ mod dylib {
         // SAFETY: loading ONNX Runtime runs its initialisers, which are sound to run once.
         let lib = unsafe { libloading::Library::new(path) }.map_err(|e| format!("ORT_DYLIB_PATH={}: {e}", path.display()))?;
         // SAFETY: `OrtGetApiBase` has this signature in every ONNX Runtime release.
-        let get_base: libloading::Symbol<unsafe extern "C" fn() -> *const ort::sys::OrtApiBase> = unsafe { lib.get(b"OrtGetApiBase") }
-            .map_err(|e| format!("{}: not an ONNX Runtime library: {e}", path.display()))?;
+        let get_base: libloading::Symbol<unsafe extern "C" fn() -> *const ort::sys::OrtApiBase> =
+            unsafe { lib.get(b"OrtGetApiBase") }.map_err(|e| format!("{}: not an ONNX Runtime library: {e}", path.display()))?;
         // SAFETY: the base pointer is static data owned by the library, which is never unloaded.
         let api = unsafe {
             let base = get_base();
@@ -82,11 +82,7 @@ mod dylib {
             }
             let api = ((*base).GetApi)(ort::sys::ORT_API_VERSION);
             if api.is_null() {
-                return Err(format!(
-                    "{}: this ONNX Runtime does not offer API version {} (too old)",
-                    path.display(),
-                    ort::sys::ORT_API_VERSION
-                ));
+                return Err(format!("{}: this ONNX Runtime does not offer API version {} (too old)", path.display(), ort::sys::ORT_API_VERSION));
             }
             std::ptr::read(api)
         };

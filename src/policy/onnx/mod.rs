@@ -13,10 +13,10 @@ pub mod backend;
 pub mod meta;
 
 pub use super::select::{Selection, argmax, sample_softmax};
-pub use backend::{BackendInfo, backend};
 use backend::environment;
-pub use meta::{ModelMeta, ObsMeta, read_meta};
+pub use backend::{BackendInfo, backend};
 pub(crate) use meta::meta_of;
+pub use meta::{ModelMeta, ObsMeta, read_meta};
 
 use crate::config::EnvConfig;
 use ort::session::Session;
@@ -220,12 +220,7 @@ impl OnnxPolicy {
         let expected = "one tensor of uint8 or float32 shaped [batch, C, 84, 84]".to_owned();
         if inputs.len() != 1 {
             let names: Vec<_> = inputs.iter().map(|i| format!("`{}`", i.name())).collect();
-            return Err(PolicyError::InputShape {
-                path: path.to_owned(),
-                name: names.join(", "),
-                expected,
-                found: format!("{} inputs", inputs.len()),
-            });
+            return Err(PolicyError::InputShape { path: path.to_owned(), name: names.join(", "), expected, found: format!("{} inputs", inputs.len()) });
         }
         let input = &inputs[0];
         let input_name = input.name().to_owned();
@@ -252,18 +247,7 @@ impl OnnxPolicy {
             return Err(PolicyError::MissingOutput { path: path.to_owned(), found: if found.is_empty() { "no outputs".into() } else { found.join(", ") } });
         };
         let input = if ty == TensorElementType::Uint8 { InputBuf::U8(Vec::new()) } else { InputBuf::F32(Vec::new()) };
-        Ok(OnnxPolicy {
-            path: path.to_owned(),
-            session,
-            backend,
-            input_name,
-            input,
-            channels,
-            output,
-            selection,
-            meta,
-            sha256,
-        })
+        Ok(OnnxPolicy { path: path.to_owned(), session, backend, input_name, input, channels, output, selection, meta, sha256 })
     }
 
     /// Channels the model reads.
@@ -340,7 +324,11 @@ impl OnnxPolicy {
         if let (Some(l), Some(want)) = (&self.meta.level, level_name)
             && l != want
         {
-            return Err(mismatch("bge.level (pass --any-level to evaluate it on another level)", crate::util::printable(l).into_owned(), crate::util::printable(want).into_owned()));
+            return Err(mismatch(
+                "bge.level (pass --any-level to evaluate it on another level)",
+                crate::util::printable(l).into_owned(),
+                crate::util::printable(want).into_owned(),
+            ));
         }
         Ok(warnings)
     }

@@ -352,7 +352,11 @@ fn shortcuts(mut st: ResMut<EditState>, keys: Res<ButtonInput<KeyCode>>, focus: 
     let ctrl = keys.any_pressed([KeyCode::ControlLeft, KeyCode::ControlRight]);
     let shift = keys.any_pressed([KeyCode::ShiftLeft, KeyCode::ShiftRight]);
     if ctrl && keys.just_pressed(KeyCode::KeyZ) {
-        if shift { st.ed.redo() } else { st.ed.undo() };
+        if shift {
+            st.ed.redo()
+        } else {
+            st.ed.undo()
+        };
     } else if ctrl && keys.just_pressed(KeyCode::KeyY) {
         st.ed.redo();
     } else if ctrl && keys.just_pressed(KeyCode::KeyS) {

@@ -311,4 +311,3 @@ fn quit_dialog(ctx: &egui::Context, st: &mut EditState, exit: &mut MessageWriter
         });
     }
 }
-
