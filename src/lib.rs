@@ -8,10 +8,16 @@
 //! |---|---|
 //! | *(default)* | the headless simulator, ONNX policies (on ONNX Runtime, loaded at run time from `ORT_DYLIB_PATH`), batch evaluation, the CLI |
 //! | `tract` | the pure-Rust tract backend, used when `ORT_DYLIB_PATH` is not set |
+//! | `window` | the window tools (`bge replay`, `bge play`, `bge edit`) on Bevy's 2-D render stack and bevy_egui |
+//! | `python` | the PyO3 module `bge._bge` of the Python package (built by maturin) |
 //!
 //! The pieces: [`level`] (RON levels) → [`env::Env`] (one headless Bevy app built from
 //! [`plugin::SimPlugin`]: the systems of [`sim`], [`reward`] and [`observe`]) → [`eval`] (parallel batch evaluation
 //! with the metrics of SPEC §9) driven by a [`policy`].
+//!
+//! Errors: the library's modules return typed errors that keep their causes (`#[source]`);
+//! only [`cli`] and `window` — the commands the `bge` binary runs, the application layer —
+//! use `anyhow`, to print an error once with its chain of causes.
 
 pub mod alloc_count;
 pub mod body;
