@@ -51,17 +51,17 @@ def disk_mb(path: Path) -> float:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink()) / 2 ** 20
 
 
-def test_a_fresh_venv_installs_the_wheel_with_train_and_runs_check_env_make_vec_and_bge_train(tmp_path, capsys):
-    wheel = built_wheel()
+def fresh_venv(tmp_path: Path, mode: str) -> tuple[Path, Path, dict]:
+    """A venv outside the repository made from the project venv's base Python (not its
+    packages), a work folder beside it, and the environment to run them with. mode "reuse"
+    makes the venv see the running venv's packages (a .pth file after its own site-packages)."""
     venv, work = tmp_path / "venv", tmp_path / "work"
     work.mkdir()
     root = Path(__file__).resolve().parents[2]
     assert root not in venv.parents and root not in work.parents
-    # The interpreter the venv is made from: the project venv's base Python, not its packages.
     base = getattr(sys, "_base_executable", sys.executable)
     subprocess.run([base, "-m", "venv", str(venv)], check=True, timeout=300)
-    py, bindir = venv / "bin" / "python", venv / "bin"
-    mode = os.environ.get("BGE_INSTALL_DEPS", "full")
+    py = venv / "bin" / "python"
     if mode not in ("full", "reuse"):
         pytest.fail(f"BGE_INSTALL_DEPS={mode!r}: expected full or reuse")
     if mode == "reuse":
@@ -71,15 +71,14 @@ def test_a_fresh_venv_installs_the_wheel_with_train_and_runs_check_env_make_vec_
                                    check=True, capture_output=True, text=True).stdout.strip())
         (site / "zz_reuse_parent_venv.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    env["PATH"] = f"{bindir}{os.pathsep}{env.get('PATH', '')}"
-    t0 = time.monotonic()
-    # reuse: the parent venv holds a bge-gripper of the same version, so pip is told to install
-    # this wheel anyway, and nothing else.
-    extra = ["--no-deps", "--force-reinstall"] if mode == "reuse" else []
-    r = subprocess.run([str(py), "-m", "pip", "install", "--disable-pip-version-check", "-q", *extra, f"{wheel}[train]"],
-                       cwd=work, env=env, capture_output=True, text=True, timeout=3600)
-    install_s = time.monotonic() - t0
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
+    return venv, work, env
+
+
+def check_and_train(venv: Path, work: Path, env: dict) -> float:
+    """check_env and make_vec in the venv, then a short bge-train run from outside the repository;
+    returns bge-train's seconds."""
+    py, bindir = venv / "bin" / "python", venv / "bin"
     r = subprocess.run([str(py), "-c", CHECK], cwd=work, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0 and r.stdout.startswith("ok " + str(venv)), r.stdout + r.stderr
     t1 = time.monotonic()
@@ -93,7 +92,43 @@ def test_a_fresh_venv_installs_the_wheel_with_train_and_runs_check_env_make_vec_
     assert run["status"] == "finished" and run["timesteps"] >= 256 and run["export"]["ok"], run
     assert (work / "run" / "best.onnx").is_file()
     assert len((work / "run" / "eval.csv").read_text().strip().splitlines()) >= 3  # header + 2 evaluations
+    return train_s
+
+
+def test_a_fresh_venv_installs_the_wheel_with_train_and_runs_check_env_make_vec_and_bge_train(tmp_path, capsys):
+    wheel = built_wheel()
+    mode = os.environ.get("BGE_INSTALL_DEPS", "full")
+    venv, work, env = fresh_venv(tmp_path, mode)
+    py = venv / "bin" / "python"
+    t0 = time.monotonic()
+    # reuse: the parent venv holds a bge-gripper of the same version, so pip is told to install
+    # this wheel anyway, and nothing else.
+    extra = ["--no-deps", "--force-reinstall"] if mode == "reuse" else []
+    r = subprocess.run([str(py), "-m", "pip", "install", "--disable-pip-version-check", "-q", *extra, f"{wheel}[train]"],
+                       cwd=work, env=env, capture_output=True, text=True, timeout=3600)
+    install_s = time.monotonic() - t0
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    train_s = check_and_train(venv, work, env)
     with capsys.disabled():
         print(f"\n[install] fresh venv ({mode}) + {wheel.name}[train]: {install_s:.0f} s, {disk_mb(venv):.0f} MiB; "
               f"bge-train 256 steps: {train_s:.0f} s")
+    shutil.rmtree(venv, ignore_errors=True)
+
+
+def test_a_fresh_venv_installs_from_the_clone_and_runs_check_env_make_vec_and_bge_train(tmp_path, capsys):
+    # `pip install .` from the repository: pip builds the wheel with maturin (pyproject.toml's
+    # features are the test build's, and CARGO_TARGET_DIR is the test build's target dir, so
+    # cargo reuses it). The dependencies are the running venv's (the wheel test above checks
+    # their download), so this tests the build from source and the entry points.
+    root = Path(__file__).resolve().parents[2]
+    venv, work, env = fresh_venv(tmp_path, "reuse")
+    py = venv / "bin" / "python"
+    t0 = time.monotonic()
+    r = subprocess.run([str(py), "-m", "pip", "install", "--disable-pip-version-check", "-q", "--no-deps",
+                        "--force-reinstall", str(root)], cwd=work, env=env, capture_output=True, text=True, timeout=3600)
+    install_s = time.monotonic() - t0
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    train_s = check_and_train(venv, work, env)
+    with capsys.disabled():
+        print(f"\n[install] fresh venv + pip install {root} (maturin): {install_s:.0f} s; bge-train 256 steps: {train_s:.0f} s")
     shutil.rmtree(venv, ignore_errors=True)
