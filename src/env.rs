@@ -14,6 +14,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::path::Path;
 
+/// Why the rapier context's parts are there once an episode is spawned (the `expect`s of
+/// `save_state` and `load_state`).
+const CONTEXT_PARTS: &str = "spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts";
+
 /// Something the caller asked of an [`Env`] that it cannot do.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
@@ -503,18 +507,10 @@ impl Env {
         let world = &self.world;
         let episode = self.entities.as_ref().zip(self.episode_layout.as_ref()).map(|(ents, layout)| {
             let ctx = world.entity(ents.context);
-            let sim = ctx
-                .get::<RapierContextSimulation>()
-                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
-            let bodies = ctx
-                .get::<RapierRigidBodySet>()
-                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
-            let colliders = ctx
-                .get::<RapierContextColliders>()
-                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
-            let joints = ctx
-                .get::<RapierContextJoints>()
-                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let sim = ctx.get::<RapierContextSimulation>().expect(CONTEXT_PARTS);
+            let bodies = ctx.get::<RapierRigidBodySet>().expect(CONTEXT_PARTS);
+            let colliders = ctx.get::<RapierContextColliders>().expect(CONTEXT_PARTS);
+            let joints = ctx.get::<RapierContextJoints>().expect(CONTEXT_PARTS);
             let outcome = *world.resource::<FrameOutcome>();
             let handles = ents
                 .bodies
@@ -603,9 +599,7 @@ impl Env {
         let ents = self.entities.as_ref().expect("either kept (same layout, checked above) or spawned just above");
         let mut ctx = world.entity_mut(ents.context);
         {
-            let mut sim = ctx
-                .get_mut::<RapierContextSimulation>()
-                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let mut sim = ctx.get_mut::<RapierContextSimulation>().expect(CONTEXT_PARTS);
             sim.islands.clone_from(&p.islands);
             sim.broad_phase.clone_from(&p.broad_phase);
             sim.narrow_phase.clone_from(&p.narrow_phase);
@@ -614,18 +608,10 @@ impl Env {
             // Workspace only, but its caches were filled for the physics replaced here.
             sim.pipeline = bevy_rapier2d::rapier::pipeline::PhysicsPipeline::new();
         }
-        ctx.get_mut::<RapierRigidBodySet>()
-            .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts")
-            .bodies
-            .clone_from(&p.bodies);
-        ctx.get_mut::<RapierContextColliders>()
-            .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts")
-            .colliders
-            .clone_from(&p.colliders);
+        ctx.get_mut::<RapierRigidBodySet>().expect(CONTEXT_PARTS).bodies.clone_from(&p.bodies);
+        ctx.get_mut::<RapierContextColliders>().expect(CONTEXT_PARTS).colliders.clone_from(&p.colliders);
         {
-            let mut joints = ctx
-                .get_mut::<RapierContextJoints>()
-                .expect("spawn_episode makes the context with its simulation and runs the sync that adds the other rapier context parts");
+            let mut joints = ctx.get_mut::<RapierContextJoints>().expect(CONTEXT_PARTS);
             joints.impulse_joints.clone_from(&p.impulse_joints);
             joints.multibody_joints.clone_from(&p.multibody_joints);
         }
